@@ -1,0 +1,50 @@
+"""The ``sensei`` command line. Each phase module registers its own subcommands."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from sensei.errors import SenseiError
+
+# Modules with ``register(subparsers)``; each adds its subcommands and sets ``func``.
+COMMAND_MODULES = [
+    "sensei.envs.cli",
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full argument parser with every phase's subcommands."""
+    parser = argparse.ArgumentParser(
+        prog="sensei", description="Semantic exploration guided by foundation models (SENSEI).")
+    parser.add_argument("--version", action="version", version=f"sensei {_version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def _version() -> str:
+    from sensei import __version__
+
+    return __version__
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``sensei`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except SenseiError as err:
+        print(f"sensei: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("sensei: interrupted; re-run the same command to resume", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,175 @@
+"""The environment contract every sensei env follows, and the registry of env families.
+
+Contract (checked by ``check_contract`` and the tests):
+
+* An env is a ``gymnasium.Env`` subclassing :class:`ContractEnv`, built by
+  ``make_env("family:name")``. Ids: ``minigrid:<Name>`` (without ``MiniGrid-`` and
+  ``-v0``), ``minihack:KeyRoom-S15``, ``minihack:KeyChest``, ``crafter:reward``,
+  ``gym:<any registered gymnasium id with rgb_array rendering>``.
+* ``observation_space`` is a ``Dict`` with ``image``: uint8 ``(64, 64, 3)`` for the agent
+  and optionally ``vector``: float32 ``(D,)`` (e.g. the paper's "picked up an item" flag).
+* The reward returned by ``step`` is the task reward. ``info`` always holds
+  - ``interactions``: ``{name: bool}`` for this step, keys exactly ``env.interaction_names``;
+  - ``oracle``: ``{name: float}``, the privileged state the env's oracle reads;
+  - ``oracle_score``: float, the oracle interestingness of this state (higher = more
+    interesting; each family documents its rule);
+  - ``frames``: ``{name: uint8 HxWx3}``, the high-resolution annotation frame(s), keys
+    exactly ``env.frame_names`` (e.g. ``{"main": 80x80}``);
+  - ``task_rewards``: ``{task: float}`` (may be empty) when an env defines several tasks.
+  ``reset`` returns an ``info`` with the same keys (interactions all False).
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import gymnasium as gym
+import numpy as np
+
+from sensei.errors import EnvError
+
+AGENT_RES = 64
+
+
+class ContractEnv(gym.Env):
+    """Base class of sensei envs: declares the names the replay and metrics rely on."""
+
+    metadata = {"render_modes": ["rgb_array"]}
+    #: Names of the booleans in ``info["interactions"]``, fixed for the env's lifetime.
+    interaction_names: tuple[str, ...] = ()
+    #: Names of the annotation frames in ``info["frames"]``.
+    frame_names: tuple[str, ...] = ("main",)
+    #: Names of the tasks in ``info["task_rewards"]``.
+    task_names: tuple[str, ...] = ()
+    #: The full id this env was made from, e.g. ``minigrid:DoorKey-5x5``.
+    env_id: str = ""
+
+
+@dataclass(frozen=True)
+class EnvFamily:
+    """One family of envs: where its code lives and which pip extra it needs."""
+
+    name: str
+    module: str  # module with ``make(name, **kwargs)`` and ``NAMES`` (the listed ids)
+    requires: tuple[str, ...]  # importable packages the family needs
+    extra: str  # the pip extra that installs them
+    description: str
+
+
+FAMILIES: dict[str, EnvFamily] = {
+    "minigrid": EnvFamily("minigrid", "sensei.envs.minigrid", ("minigrid",), "minigrid",
+                          "MiniGrid tasks, egocentric RGB (cheap CPU stand-in)"),
+    "minihack": EnvFamily("minihack", "sensei.envs.minihack", ("minihack", "nle"), "minihack",
+                          "MiniHack KeyRoom-S15 and the paper's KeyChest"),
+    "crafter": EnvFamily("crafter", "sensei.envs.crafter", ("crafter",), "crafter",
+                         "Crafter, achievements as interactions"),
+    "gym": EnvFamily("gym", "sensei.envs.gym_generic", (), "",
+                     "any registered gymnasium env with rgb_array rendering"),
+}
+
+
+def split_id(env_id: str) -> tuple[str, str]:
+    """``"minigrid:DoorKey-5x5"`` -> ``("minigrid", "DoorKey-5x5")`` with a clear error."""
+    if ":" not in env_id:
+        raise EnvError(
+            f"env id {env_id!r} must look like family:name, e.g. minigrid:DoorKey-5x5 "
+            f"(families: {', '.join(FAMILIES)}; `sensei envs` lists them)"
+        )
+    family, name = env_id.split(":", 1)
+    if family not in FAMILIES:
+        close = difflib.get_close_matches(family, list(FAMILIES), n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise EnvError(f"unknown env family {family!r} in {env_id!r} (known: {', '.join(FAMILIES)}){hint}")
+    return family, name
+
+
+def missing_requirements(family: str) -> list[str]:
+    """Packages of ``family`` that do not import here."""
+    missing = []
+    for pkg in FAMILIES[family].requires:
+        try:
+            importlib.import_module(pkg)
+        except ImportError:
+            missing.append(pkg)
+    return missing
+
+
+def family_module(family: str):
+    """Import the family's module, or raise an error naming the pip extra to install."""
+    spec = FAMILIES[family]
+    missing = missing_requirements(family)
+    if missing:
+        raise EnvError(
+            f"env family {family!r} needs {', '.join(missing)}: pip install 'sensei[{spec.extra}]'"
+        )
+    return importlib.import_module(spec.module)
+
+
+def make_env(env_id: str, seed: int | None = None, max_steps: int | None = None,
+             **kwargs: Any) -> ContractEnv:
+    """Build the env ``family:name``; ``max_steps`` overrides its episode length."""
+    family, name = split_id(env_id)
+    module = family_module(family)
+    if max_steps is not None:
+        kwargs["max_steps"] = max_steps
+    env = module.make(name, **kwargs)
+    env.env_id = env_id
+    if seed is not None:
+        env.reset(seed=seed)
+    return env
+
+
+def env_factory(env_id: str, seed: int | None = None, max_steps: int | None = None,
+                **kwargs: Any) -> Callable[[], ContractEnv]:
+    """A picklable zero-argument constructor, for subprocess vector envs."""
+    return _Factory(env_id, seed, max_steps, kwargs)
+
+
+@dataclass
+class _Factory:
+    env_id: str
+    seed: int | None
+    max_steps: int | None
+    kwargs: dict
+
+    def __call__(self) -> ContractEnv:
+        return make_env(self.env_id, self.seed, self.max_steps, **self.kwargs)
+
+
+def resize(image: np.ndarray, size: int | tuple[int, int]) -> np.ndarray:
+    """Resize a uint8 HxWx3 image (area/box filter when shrinking, nearest when growing)."""
+    from PIL import Image
+
+    hw = (size, size) if isinstance(size, int) else size
+    if image.shape[:2] == tuple(hw):
+        return np.ascontiguousarray(image, dtype=np.uint8)
+    pil = Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8))
+    shrinking = hw[0] < image.shape[0]
+    pil = pil.resize((hw[1], hw[0]), Image.BOX if shrinking else Image.NEAREST)
+    return np.asarray(pil, dtype=np.uint8)
+
+
+def check_contract(env: ContractEnv, obs: dict, info: dict) -> None:
+    """Raise ``AssertionError`` naming the first way ``obs``/``info`` break the contract."""
+    space = env.observation_space
+    assert isinstance(space, gym.spaces.Dict), "observation_space must be a Dict"
+    assert "image" in space.spaces, "observation_space needs an 'image' entry"
+    image = obs["image"]
+    assert image.dtype == np.uint8 and image.shape == (AGENT_RES, AGENT_RES, 3), (
+        f"image must be uint8 {(AGENT_RES, AGENT_RES, 3)}, got {image.dtype} {image.shape}")
+    if "vector" in space.spaces:
+        assert obs["vector"].dtype == np.float32 and obs["vector"].shape == space["vector"].shape
+    assert set(obs) <= set(space.spaces), f"unexpected observation keys {set(obs) - set(space.spaces)}"
+    for key in ("interactions", "oracle", "oracle_score", "frames"):
+        assert key in info, f"info lacks {key!r}"
+    assert set(info["interactions"]) == set(env.interaction_names), (
+        f"interactions {sorted(info['interactions'])} != declared {sorted(env.interaction_names)}")
+    assert all(isinstance(v, (bool, np.bool_)) for v in info["interactions"].values())
+    assert set(info["frames"]) == set(env.frame_names)
+    for name, frame in info["frames"].items():
+        assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3, (
+            f"frame {name!r} must be uint8 HxWx3, got {frame.dtype} {frame.shape}")
+    assert np.isfinite(float(info["oracle_score"]))
