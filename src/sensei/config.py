@@ -363,3 +363,27 @@ def read_config(path: str | os.PathLike) -> Config:
     """Read a config YAML written by :func:`save_config`."""
     with open(path) as fh:
         return from_dict(yaml.safe_load(fh))
+
+
+def add_config_arguments(parser, env: bool = True) -> None:
+    """Add ``--preset``/``--set`` (and the common shortcuts) to an argparse parser."""
+    parser.add_argument("--preset", action="append", default=None, metavar="NAME",
+                        help=f"named preset(s), applied in order (known: {', '.join(PRESETS)})")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config value, e.g. --set agent.size=tiny (repeatable)")
+    if env:
+        parser.add_argument("--env", help="environment id, e.g. minigrid:DoorKey-5x5 (= env.id)")
+    parser.add_argument("--steps", type=int, help="environment steps (= run.steps)")
+    parser.add_argument("--seed", type=int, help="seed (= run.seed and env.seed)")
+
+
+def config_from_args(args, extra: dict[str, Any] | None = None) -> Config:
+    """Resolve the config named by :func:`add_config_arguments`' flags (+ ``extra`` overrides)."""
+    overrides = [f"{k}={v}" for k, v in (extra or {}).items()]
+    if getattr(args, "env", None):
+        overrides.append(f"env.id={args.env}")
+    if getattr(args, "steps", None) is not None:
+        overrides.append(f"run.steps={args.steps}")
+    if getattr(args, "seed", None) is not None:
+        overrides += [f"run.seed={args.seed}", f"env.seed={args.seed}"]
+    return load_config(args.preset or ["default"], overrides + list(args.overrides))

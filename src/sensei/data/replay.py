@@ -1,0 +1,176 @@
+"""The replay: steps kept in memory for sampling training sequences and written to disk in chunks.
+
+Each env copy feeds one *stream*. A stream's training keys live in growable numpy arrays so a
+sequence of ``T`` steps is one slice; everything a step carries (annotation frames,
+interactions, oracle state) is buffered and written as an immutable chunk file every
+``cfg.chunk`` steps and on :meth:`Replay.flush` (called before every checkpoint). On start
+the chunks already on disk are loaded back, so a resumed run samples from all its data.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sensei.config import ReplayConfig
+from sensei.data import chunks
+
+#: Keys kept in memory and returned by :meth:`Replay.sample`.
+TRAIN_KEYS = ("image", "vector", "action", "reward", "is_first", "is_terminal", "r_sem")
+
+
+class _Stream:
+    """Growable per-key arrays for one stream's training keys."""
+
+    def __init__(self) -> None:
+        self.arrays: dict[str, np.ndarray] = {}
+        self.start = 0  # steps before ``start`` were evicted (capacity)
+        self.size = 0
+
+    def extend(self, data: dict[str, np.ndarray]) -> None:
+        n = len(data["is_first"])
+        if not self.arrays:
+            cap = max(1024, n)
+            self.arrays = {k: np.empty((cap, *v.shape[1:]), v.dtype) for k, v in data.items()}
+        if set(data) != set(self.arrays):
+            raise ValueError(f"step keys changed within a stream: {sorted(data)} vs {sorted(self.arrays)}")
+        if self.size + n > len(self.arrays["is_first"]):
+            cap = max(2 * len(self.arrays["is_first"]), self.size + n)
+            for k, v in self.arrays.items():
+                grown = np.empty((cap, *v.shape[1:]), v.dtype)
+                grown[: self.size] = v[: self.size]
+                self.arrays[k] = grown
+        for k, v in data.items():
+            self.arrays[k][self.size: self.size + n] = v
+        self.size += n
+
+    def __len__(self) -> int:
+        return self.size - self.start
+
+
+class Replay:
+    """In-memory sampling view plus the on-disk chunk store of a run folder."""
+
+    def __init__(self, run_dir: str | os.PathLike, cfg: ReplayConfig, seed: int = 0):
+        self.run_dir = Path(run_dir)
+        self.cfg = cfg
+        self.rng = np.random.default_rng(seed)
+        self._streams: dict[str, _Stream] = {}
+        self._pending: dict[str, list[dict[str, Any]]] = {}
+        self._next_seq: dict[str, int] = {}
+        self._load_existing()
+
+    # ---- loading -------------------------------------------------------------------------
+    def _load_existing(self) -> None:
+        for stream, paths in chunks.streams(self.run_dir).items():
+            for path in paths:
+                data = chunks.load_chunk(path)
+                self._stream(stream).extend({k: data[k] for k in TRAIN_KEYS if k in data})
+            self._next_seq[stream] = int(paths[-1].stem) + 1
+        self._evict()
+
+    def _stream(self, name: str) -> _Stream:
+        if name not in self._streams:
+            self._streams[name] = _Stream()
+        return self._streams[name]
+
+    # ---- adding --------------------------------------------------------------------------
+    def add(self, stream: str, step: dict[str, Any]) -> None:
+        """Append one step (see chunks.py for the keys) to ``stream``."""
+        pending = self._pending.setdefault(stream, [])
+        step = dict(step)
+        step["frame_mask"] = bool(int(step["step"]) % self.cfg.frame_every == 0)
+        pending.append(step)
+        self._stream(stream).extend(
+            {k: np.asarray(step[k])[None] for k in TRAIN_KEYS if k in step})
+        self._evict()
+        if len(pending) >= self.cfg.chunk:
+            self._write(stream)
+
+    def flush(self) -> None:
+        """Write every partly filled chunk to disk (before a checkpoint)."""
+        for stream in list(self._pending):
+            if self._pending[stream]:
+                self._write(stream)
+
+    def _write(self, stream: str) -> None:
+        steps = self._pending[stream]
+        seq = self._next_seq.get(stream, 0)
+        path = self.run_dir / chunks.REPLAY_DIR / stream / f"{seq:06d}.npz"
+        chunks.save_chunk(path, _collate(steps))
+        self._next_seq[stream] = seq + 1
+        self._pending[stream] = []
+
+    def _evict(self) -> None:
+        if self.cfg.capacity is None:
+            return
+        excess = len(self) - self.cfg.capacity
+        for stream in self._streams.values():
+            if excess <= 0:
+                break
+            drop = min(excess, len(stream))
+            stream.start += drop
+            excess -= drop
+
+    # ---- sampling ------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return sum(len(s) for s in self._streams.values())
+
+    def can_sample(self, length: int) -> bool:
+        """True once some stream holds at least ``length`` steps."""
+        return any(len(s) >= length for s in self._streams.values())
+
+    def sample(self, batch_size: int, length: int) -> dict[str, np.ndarray]:
+        """``batch_size`` sequences of ``length`` consecutive steps, uniformly over start steps."""
+        streams = [s for s in self._streams.values() if len(s) >= length]
+        if not streams:
+            raise ValueError(f"no stream holds {length} steps yet ({len(self)} steps stored)")
+        starts_per_stream = np.array([len(s) - length + 1 for s in streams], dtype=np.float64)
+        which = self.rng.choice(len(streams), size=batch_size, p=starts_per_stream / starts_per_stream.sum())
+        keys = streams[0].arrays.keys()
+        batch = {k: [] for k in keys}
+        for idx in which:
+            stream = streams[idx]
+            start = stream.start + int(self.rng.integers(0, len(stream) - length + 1))
+            for k in keys:
+                batch[k].append(stream.arrays[k][start: start + length])
+        out = {k: np.stack(v) for k, v in batch.items()}
+        # A sequence's first step starts fresh: the world model has no state from before it.
+        out["is_first"][:, 0] = True
+        return out
+
+    def state(self) -> dict[str, Any]:
+        """Sampling RNG state, for checkpoints."""
+        return {"rng": self.rng.bit_generator.state}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`state` returned."""
+        self.rng.bit_generator.state = state["rng"]
+
+
+def _collate(steps: list[dict[str, Any]]) -> dict[str, np.ndarray]:
+    """Per-step dicts -> the arrays of one chunk (see chunks.py)."""
+    out: dict[str, np.ndarray] = {}
+    mask = np.array([s["frame_mask"] for s in steps], dtype=bool)
+    out["frame_mask"] = mask
+    for key in steps[0]:
+        if key in ("frame_mask", "frames", "interactions", "oracle", "task_rewards"):
+            continue
+        out[key] = np.stack([np.asarray(s[key]) for s in steps])
+    for group, prefix, dtype in (("interactions", "interaction/", bool), ("oracle", "oracle/", np.float32),
+                                 ("task_rewards", "task_reward/", np.float32)):
+        names = steps[0].get(group, {}).keys()
+        missing = False if dtype is bool else np.nan
+        for name in names:
+            out[prefix + name] = np.array([s[group].get(name, missing) for s in steps], dtype=dtype)
+    kept = [s for s, m in zip(steps, mask) if m]
+    for name in steps[0].get("frames", {}):
+        if kept:
+            out["frames/" + name] = np.stack([s["frames"][name] for s in kept])
+        else:
+            shape = steps[0]["frames"][name].shape
+            out["frames/" + name] = np.zeros((0, *shape), np.uint8)
+    return out

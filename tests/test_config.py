@@ -1,0 +1,65 @@
+import pytest
+import yaml
+
+from sensei.config import (PRESETS, SIZES, Config, load_config, read_config, save_config, to_dict)
+from sensei.errors import ConfigError
+
+
+def test_size_preset_fills_dimensions_unless_overridden():
+    cfg = load_config("default", ["agent.size=S", "agent.units=300"])
+    assert cfg.agent.deter == SIZES["S"]["deter"] == 512
+    assert cfg.agent.cnn_depth == 32
+    assert cfg.agent.units == 300
+
+
+def test_overrides_are_typed():
+    cfg = load_config("debug", ["agent.model_lr=1e-5", "env.num_envs=3", "env.parallel=true",
+                                "env.max_steps=null", "env.kwargs.foo=2"])
+    assert cfg.agent.model_lr == 1e-5 and isinstance(cfg.agent.model_lr, float)
+    assert cfg.env.num_envs == 3 and cfg.env.parallel is True
+    assert cfg.env.max_steps is None
+    assert cfg.env.kwargs == {"foo": 2}
+
+
+@pytest.mark.parametrize("override, message", [
+    ("agent.sise=tiny", "did you mean 'agent.size'"),
+    ("behaviour.name=p2e", "did you mean 'behavior.name'"),
+    ("agent.deter=abc", "agent.deter: expected an integer"),
+    ("agent.size=XL", "is not one of"),
+    ("env.parallel=maybe", "expected true or false"),
+    ("agentsize", "must look like section.key=value"),
+    ("behavior.quantile=1.5", "behavior.quantile must lie in (0, 1)"),
+])
+def test_bad_overrides_name_the_fix(override, message):
+    with pytest.raises(ConfigError) as err:
+        load_config("default", [override])
+    assert message in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_unknown_preset():
+    with pytest.raises(ConfigError, match="did you mean 'keyroom'"):
+        load_config("keyrom")
+
+
+def test_presets_resolve_and_yaml_round_trip(tmp_path):
+    for name in PRESETS:
+        cfg = load_config(name)
+        save_config(cfg, tmp_path / f"{name}.yaml")
+        again = read_config(tmp_path / f"{name}.yaml")
+        assert to_dict(again) == to_dict(cfg)
+        assert yaml.safe_load((tmp_path / f"{name}.yaml").read_text())["agent"]["deter"] is not None
+
+
+def test_paper_hyperparameters_in_presets():
+    keychest = load_config("keychest")
+    assert (keychest.behavior.alpha_explore, keychest.behavior.beta_go, keychest.behavior.quantile) == (0.25, 0.05, 0.9)
+    keyroom = load_config("keyroom")
+    assert (keyroom.behavior.alpha_explore, keyroom.behavior.beta_go) == (0.3, 0.1)
+    assert keyroom.agent.deter == 512 and keyroom.agent.train_ratio == 512
+
+
+def test_defaults_are_the_dreamerv3_2023_spec():
+    a = Config().agent
+    assert (a.stoch, a.classes, a.unimix, a.free_nats, a.dyn_scale, a.rep_scale, a.bins) == (32, 32, 0.01, 1.0, 0.5, 0.1, 255)
+    assert a.horizon == 15 and a.entropy == 3e-4
