@@ -1,0 +1,97 @@
+"""The training loop end to end at debug size: storage, learning signal, kill -9 and resume."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("minigrid")
+
+from sensei.config import load_config  # noqa: E402
+from sensei.data import chunks  # noqa: E402
+from sensei.run import Trainer, read_checkpoint_counters  # noqa: E402
+from sensei.utils import read_jsonl  # noqa: E402
+
+ENV = "minigrid:DoorKey-5x5"
+
+
+def _cfg(steps, *extra):
+    return load_config("debug", [f"env.id={ENV}", f"run.steps={steps}", "run.progress=false",
+                                 "behavior.name=p2e", *extra])
+
+
+def test_p2e_debug_run_learns_and_stores_the_dataset(tmp_path):
+    cfg = _cfg(480, "run.prefill=96", "run.log_every=96", "agent.train_ratio=64", "env.num_envs=2")
+    counters = Trainer(cfg, tmp_path).run()
+    assert counters["env_steps"] == 480
+    assert counters["updates"] == int((480 - 96) * 64 / (4 * 16))
+
+    logs = [r for r in read_jsonl(tmp_path / "metrics.jsonl") if "train/model_loss" in r]
+    losses = [r["train/model_loss"] for r in logs]
+    assert len(losses) >= 3 and all(np.isfinite(losses))
+    assert losses[-1] < losses[0]
+
+    data = [chunks.load_chunk(p) for p in chunks.list_chunks(tmp_path)]
+    steps = sum(len(d["is_first"]) for d in data)
+    assert steps >= 480 + 2  # every env step plus the reset observations
+    for d in data:
+        assert d["frames/main"].shape[0] == d["frame_mask"].sum() > 0
+        assert d["frames/main"].std() > 0
+        assert {"interaction/picked_up", "interaction/goal_reached"} <= set(d)
+        assert d["action"].shape[1] == 6 or d["action"].shape[1] == 7
+        assert np.all(d["action"][d["is_first"]] == 0)
+    assert (tmp_path / "config.yaml").exists() and (tmp_path / "tb").is_dir()
+    assert len(read_jsonl(tmp_path / "episodes.jsonl")) >= 1
+
+
+def test_resume_refuses_a_different_config(tmp_path):
+    Trainer(_cfg(80, "run.prefill=80"), tmp_path).run()
+    from sensei.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="agent.deter"):
+        Trainer(_cfg(80, "run.prefill=80", "agent.deter=32"), tmp_path)
+
+
+def _train_cmd(run_dir, steps):
+    return [sys.executable, "-m", "sensei.cli", "train", "--preset", "debug", "--env", ENV,
+            "--behavior", "p2e", "--steps", str(steps), "--run-dir", str(run_dir),
+            "--set", "run.checkpoint_every=64", "--set", "run.prefill=64", "--set", "run.progress=false",
+            "--set", "agent.threads=1"]
+
+
+def test_kill_9_then_rerun_resumes_from_the_last_checkpoint(tmp_path):
+    run_dir = tmp_path / "run"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(_train_cmd(run_dir, 100_000), env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT)
+    deadline = time.time() + 240
+    try:
+        while time.time() < deadline:
+            counters = read_checkpoint_counters(run_dir) if (run_dir / "checkpoints" / "latest.pt").exists() else None
+            if counters and counters["env_steps"] >= 192 and counters["updates"] > 0:
+                break
+            time.sleep(0.5)
+        else:
+            pytest.fail("no checkpoint with updates appeared in time")
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    at_kill = read_checkpoint_counters(run_dir)
+    for path in chunks.list_chunks(run_dir):
+        chunks.load_chunk(path)  # no corrupt file
+
+    target = at_kill["env_steps"] + 64
+    out = subprocess.run(_train_cmd(run_dir, target), env=env, capture_output=True, text=True, timeout=240)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert f"resumed {run_dir} at step {at_kill['env_steps']} ({at_kill['updates']} updates" in out.stdout
+    final = read_checkpoint_counters(run_dir)
+    assert final["env_steps"] == target
+    assert final["updates"] == int((target - 64) * 32 / (4 * 16))
+    assert not list(run_dir.rglob(".*.tmp"))
+    state = torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=False)
+    assert state["counters"] == final
