@@ -79,6 +79,9 @@ class AgentConfig:
     threads: Optional[int] = None  # torch intra-op threads; None keeps torch's default
     precision: Literal["fp32", "bf16"] = "fp32"
     compile: bool = False  # torch.compile the train step (GPU runs only; slow to compile on CPU)
+    channels_last: bool = True  # NHWC convolutions (about 12% faster on CPU)
+    actor_grad_cont: Literal["backprop", "reinforce"] = "backprop"  # actor gradient for continuous actions
+    task_heads: list = field(default_factory=list)  # extra twohot heads predicting batch[name] (stop-gradient)
 
 
 SIZES: dict[str, dict[str, int]] = {
