@@ -253,6 +253,10 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
         return float(value)
     if inner is str:
         return str(value)
+    if inner is list or origin is list:
+        if not isinstance(value, list):
+            raise ConfigError(f"{key}: expected a list like [a, b], got {value!r}")
+        return value
     if inner is dict or origin is dict:
         if not isinstance(value, dict):
             raise ConfigError(f"{key}: expected a mapping like {{a: 1}}, got {value!r}")
