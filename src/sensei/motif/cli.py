@@ -1,0 +1,94 @@
+"""Subcommands ``distill``, ``relabel`` and ``plot-reward``."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from sensei.errors import SenseiError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the motif subcommands to the ``sensei`` parser."""
+    p = subparsers.add_parser(
+        "distill", help="train the semantic reward R_psi (VLM-Motif) on a label store",
+        description="Train R_psi on annotated pairs; resumable (re-run the same command). "
+                    "Settings: epochs, batch_size, lr, weight_decay, channels_max, pool, use_vector, "
+                    "val_fraction, seed, device, grid_batch_size, grid_lr, grid_weight_decay, grid_channels_max.")
+    p.add_argument("run_dir", type=Path, help="run folder whose replay the labelled pairs come from")
+    p.add_argument("--labels", type=Path, action="append", metavar="DB",
+                   help="label store (repeat to train on several, e.g. generation 1 + 2); "
+                        "default: the one under RUN_DIR/annotations/")
+    p.add_argument("--out", type=Path, help="output folder (default RUN_DIR/motif)")
+    p.add_argument("--epochs", type=int, help="training epochs (default 50)")
+    p.add_argument("--grid", action="store_true", help="grid search over batch size, lr, weight decay, width")
+    p.add_argument("--workers", type=int, default=1, help="grid trials run in parallel (default 1: sequential)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="a training setting, e.g. --set lr=3e-5 or --set motif.grid_lr=[1e-4,1e-5]")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_distill)
+
+    p = subparsers.add_parser("relabel", help="write r_sem of a reward model into every step of a replay",
+                              description="Resumable: chunks done by the same model are skipped.")
+    p.add_argument("run_dir", type=Path)
+    p.add_argument("--motif", type=Path, required=True, metavar="CKPT", help="checkpoint folder from `sensei distill`")
+    p.add_argument("--raw", action="store_true", help="store raw R_psi outputs instead of normalised r_sem")
+    p.add_argument("--batch-size", type=int, default=256)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_relabel)
+
+    p = subparsers.add_parser("plot-reward", help="plot r_sem over an episode with a strip of frames (PNG)")
+    p.add_argument("run_dir", type=Path)
+    p.add_argument("--episode", type=int, default=0, metavar="K", help="K-th episode of the replay (0-based)")
+    p.add_argument("--motif", type=Path, metavar="CKPT", help="score with this checkpoint (default: stored r_sem)")
+    p.add_argument("--steps", help="comma-separated steps to show as frames (default: peaks of r_sem)")
+    p.add_argument("--frames", type=int, default=6, help="number of frames when --steps is not given")
+    p.add_argument("--out", type=Path, help="PNG path (default RUN_DIR/plots/r_sem_episode<K>.png)")
+    p.set_defaults(func=_plot)
+
+
+def _distill(args: argparse.Namespace) -> int:
+    from sensei.motif.distill import distill
+    from sensei.motif.train import DistillConfig, apply_overrides
+
+    overrides = list(args.overrides) + ([f"epochs={args.epochs}"] if args.epochs is not None else [])
+    cfg = apply_overrides(DistillConfig(), overrides)
+    result = distill(args.run_dir, args.labels, args.out, cfg, grid=args.grid, workers=args.workers,
+                     progress=not args.no_progress)
+    print(f"R_psi: best epoch {result.best_epoch}, val loss {result.val_loss:.4f}, "
+          f"val accuracy {result.val_accuracy:.3f} -> {args.out or args.run_dir / 'motif'}")
+    return 0
+
+
+def _relabel(args: argparse.Namespace) -> int:
+    from sensei.motif.model import load_reward_model
+    from sensei.motif.relabel import relabel
+
+    model = load_reward_model(args.motif, device=args.device)
+    report = relabel(args.run_dir, model, normalize=not args.raw, batch_size=args.batch_size,
+                     checkpoint=str(args.motif.resolve()), progress=not args.no_progress)
+    print(f"relabelled {report.relabelled} chunks ({report.already_done} already done by this model; "
+          f"{report.from_frames} steps from kept frames, {report.from_image} from the agent image)")
+    return 0
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from sensei.motif.model import load_reward_model
+    from sensei.motif.plot import episode_ids, load_episode, plot_episode
+
+    ids = episode_ids(args.run_dir)
+    if not 0 <= args.episode < len(ids):
+        raise SenseiError(f"--episode {args.episode}: the replay of {args.run_dir} has {len(ids)} episodes")
+    model = load_reward_model(args.motif) if args.motif else None
+    view = str(model.metadata.get("train_view") or "main") if model else "main"
+    episode = load_episode(args.run_dir, ids[args.episode], model, view=view)
+    try:
+        steps = [int(s) for s in args.steps.split(",")] if args.steps else None
+    except ValueError:
+        raise SenseiError(f"--steps {args.steps!r} must be comma-separated integers, e.g. 0,12,40")
+    out = args.out or args.run_dir / "plots" / f"r_sem_episode{args.episode}.png"
+    plot_episode(episode, out, steps=steps, n_frames=args.frames,
+                 title=f"Semantic reward r_sem, episode {args.episode} of {args.run_dir.name}")
+    print(f"wrote {out}")
+    return 0

@@ -1,0 +1,40 @@
+"""``sensei distill``: from label stores to a reward-model checkpoint in one call."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+from sensei.errors import SenseiError
+from sensei.motif.data import load_preferences
+from sensei.motif.grid import grid_search
+from sensei.motif.train import DistillConfig, TrainResult, train_reward_model
+
+MOTIF_DIR = "motif"
+
+
+def find_label_stores(run_dir: str | Path) -> list[Path]:
+    """The label stores of a run folder: ``RUN_DIR/annotations/<job>/labels.sqlite``."""
+    return sorted((Path(run_dir) / "annotations").glob("*/labels.sqlite"))
+
+
+def distill(run_dir: str | Path, label_paths: list[str | Path] | None = None, out_dir: str | Path | None = None,
+            cfg: DistillConfig | None = None, grid: bool = False, workers: int = 1,
+            progress: bool = True) -> TrainResult:
+    """Train R_psi on the labels of ``label_paths`` (default: the run's one label store) into ``out_dir``."""
+    cfg = cfg or DistillConfig()
+    run_dir = Path(run_dir)
+    if not label_paths:
+        found = find_label_stores(run_dir)
+        if len(found) != 1:
+            listed = ", ".join(map(str, found)) or "none"
+            raise SenseiError(f"pass --labels: {run_dir}/annotations holds {len(found)} label stores ({listed})")
+        label_paths = found
+    out_dir = Path(out_dir) if out_dir is not None else run_dir / MOTIF_DIR
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        data = load_preferences(list(label_paths), run_dir=run_dir)
+    if grid:
+        best, _ = grid_search(data, out_dir, cfg, workers=workers, progress=progress)
+        return best
+    return train_reward_model(data, out_dir, cfg, progress=progress)

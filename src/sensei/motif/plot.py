@@ -1,0 +1,129 @@
+"""``sensei plot-reward``: r_sem over one episode with a strip of numbered frames (paper, "Semantic
+exploration rewards for example trajectories")."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sensei.data.chunks import list_chunks, load_chunk, streams
+from sensei.errors import SenseiError
+from sensei.motif.model import RewardModel
+from sensei.motif.relabel import chunk_inputs
+from sensei.utils import atomic_save
+
+
+@dataclass
+class Episode:
+    """The stored steps of one episode, in order."""
+
+    episode_id: int
+    r_sem: np.ndarray  # (T,) float32
+    frames: list[np.ndarray]  # T frames: the annotation frame where kept, else the agent image
+    interactions: dict[str, np.ndarray]  # name -> (T,) bool
+
+
+def episode_ids(run_dir: str | Path) -> list[int]:
+    """Run-unique episode ids in replay order (stream by stream, then time)."""
+    ids: list[int] = []
+    seen: set[int] = set()
+    for paths in streams(run_dir).values():
+        for path in paths:
+            with np.load(path) as npz:
+                for episode in npz["episode"].tolist():
+                    if episode not in seen:
+                        seen.add(episode)
+                        ids.append(episode)
+    return ids
+
+
+def load_episode(run_dir: str | Path, episode_id: int, model: RewardModel | None = None,
+                 view: str = "main") -> Episode:
+    """Gather one episode; r_sem comes from ``model`` when given, else from the relabelled replay."""
+    r_sem, frames, interactions = [], [], {}
+    for path in list_chunks(run_dir):
+        with np.load(path) as npz:
+            if episode_id not in npz["episode"]:
+                continue
+        chunk = load_chunk(path)
+        rows = np.flatnonzero(chunk["episode"] == episode_id)
+        rows = rows[np.argsort(chunk["step"][rows], kind="stable")]
+        if model is not None:
+            model_frames, vectors, _ = chunk_inputs(chunk, model)
+            r_sem.append(model.score(model_frames[rows], None if vectors is None else vectors[rows]))
+        elif "r_sem" in chunk:
+            r_sem.append(chunk["r_sem"][rows])
+        else:
+            raise SenseiError(f"{path} has no r_sem: run `sensei relabel {run_dir} --motif CKPT` first "
+                              "or pass --motif CKPT")
+        mask = chunk["frame_mask"] if f"frames/{view}" in chunk else np.zeros(len(chunk["episode"]), bool)
+        kept_position = np.cumsum(mask) - 1
+        frames += [chunk[f"frames/{view}"][kept_position[t]] if mask[t] else chunk["image"][t] for t in rows]
+        for key in chunk:
+            if key.startswith("interaction/"):
+                interactions.setdefault(key.split("/", 1)[1], []).append(chunk[key][rows])
+    if not frames:
+        raise SenseiError(f"episode {episode_id} is not in {run_dir}'s replay")
+    return Episode(episode_id, np.concatenate(r_sem).astype(np.float32), frames,
+                   {name: np.concatenate(parts) for name, parts in interactions.items()})
+
+
+def choose_steps(r_sem: np.ndarray, count: int) -> list[int]:
+    """``count`` steps to show: the first, the last, and the highest peaks kept apart from each other."""
+    length = len(r_sem)
+    if length <= count:
+        return list(range(length))
+    chosen = {0, length - 1}
+    spacing = max(1, length // (2 * count))
+    for t in np.argsort(-r_sem, kind="stable"):
+        if len(chosen) >= count:
+            break
+        if all(abs(int(t) - c) >= spacing for c in chosen):
+            chosen.add(int(t))
+    return sorted(chosen)
+
+
+def plot_episode(episode: Episode, out_png: str | Path, steps: list[int] | None = None,
+                 n_frames: int = 6, title: str | None = None) -> Path:
+    """Save the r_sem curve of ``episode`` with numbered frames at ``steps`` as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    length = len(episode.r_sem)
+    steps = choose_steps(episode.r_sem, n_frames) if steps is None else sorted(set(steps))
+    bad = [s for s in steps if not 0 <= s < length]
+    if bad:
+        raise SenseiError(f"steps {bad} are outside the episode (0..{length - 1})")
+    fig = plt.figure(figsize=(max(8.0, 1.6 * len(steps)), 5.2), dpi=120)
+    grid = fig.add_gridspec(2, len(steps), height_ratios=[1.0, 1.4], hspace=0.25)
+    for number, step in enumerate(steps, start=1):
+        ax = fig.add_subplot(grid[0, number - 1])
+        ax.imshow(episode.frames[step], interpolation="nearest")
+        ax.set_title(f"{number}: t={step}", fontsize=9)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    curve = fig.add_subplot(grid[1, :])
+    curve.plot(np.arange(length), episode.r_sem, color="#7b3294", linewidth=1.6, label="$r^{sem}_t$")
+    for number, step in enumerate(steps, start=1):
+        curve.plot(step, episode.r_sem[step], "o", color="black", markersize=4)
+        curve.annotate(str(number), (step, episode.r_sem[step]), textcoords="offset points", xytext=(0, 6),
+                       ha="center", fontsize=9, fontweight="bold")
+    colors = plt.get_cmap("tab10")
+    for i, (name, happened) in enumerate(sorted(episode.interactions.items())):
+        for j, t in enumerate(np.flatnonzero(happened)):
+            curve.axvline(t, color=colors(i % 10), linestyle="--", linewidth=0.9, alpha=0.8,
+                          label=name if j == 0 else None)
+    curve.set_xlim(-0.5, length - 0.5)
+    curve.set_xlabel("step in episode")
+    curve.set_ylabel("semantic reward $r^{sem}_t$")
+    curve.grid(alpha=0.3)
+    curve.legend(loc="upper left", fontsize=8)
+    fig.suptitle(title or f"Semantic reward over episode {episode.episode_id}", fontsize=11)
+    out_png = Path(out_png)
+    atomic_save(out_png, lambda tmp: fig.savefig(tmp, format="png", bbox_inches="tight"))
+    plt.close(fig)
+    return out_png

@@ -1,0 +1,133 @@
+"""Helpers for the motif tests: synthetic replays, oracle labels and label stores (shared schema)."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sensei.data.chunks import REPLAY_DIR, StepRef, load_chunk, save_chunk
+
+LABEL_STORE_SCHEMA = """
+CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE pairs (
+   id INTEGER PRIMARY KEY,
+   ref_a TEXT NOT NULL, ref_b TEXT NOT NULL,
+   episode_a INTEGER, step_a INTEGER, episode_b INTEGER, step_b INTEGER,
+   swapped INTEGER NOT NULL,
+   status TEXT NOT NULL DEFAULT 'pending',
+   label INTEGER,
+   created REAL, updated REAL,
+   UNIQUE(ref_a, ref_b));
+CREATE TABLE requests (
+   id INTEGER PRIMARY KEY, pair_id INTEGER NOT NULL REFERENCES pairs(id), view TEXT NOT NULL,
+   answer INTEGER, raw TEXT, prompt_tokens INTEGER, completion_tokens INTEGER, cost REAL,
+   attempts INTEGER, error TEXT, started REAL, finished REAL);
+"""
+
+
+def synthetic_frame(rng: np.random.Generator, size: int, key: bool, chest: bool) -> np.ndarray:
+    """A noisy dark frame with a yellow 'key' square and/or a blue 'chest' square."""
+    frame = rng.integers(0, 60, (size, size, 3), dtype=np.uint8)
+    side = max(2, size // 5)
+    for present, color in ((key, (230, 200, 20)), (chest, (30, 60, 220))):
+        if present:
+            y, x = rng.integers(0, size - side, 2)
+            frame[y:y + side, x:x + side] = color
+    return frame
+
+
+def write_synthetic_replay(run_dir: Path, chunks: int = 3, steps: int = 40, size: int = 32,
+                           vector: bool = True, seed: int = 0, frame_every: int = 1,
+                           episode_length: int = 20) -> list[tuple[str, float]]:
+    """Write a replay whose oracle_score is 1 per visible object (+0.5 when the item flag is set).
+
+    Returns (StepRef string, oracle_score) for every step whose frame is kept.
+    """
+    rng = np.random.default_rng(seed)
+    refs: list[tuple[str, float]] = []
+    episode, step_in_episode = 1000, 0
+    for seq in range(chunks):
+        key = rng.random(steps) < 0.5
+        chest = rng.random(steps) < 0.3
+        flag = (rng.random(steps) < 0.5).astype(np.float32)
+        frames = np.stack([synthetic_frame(rng, size, k, c) for k, c in zip(key, chest)])
+        is_first = np.zeros(steps, bool)
+        episodes = np.zeros(steps, np.int64)
+        step_index = np.zeros(steps, np.int32)
+        for t in range(steps):
+            if step_in_episode == episode_length:
+                episode, step_in_episode = episode + 1, 0
+            is_first[t] = step_in_episode == 0
+            episodes[t], step_index[t] = episode, step_in_episode
+            step_in_episode += 1
+        score = key.astype(np.float32) + chest.astype(np.float32) + (0.5 * flag if vector else 0.0)
+        mask = np.arange(steps) % frame_every == 0
+        from sensei.envs.base import resize
+
+        chunk = {
+            "image": np.stack([resize(f, 64) for f in frames]),
+            "action": np.zeros((steps, 3), np.float32),
+            "reward": np.zeros(steps, np.float32),
+            "is_first": is_first, "is_last": np.zeros(steps, bool), "is_terminal": np.zeros(steps, bool),
+            "episode": episodes, "step": step_index,
+            "oracle_score": score.astype(np.float32),
+            "interaction/key": key, "frame_mask": mask, "frames/main": frames[mask],
+        }
+        if vector:
+            chunk["vector"] = flag[:, None]
+        rel = f"{REPLAY_DIR}/stream0/{seq:06d}.npz"
+        save_chunk(run_dir / rel, chunk)
+        refs += [(str(StepRef(rel, t)), float(score[t])) for t in np.flatnonzero(mask)]
+    return refs
+
+
+def oracle_pairs(refs: list[tuple[str, float]], count: int, seed: int = 0) -> list[tuple[str, str, int, int]]:
+    """(ref_a, ref_b, canonical label, swapped) by comparing oracle scores; ties -> 2."""
+    rng = np.random.default_rng(seed)
+    pairs, seen = [], set()
+    while len(pairs) < count:
+        i, j = rng.choice(len(refs), 2, replace=False)
+        if (i, j) in seen:
+            continue
+        seen.add((i, j))
+        (ref_a, score_a), (ref_b, score_b) = refs[i], refs[j]
+        label = 0 if score_a > score_b else 1 if score_b > score_a else 2
+        pairs.append((ref_a, ref_b, label, int(rng.integers(2))))
+    return pairs
+
+
+def write_label_store(db_path: Path, run_dir: Path, pairs: list[tuple[str, str, object, int]],
+                      status: str = "done", **meta: str) -> Path:
+    """A label store with the shared schema holding ``pairs`` (ref_a, ref_b, label, swapped)."""
+    db_path.parent.mkdir(parents=True, exist_ok=True)
+    conn = sqlite3.connect(db_path)
+    conn.execute("PRAGMA journal_mode=WAL")
+    conn.executescript(LABEL_STORE_SCHEMA)
+    values = {"run_dir": str(Path(run_dir).resolve()), "annotator": "oracle", "model": "oracle",
+              "prompt": "none", "prompt_version": "0", "views": json.dumps(["main"]), "train_view": "main",
+              "env": "synthetic:test", "created": "2025-01-01T00:00:00", **meta}
+    conn.executemany("INSERT INTO meta VALUES (?, ?)", list(values.items()))
+    now = time.time()
+    for ref_a, ref_b, label, swapped in pairs:
+        conn.execute("INSERT INTO pairs (ref_a, ref_b, swapped, status, label, created, updated) "
+                     "VALUES (?, ?, ?, ?, ?, ?, ?)", (ref_a, ref_b, swapped, status, label, now, now))
+    conn.commit()
+    conn.close()
+    return db_path
+
+
+def test_helpers_write_a_store_matching_the_shared_schema(tmp_path):
+    refs = write_synthetic_replay(tmp_path, chunks=1, steps=8, size=16)
+    db = write_label_store(tmp_path / "annotations" / "job" / "labels.sqlite", tmp_path,
+                           oracle_pairs(refs, 5))
+    conn = sqlite3.connect(db)
+    rows = conn.execute("SELECT id, ref_a, ref_b, label FROM pairs WHERE status = 'done' "
+                        "AND label IN (0, 1, 2)").fetchall()
+    meta = dict(conn.execute("SELECT key, value FROM meta"))
+    assert len(rows) == 5 and meta["train_view"] == "main"
+    ref = StepRef.parse(rows[0][1])
+    assert load_chunk(tmp_path / ref.chunk)["frames/main"].shape == (8, 16, 16, 3)
