@@ -11,6 +11,7 @@ from sensei.errors import SenseiError
 # Modules with ``register(subparsers)``; each adds its subcommands and sets ``func``.
 COMMAND_MODULES = [
     "sensei.envs.cli",
+    "sensei.annotate.cli",
     "sensei.run_cli",
 ]
 

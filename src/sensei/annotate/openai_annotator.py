@@ -1,0 +1,187 @@
+"""Annotation through any OpenAI-compatible chat endpoint with image input.
+
+Works with the OpenAI API (GPT-4o), vLLM, Ollama, llama.cpp server and others that speak
+``/v1/chat/completions`` with ``image_url`` parts. Images go as base64 PNG data URLs. The API
+key is read from an environment variable and is never logged or stored.
+
+The SDK's own retries are switched off so that every attempt is counted here: 408, 409, 429,
+5xx, timeouts and connection errors are retried with exponential backoff and jitter (honouring
+``Retry-After``); other HTTP errors stop the job with the server's message.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import io
+import os
+import random
+import time
+
+import numpy as np
+from PIL import Image
+
+from sensei.annotate.annotators import Annotator, AnnotatorError, Answer, Completion, Query
+from sensei.annotate.parse import parse_answer
+from sensei.annotate.pricing import PriceTable, load_prices
+from sensei.annotate.prompts import Message
+from sensei.errors import ConfigError
+
+RETRYABLE_STATUS = (408, 409, 429)
+
+
+def png_data_url(image: np.ndarray) -> str:
+    """An HxWx3 uint8 image as a ``data:image/png;base64,...`` URL."""
+    buf = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8)).save(buf, format="PNG")
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def to_openai_messages(messages: list[Message], detail: str) -> list[dict]:
+    """Our conversation as chat-completions messages (text parts and image_url parts)."""
+    out = []
+    for message in messages:
+        if message.role == "assistant":
+            out.append({"role": "assistant", "content": "".join(p for p in message.parts if isinstance(p, str))})
+            continue
+        content = []
+        for part in message.parts:
+            if isinstance(part, str):
+                content.append({"type": "text", "text": part})
+            else:
+                content.append({"type": "image_url", "image_url": {"url": png_data_url(part), "detail": detail}})
+        out.append({"role": message.role, "content": content})
+    return out
+
+
+class RateLimiter:
+    """Spaces request starts at least ``1 / rate`` seconds apart (None: no limit)."""
+
+    def __init__(self, rate: float | None):
+        self.interval = 1.0 / rate if rate else 0.0
+        self._next = 0.0
+
+    async def wait(self) -> None:
+        if not self.interval:
+            return
+        now = time.monotonic()
+        slot = max(now, self._next)
+        self._next = slot + self.interval
+        if slot > now:
+            await asyncio.sleep(slot - now)
+
+
+class OpenAIAnnotator(Annotator):
+    """Chat-completions annotator (temperature 0.2 as in the paper) with retries and accounting."""
+
+    name = "openai"
+
+    def __init__(self, model: str, *, base_url: str | None = None, api_key_env: str = "OPENAI_API_KEY",
+                 temperature: float = 0.2, detail: str = "low", max_tokens: int = 16,
+                 timeout: float = 60.0, retries: int = 6, backoff: float = 1.0, max_backoff: float = 60.0,
+                 rate_limit: float | None = None, prices: PriceTable | None = None):
+        import openai
+
+        if detail not in ("low", "high", "auto"):
+            raise ConfigError(f"--detail must be low, high or auto, got {detail!r}")
+        api_key = os.environ.get(api_key_env)
+        if not api_key:
+            if base_url is None or "api.openai.com" in base_url:
+                raise ConfigError(f"set the API key in the environment variable {api_key_env} "
+                                  "(or name another one with --api-key-env)")
+            api_key = "not-needed"  # local servers (vLLM, Ollama, llama.cpp) accept any key
+        self._model = model
+        self.base_url = base_url
+        self.temperature = temperature
+        self.detail = detail
+        self.max_tokens = max_tokens
+        self.timeout = timeout
+        self.retries = retries
+        self.backoff = backoff
+        self.max_backoff = max_backoff
+        self.prices = prices or load_prices()
+        self.limiter = RateLimiter(rate_limit)
+        self.retried = 0  # attempts beyond the first, summed over all requests
+        self._openai = openai
+        self._client = openai.AsyncOpenAI(api_key=api_key, base_url=base_url, timeout=timeout, max_retries=0)
+
+    @property
+    def model(self) -> str:
+        return self._model
+
+    async def annotate(self, query: Query) -> Answer:
+        started = time.time()
+        if query.conversation is None:
+            raise AnnotatorError("the openai annotator needs a prompt conversation")
+        response, attempts, error = await self._create(to_openai_messages(query.conversation, self.detail),
+                                                       self.max_tokens)
+        if response is None:
+            return Answer(None, "", attempts=attempts, error=error, started=started, finished=time.time())
+        raw = _reply_text(response)
+        prompt_tokens, completion_tokens = _usage(response)
+        return Answer(parse_answer(raw, query.answers), raw, prompt_tokens, completion_tokens,
+                      self.prices.cost(self._model, prompt_tokens, completion_tokens), attempts,
+                      started=started, finished=time.time())
+
+    async def complete(self, messages: list[Message]) -> Completion:
+        max_tokens = max(self.max_tokens, 1024)  # a description, not a one-word answer
+        response, _, error = await self._create(to_openai_messages(messages, self.detail), max_tokens)
+        if response is None:
+            raise AnnotatorError(f"the context question failed after {self.retries + 1} attempts: {error}")
+        prompt_tokens, completion_tokens = _usage(response)
+        return Completion(_reply_text(response), prompt_tokens, completion_tokens,
+                          self.prices.cost(self._model, prompt_tokens, completion_tokens))
+
+    async def _create(self, messages: list[dict], max_tokens: int):
+        """(response, attempts, last error); response is None once the retries are spent."""
+        openai = self._openai
+        error = ""
+        for attempt in range(1, self.retries + 2):
+            await self.limiter.wait()
+            try:
+                response = await self._client.chat.completions.create(
+                    model=self._model, messages=messages, temperature=self.temperature, max_tokens=max_tokens)
+                return response, attempt, None
+            except openai.APIStatusError as err:
+                if err.status_code not in RETRYABLE_STATUS and err.status_code < 500:
+                    raise AnnotatorError(f"{self.base_url or 'OpenAI'} refused the request "
+                                         f"(HTTP {err.status_code}): {_short(err)}") from err
+                error = f"HTTP {err.status_code}"
+                delay = _retry_after(err)
+            except (openai.APITimeoutError, openai.APIConnectionError) as err:
+                error = type(err).__name__
+                delay = None
+            if attempt <= self.retries:
+                self.retried += 1
+                if delay is None:
+                    delay = self.backoff * 2 ** (attempt - 1) * random.uniform(0.5, 1.0)
+                await asyncio.sleep(min(delay, self.max_backoff))
+        return None, self.retries + 1, error
+
+    async def aclose(self) -> None:
+        await self._client.close()
+
+
+def _reply_text(response) -> str:
+    if not response.choices:
+        return ""
+    return response.choices[0].message.content or ""
+
+
+def _usage(response) -> tuple[int, int]:
+    usage = getattr(response, "usage", None)
+    if usage is None:
+        return 0, 0
+    return int(usage.prompt_tokens or 0), int(usage.completion_tokens or 0)
+
+
+def _retry_after(err) -> float | None:
+    value = err.response.headers.get("retry-after") if err.response is not None else None
+    try:
+        return max(0.0, float(value)) if value is not None else None
+    except ValueError:
+        return None
+
+
+def _short(err) -> str:
+    return str(getattr(err, "message", err))[:300]

@@ -1,0 +1,123 @@
+"""Sampling observation pairs from a collected run folder (D_init).
+
+Only steps whose annotation frames were kept (``frame_mask``) and that have every requested
+view can be paired. By default both steps are drawn uniformly, from different episodes, and a
+pair whose two frames are byte-identical is skipped (the VLM could only answer "both").
+
+The optional *contrastive* mode uses the privileged ``oracle_score``: a share of the pairs
+joins one step above a threshold with one at or below it. The authors pre-filtered their
+Robodesk pairs this way to cap the dataset at 200K pairs; it injects oracle knowledge into the
+dataset, so results obtained with it are not "zero-knowledge" and should say so.
+
+Sampling is a seeded stream: the first N pairs of a request for M > N pairs are the N pairs,
+so a job can be extended by asking for more.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sensei.data.chunks import StepRef, iter_chunks
+from sensei.errors import SenseiError
+
+
+@dataclass(frozen=True)
+class PairRef:
+    """Two steps to compare (canonical order a, b) and whether b is shown first."""
+
+    ref_a: str
+    ref_b: str
+    episode_a: int
+    step_a: int
+    episode_b: int
+    step_b: int
+    swapped: bool
+
+
+@dataclass
+class StepIndex:
+    """The pairable steps of a run: references, episodes, oracle scores and frame hashes."""
+
+    refs: list[str]
+    episodes: np.ndarray  # (S,) int64
+    steps: np.ndarray  # (S,) int64
+    oracle_scores: np.ndarray  # (S,) float32, NaN when the chunk has none
+    frame_hashes: list[bytes]  # digest of the first view's frame
+
+    def __len__(self) -> int:
+        return len(self.refs)
+
+
+def index_steps(run_dir: str | os.PathLike, views: tuple[str, ...] = ("main",)) -> StepIndex:
+    """Scan the run's replay for steps that have all ``views`` as annotation frames."""
+    refs, episodes, steps, scores, hashes = [], [], [], [], []
+    for rel, chunk in iter_chunks(run_dir):
+        if "frame_mask" not in chunk or not all(f"frames/{v}" in chunk for v in views):
+            continue
+        mask = chunk["frame_mask"].astype(bool)
+        # Row k of frames/<view> belongs to the k-th masked step.
+        first_view = chunk[f"frames/{views[0]}"]
+        for row, index in enumerate(np.flatnonzero(mask)):
+            refs.append(str(StepRef(rel, int(index))))
+            episodes.append(int(chunk["episode"][index]))
+            steps.append(int(chunk["step"][index]))
+            scores.append(float(chunk["oracle_score"][index]) if "oracle_score" in chunk else np.nan)
+            hashes.append(hashlib.blake2b(first_view[row].tobytes(), digest_size=12).digest())
+    return StepIndex(refs, np.asarray(episodes, np.int64), np.asarray(steps, np.int64),
+                     np.asarray(scores, np.float32), hashes)
+
+
+def sample_pairs(index: StepIndex, num_pairs: int, seed: int = 0, *, contrastive: float = 0.0,
+                 threshold: float = 0.0, same_episode: bool = False) -> list[PairRef]:
+    """Draw up to ``num_pairs`` distinct pairs; fewer when the data has no more distinct pairs.
+
+    ``contrastive`` is the share of pairs drawn as (oracle_score > threshold, <= threshold)
+    (privileged, see the module docstring); the rest are uniform over steps.
+    """
+    if len(index) < 2:
+        raise SenseiError(f"only {len(index)} steps with annotation frames: collect more data "
+                          "(or lower replay.frame_every) before annotating")
+    if not 0.0 <= contrastive <= 1.0:
+        raise SenseiError(f"--contrastive is a share of pairs in [0, 1], got {contrastive}")
+    high = low = None
+    if contrastive > 0:
+        if np.isnan(index.oracle_scores).all():
+            raise SenseiError("contrastive sampling needs oracle_score in the replay chunks")
+        high = np.flatnonzero(index.oracle_scores > threshold)
+        low = np.flatnonzero(index.oracle_scores <= threshold)
+        if len(high) == 0 or len(low) == 0:
+            raise SenseiError(f"contrastive sampling: {len(high)} steps score above {threshold} and "
+                              f"{len(low)} at or below it; choose --contrastive-threshold between "
+                              f"{np.nanmin(index.oracle_scores):.3g} and {np.nanmax(index.oracle_scores):.3g}")
+    rng = np.random.default_rng(seed)
+    seen: set[tuple[int, int]] = set()
+    pairs: list[PairRef] = []
+    attempts_left = 50 * num_pairs + 1000
+    while len(pairs) < num_pairs and attempts_left > 0:
+        attempts_left -= 1
+        if high is not None and rng.random() < contrastive:
+            i, j = int(rng.choice(high)), int(rng.choice(low))
+            if rng.random() < 0.5:  # the interesting step must not always be a
+                i, j = j, i
+        else:
+            i, j = (int(k) for k in rng.integers(len(index), size=2))
+        swapped = bool(rng.random() < 0.5)
+        key = (min(i, j), max(i, j))
+        if (i == j or key in seen or index.frame_hashes[i] == index.frame_hashes[j]
+                or (not same_episode and index.episodes[i] == index.episodes[j])):
+            continue
+        seen.add(key)
+        pairs.append(PairRef(index.refs[i], index.refs[j], int(index.episodes[i]), int(index.steps[i]),
+                             int(index.episodes[j]), int(index.steps[j]), swapped))
+    return pairs
+
+
+def chunk_path(run_dir: str | os.PathLike, ref: str) -> tuple[Path, int]:
+    """The chunk file and index a StepRef string points to."""
+    step = StepRef.parse(ref)
+    return Path(run_dir) / step.chunk, step.index

@@ -1,0 +1,199 @@
+"""The label store: one SQLite file (WAL) per annotation job, shared with distillation.
+
+Path: ``RUN_DIR/annotations/<job>/labels.sqlite``. The tables ``meta``, ``pairs`` and
+``requests`` are a contract with ``sensei distill`` (column names must not change); see
+:data:`SCHEMA`. Every answered request is committed on arrival, together with its pair's
+final label when it is the pair's last view, so a crash loses at most the requests in flight.
+
+Distillation reads meta ``run_dir`` and ``train_view`` and
+``SELECT id, ref_a, ref_b, label FROM pairs WHERE status = 'done' AND label IN (0, 1, 2)``;
+labels are canonical (0 = a more interesting, 1 = b, 2 = both/equal, 3 = no clue/unparseable).
+A pair ends ``invalid`` (label 3) when a reply was unparseable or two views disagreed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import sqlite3
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Iterator
+
+from sensei.annotate.annotators import Answer
+from sensei.annotate.pairs import PairRef
+
+ANNOTATIONS_DIR = "annotations"
+LABELS_FILE = "labels.sqlite"
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS pairs (
+   id INTEGER PRIMARY KEY,
+   ref_a TEXT NOT NULL, ref_b TEXT NOT NULL,
+   episode_a INTEGER, step_a INTEGER, episode_b INTEGER, step_b INTEGER,
+   swapped INTEGER NOT NULL,
+   status TEXT NOT NULL DEFAULT 'pending',
+   label INTEGER,
+   created REAL, updated REAL,
+   UNIQUE(ref_a, ref_b));
+CREATE TABLE IF NOT EXISTS requests (
+   id INTEGER PRIMARY KEY, pair_id INTEGER NOT NULL REFERENCES pairs(id), view TEXT NOT NULL,
+   answer INTEGER,
+   raw TEXT, prompt_tokens INTEGER, completion_tokens INTEGER, cost REAL,
+   attempts INTEGER, error TEXT, started REAL, finished REAL);
+CREATE INDEX IF NOT EXISTS pairs_status ON pairs(status);
+CREATE INDEX IF NOT EXISTS requests_pair ON requests(pair_id);
+"""
+
+# A request row whose error is this was answered but the reply could not be parsed.
+UNPARSEABLE = "unparseable"
+
+
+def job_path(run_dir: str | os.PathLike, job: str) -> Path:
+    """Where job ``job`` of a run keeps its labels."""
+    return Path(run_dir) / ANNOTATIONS_DIR / job / LABELS_FILE
+
+
+@dataclass(frozen=True)
+class PendingPair:
+    """A pair still to be labelled."""
+
+    id: int
+    ref_a: str
+    ref_b: str
+    swapped: bool
+
+
+class LabelStore:
+    """The SQLite label store of one annotation job."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        # Autocommit mode; multi-statement writes use explicit transactions (see _transaction).
+        self.db = sqlite3.connect(self.path, isolation_level=None, timeout=30)
+        self.db.execute("PRAGMA journal_mode=WAL")
+        self.db.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL survives a process kill
+        self.db.execute("PRAGMA foreign_keys=ON")
+        self.db.executescript(SCHEMA)
+
+    def close(self) -> None:
+        """Close the connection."""
+        self.db.close()
+
+    def meta(self) -> dict[str, str]:
+        """All meta entries."""
+        return dict(self.db.execute("SELECT key, value FROM meta"))
+
+    def set_meta(self, entries: dict[str, object]) -> None:
+        """Insert or replace meta entries; non-strings are stored as JSON."""
+        rows = [(k, v if isinstance(v, str) else json.dumps(v)) for k, v in entries.items()]
+        with self._transaction():
+            self.db.executemany("INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)", rows)
+
+    def add_pairs(self, pairs: Iterable[PairRef]) -> int:
+        """Insert pairs not already stored (in either order); returns how many were new."""
+        now = time.time()
+        existing = {(a, b) for a, b in self.db.execute("SELECT ref_a, ref_b FROM pairs")}
+        rows = [(p.ref_a, p.ref_b, p.episode_a, p.step_a, p.episode_b, p.step_b, int(p.swapped), now, now)
+                for p in pairs if (p.ref_a, p.ref_b) not in existing and (p.ref_b, p.ref_a) not in existing]
+        with self._transaction():
+            self.db.executemany(
+                "INSERT OR IGNORE INTO pairs (ref_a, ref_b, episode_a, step_a, episode_b, step_b, swapped,"
+                " created, updated) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)", rows)
+        return len(rows)
+
+    def pending(self) -> list[PendingPair]:
+        """Pairs without a final label, in id order."""
+        rows = self.db.execute("SELECT id, ref_a, ref_b, swapped FROM pairs WHERE status = 'pending' ORDER BY id")
+        return [PendingPair(i, a, b, bool(s)) for i, a, b, s in rows]
+
+    def answered_views(self) -> dict[int, dict[str, int | None]]:
+        """For pending pairs: the views already answered and their as-presented answer (None: unparseable)."""
+        rows = self.db.execute(
+            "SELECT r.pair_id, r.view, r.answer FROM requests r JOIN pairs p ON p.id = r.pair_id "
+            "WHERE p.status = 'pending' AND (r.error IS NULL OR r.error = ?)", (UNPARSEABLE,))
+        out: dict[int, dict[str, int | None]] = {}
+        for pair_id, view, answer in rows:
+            out.setdefault(pair_id, {})[view] = answer
+        return out
+
+    def record(self, pair_id: int, view: str, answer: Answer,
+               final: tuple[str, int] | None = None) -> None:
+        """Store one request; with ``final=(status, label)`` also close its pair, atomically."""
+        error = answer.error if answer.error is not None else (UNPARSEABLE if answer.answer is None else None)
+        with self._transaction():
+            self.db.execute(
+                "INSERT INTO requests (pair_id, view, answer, raw, prompt_tokens, completion_tokens, cost,"
+                " attempts, error, started, finished) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (pair_id, view, answer.answer, answer.raw, answer.prompt_tokens, answer.completion_tokens,
+                 answer.cost, answer.attempts, error, answer.started, answer.finished))
+            if final is not None:
+                self._finish(pair_id, *final)
+
+    def finish(self, pair_id: int, status: str, label: int) -> None:
+        """Close a pair whose views were all answered earlier."""
+        with self._transaction():
+            self._finish(pair_id, status, label)
+
+    def _finish(self, pair_id: int, status: str, label: int) -> None:
+        self.db.execute("UPDATE pairs SET status = ?, label = ?, updated = ? WHERE id = ?",
+                        (status, label, time.time(), pair_id))
+
+    def counts(self) -> dict[str, int]:
+        """Number of pairs per status."""
+        counts = {"pending": 0, "done": 0, "invalid": 0}
+        counts.update(dict(self.db.execute("SELECT status, COUNT(*) FROM pairs GROUP BY status")))
+        return counts
+
+    def spent(self) -> float:
+        """USD spent on requests so far."""
+        return float(self.db.execute("SELECT COALESCE(SUM(cost), 0) FROM requests").fetchone()[0])
+
+    def report(self) -> dict:
+        """Counts, labels, position bias, agreement, tokens and cost of the job."""
+        db = self.db
+        labels = dict(db.execute("SELECT label, COUNT(*) FROM pairs WHERE status = 'done' GROUP BY label"))
+        answers = dict(db.execute("SELECT answer, COUNT(*) FROM requests WHERE answer IS NOT NULL GROUP BY answer"))
+        first, second = answers.get(0, 0), answers.get(1, 0)
+        req = db.execute(
+            "SELECT COUNT(*), COALESCE(SUM(prompt_tokens), 0), COALESCE(SUM(completion_tokens), 0),"
+            " COALESCE(SUM(cost), 0), COALESCE(SUM(attempts), 0),"
+            " SUM(error = ?), SUM(error IS NOT NULL AND error != ?) FROM requests",
+            (UNPARSEABLE, UNPARSEABLE)).fetchone()
+        # Invalid pairs whose every reply parsed were closed because their views disagreed.
+        disagree = db.execute(
+            "SELECT COUNT(*) FROM pairs p WHERE status = 'invalid' AND NOT EXISTS"
+            " (SELECT 1 FROM requests r WHERE r.pair_id = p.id AND r.answer IS NULL)").fetchone()[0]
+        meta = self.meta()
+        views = json.loads(meta.get("views", '["main"]'))
+        counts = self.counts()
+        multi_view_closed = counts["done"] + disagree
+        unparseable_pairs = counts["invalid"] - disagree
+        return {
+            "pairs": counts,
+            "labels": {str(k): v for k, v in sorted(labels.items())},
+            "answers_as_presented": {str(k): v for k, v in sorted(answers.items())},
+            "first_share": first / (first + second) if first + second else None,
+            "second_share": second / (first + second) if first + second else None,
+            "requests": req[0], "prompt_tokens": req[1], "completion_tokens": req[2], "cost": req[3],
+            "retries": req[4] - req[0], "unparseable": req[5] or 0, "failed": req[6] or 0,
+            "unparseable_pairs": unparseable_pairs, "disagreeing_pairs": disagree if len(views) > 1 else 0,
+            "view_agreement": (counts["done"] / multi_view_closed
+                               if len(views) > 1 and multi_view_closed else None),
+            "meta": meta,
+        }
+
+    @contextlib.contextmanager
+    def _transaction(self) -> Iterator[None]:
+        """BEGIN IMMEDIATE ... COMMIT, rolled back on error."""
+        self.db.execute("BEGIN IMMEDIATE")
+        try:
+            yield
+        except BaseException:
+            self.db.execute("ROLLBACK")
+            raise
+        self.db.execute("COMMIT")
