@@ -101,7 +101,7 @@ def oracle_pairs(refs: list[tuple[str, float]], count: int, seed: int = 0) -> li
 
 
 def write_label_store(db_path: Path, run_dir: Path, pairs: list[tuple[str, str, object, int]],
-                      status: str = "done", **meta: str) -> Path:
+                      status: str = "done", meta: dict[str, str] | None = None) -> Path:
     """A label store with the shared schema holding ``pairs`` (ref_a, ref_b, label, swapped)."""
     db_path.parent.mkdir(parents=True, exist_ok=True)
     conn = sqlite3.connect(db_path)
@@ -109,7 +109,7 @@ def write_label_store(db_path: Path, run_dir: Path, pairs: list[tuple[str, str, 
     conn.executescript(LABEL_STORE_SCHEMA)
     values = {"run_dir": str(Path(run_dir).resolve()), "annotator": "oracle", "model": "oracle",
               "prompt": "none", "prompt_version": "0", "views": json.dumps(["main"]), "train_view": "main",
-              "env": "synthetic:test", "created": "2025-01-01T00:00:00", **meta}
+              "env": "synthetic:test", "created": "2025-01-01T00:00:00", **(meta or {})}
     conn.executemany("INSERT INTO meta VALUES (?, ?)", list(values.items()))
     now = time.time()
     for ref_a, ref_b, label, swapped in pairs:
