@@ -178,3 +178,14 @@ def test_same_seed_same_episode():
 def test_unknown_task_names_the_closest():
     with pytest.raises(EnvError, match="DoorKey-8x8"):
         make_env("minigrid:DoorKey-8x9")
+
+
+def test_cells_the_agent_cannot_see_are_black():
+    env = make_env("minigrid:KeyCorridorS3R1")
+    _, info = env.reset(seed=0)
+    _, visible = env.grid_env.gen_obs_grid()
+    assert not visible.all(), "pick a seed where walls hide some cells"
+    tiles = info["frames"]["main"].reshape(7, 16, 7, 16, 3)  # (row, y, col, x, rgb)
+    brightest = tiles.max(axis=(1, 3, 4))  # (row, col)
+    assert (brightest[~visible.T] == 0).all()
+    assert (brightest[visible.T] > 0).any()

@@ -5,7 +5,7 @@ Ids are ``gym:<gymnasium id>``, e.g. ``gym:CartPole-v1``; ``gym:<module>:<id>`` 
 ``gymnasium.make(id, render_mode="rgb_array")`` (``max_steps`` becomes its
 ``max_episode_steps``) and keeps its own action space and reward.
 
-* ``image``: ``render()`` resized to 64x64 (the aspect ratio is not kept).
+* ``image``: frame ``main`` resized to 64x64 (the aspect ratio is not kept).
 * ``vector``: the observation flattened to float32, when it is a ``Box`` of at most
   :data:`MAX_VECTOR_DIMS` numbers; other observations are not passed on.
 * frame ``main``: ``render()`` itself, shrunk so that its longest side is at most
@@ -116,15 +116,15 @@ class GymContractEnv(ContractEnv):
         self.gym_env.close()
 
     def _observe(self, raw_obs) -> tuple[dict, dict]:
-        render = self.render()  # (H, W, 3) at the env's own size
-        obs = {"image": resize(render, AGENT_RES)}
+        frame = _cap_size(self.render(), MAX_FRAME_SIDE)  # (H, W, 3), longest side <= 256
+        obs = {"image": resize(frame, AGENT_RES)}
         if self._has_vector:
             obs["vector"] = np.asarray(raw_obs, dtype=np.float32).ravel()
         info = {
             "interactions": {},
             "oracle": {},
             "oracle_score": 0.0,
-            "frames": {"main": _cap_size(render, MAX_FRAME_SIDE)},
+            "frames": {"main": frame},
             "task_rewards": {},
         }
         return obs, info

@@ -211,9 +211,10 @@ class MiniGridContractEnv(ContractEnv):
         view_grid, visible = env.gen_obs_grid()  # (view, view) cells, agent bottom-centre
         view = env.agent_view_size
         frame = view_grid.render(self.tile_size, agent_pos=(view // 2, view - 1), agent_dir=3)
-        hidden = np.repeat(np.repeat(~visible.T, self.tile_size, 0), self.tile_size, 1)
-        frame[hidden] = 0  # (view*tile, view*tile, 3)
-        return frame
+        tile = self.tile_size
+        tiles = frame.reshape(view, tile, view, tile, 3)  # (row, y, col, x, rgb)
+        tiles *= visible.T[:, None, :, None, None]  # black out the cells the agent cannot see
+        return frame  # (view*tile, view*tile, 3)
 
     def _observe(self, interactions: dict[str, bool]) -> tuple[dict, dict]:
         frame = self.render()
