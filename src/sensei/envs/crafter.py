@@ -70,7 +70,7 @@ def make(name: str, max_steps: int | None = None, frame_size: int = 144,
     """Build ``crafter:<name>``; ``kwargs`` go to ``crafter.Env`` (e.g. ``area``, ``view``)."""
     if name not in NAMES:
         raise EnvError(f"unknown Crafter env {name!r}: use crafter:reward or crafter:noreward")
-    return CrafterContractEnv(reward=name == "reward", max_steps=max_steps or 10000,
+    return CrafterContractEnv(reward=name == "reward", max_steps=10000 if max_steps is None else max_steps,
                               frame_size=frame_size, **kwargs)
 
 

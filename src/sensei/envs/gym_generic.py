@@ -94,8 +94,6 @@ class GymContractEnv(ContractEnv):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        if seed is not None:
-            self.action_space.seed(seed)
         raw_obs, _ = self.gym_env.reset(seed=seed, options=options)
         return self._observe(raw_obs)
 
