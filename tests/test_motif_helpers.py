@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sensei.data.chunks import REPLAY_DIR, StepRef, load_chunk, save_chunk
+from sensei.data.chunks import REPLAY_DIR, StepRef, load_chunk, new_episode_id, save_chunk
 
 LABEL_STORE_SCHEMA = """
 CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -118,6 +118,46 @@ def write_label_store(db_path: Path, run_dir: Path, pairs: list[tuple[str, str, 
     conn.commit()
     conn.close()
     return db_path
+
+
+def collect(env_id, run_dir, steps, chunk_size, seed, **env_kwargs):
+    """Step ``env_id`` with a uniform random policy and write the replay chunks; returns (ref, score)."""
+    from sensei.envs.base import make_env
+
+    env = make_env(env_id, seed=seed, **env_kwargs)
+    env.action_space.seed(seed)
+    n_actions = env.action_space.n
+    obs, info = env.reset(seed=seed)
+    action, reward, first, last, terminal = np.zeros(n_actions, np.float32), 0.0, True, False, False
+    episode, step_in_episode = new_episode_id(), 0
+    refs, buffer = [], []
+    for t in range(steps):
+        buffer.append({"image": obs["image"], "vector": obs["vector"], "action": action, "reward": reward,
+                       "is_first": first, "is_last": last, "is_terminal": terminal, "episode": episode,
+                       "step": step_in_episode, "oracle_score": info["oracle_score"],
+                       "frame": info["frames"]["main"],
+                       **{f"interaction/{k}": v for k, v in info["interactions"].items()}})
+        if last:
+            obs, info = env.reset()
+            action, reward, first, last, terminal = np.zeros(n_actions, np.float32), 0.0, True, False, False
+            episode, step_in_episode = new_episode_id(), 0
+        else:
+            a = env.action_space.sample()
+            obs, reward, terminal, truncated, info = env.step(a)
+            action = np.eye(n_actions, dtype=np.float32)[a]
+            first, last, step_in_episode = False, terminal or truncated, step_in_episode + 1
+        if len(buffer) == chunk_size or t == steps - 1:
+            rel = f"{REPLAY_DIR}/{seed}/{len(refs) // chunk_size:06d}.npz"
+            stacked = {k: np.stack([s[k] for s in buffer]) for k in buffer[0] if k != "frame"}
+            chunk = {**stacked, "reward": stacked["reward"].astype(np.float32),
+                     "oracle_score": stacked["oracle_score"].astype(np.float32),
+                     "episode": stacked["episode"].astype(np.int64), "step": stacked["step"].astype(np.int32),
+                     "frame_mask": np.ones(len(buffer), bool),
+                     "frames/main": np.stack([s["frame"] for s in buffer])}
+            save_chunk(run_dir / rel, chunk)
+            refs += [(str(StepRef(rel, i)), float(s["oracle_score"])) for i, s in enumerate(buffer)]
+            buffer = []
+    return refs
 
 
 def test_helpers_write_a_store_matching_the_shared_schema(tmp_path):

@@ -71,17 +71,24 @@ def load_episode(run_dir: str | Path, episode_id: int, model: RewardModel | None
 
 
 def choose_steps(r_sem: np.ndarray, count: int) -> list[int]:
-    """``count`` steps to show: the first, the last, and the highest peaks kept apart from each other."""
+    """``count`` steps to show: the first, the last, then by turns the largest jumps and highest values.
+
+    Jumps are where something happened (r_sem on a plateau says little about which frame to show);
+    chosen steps are kept ``length / (2 count)`` apart.
+    """
     length = len(r_sem)
     if length <= count:
         return list(range(length))
     chosen = {0, length - 1}
     spacing = max(1, length // (2 * count))
-    for t in np.argsort(-r_sem, kind="stable"):
+    jumps = np.abs(np.diff(r_sem, prepend=r_sem[0]))
+    by_jump, by_value = np.argsort(-jumps, kind="stable"), np.argsort(-r_sem, kind="stable")
+    candidates = [int(t) for pair in zip(by_jump, by_value) for t in pair]
+    for t in candidates:
         if len(chosen) >= count:
             break
-        if all(abs(int(t) - c) >= spacing for c in chosen):
-            chosen.add(int(t))
+        if all(abs(t - c) >= spacing for c in chosen):
+            chosen.add(t)
     return sorted(chosen)
 
 
