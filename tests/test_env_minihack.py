@@ -1,0 +1,255 @@
+"""MiniHack KeyRoom-S15 and KeyChest: contract, rendering, rewards, and a scripted solver."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("minihack")
+pytest.importorskip("nle")
+
+from sensei.envs import minihack as mh  # noqa: E402
+from sensei.envs.base import check_contract, make_env, resize  # noqa: E402
+from sensei.errors import EnvError  # noqa: E402
+
+MOVES = ((0, -1), (1, 0), (0, 1), (-1, 0), (1, -1), (1, 1), (-1, 1), (-1, -1))
+
+
+@pytest.fixture(scope="module")
+def keychest():
+    env = make_env("minihack:KeyChest")
+    yield env
+    env.close()
+
+
+@pytest.fixture(scope="module")
+def keyroom():
+    env = make_env("minihack:KeyRoom-S15")
+    yield env
+    env.close()
+
+
+def _env(request, name):
+    return request.getfixturevalue({"KeyChest": "keychest", "KeyRoom-S15": "keyroom"}[name])
+
+
+@pytest.mark.parametrize("name", mh.NAMES)
+def test_contract_frames_and_image(request, name):
+    env = _env(request, name)
+    obs, info = env.reset(seed=3)
+    check_contract(env, obs, info)
+    assert not any(info["interactions"].values())
+    previous = info["frames"]["main"]
+    rng = np.random.default_rng(0)
+    for _ in range(25):
+        obs, reward, terminated, truncated, info = env.step(int(rng.integers(env.action_space.n)))
+        check_contract(env, obs, info)
+        frame = info["frames"]["main"]
+        assert frame.shape == (mh.FRAME_PX, mh.FRAME_PX, 3) and frame.std() > 0
+        np.testing.assert_array_equal(obs["image"], resize(frame, 64))
+        assert obs["vector"].shape == (1,) and obs["vector"][0] == float(env.has_key)
+        if not terminated:
+            # The paper's rule: -0.01 exactly when the action left the frame unchanged.
+            assert reward == (mh.STILL_PENALTY if np.array_equal(frame, previous) else 0.0)
+        previous = frame
+        if terminated or truncated:
+            break
+
+
+@pytest.mark.parametrize("name", mh.NAMES)
+def test_tourist_and_stairs_drawn_as_floor(request, name):
+    env = _env(request, name)
+    env.reset(seed=5)
+    tiles = mh.tile_table()
+    frame = env.render()
+    centre = frame[2 * mh.TILE_PX:3 * mh.TILE_PX, 2 * mh.TILE_PX:3 * mh.TILE_PX]
+    np.testing.assert_array_equal(centre, tiles[mh.TOURIST_GLYPH])
+    start = env.level.start
+    for action, (dx, dy) in enumerate(MOVES[:4]):
+        free = not env.level.walls[start[1] + dy, start[0] + dx]
+        if free and (start[0] + dx, start[1] + dy) not in env.level.doors:
+            break
+    env.step(action)
+    assert env.agent_pos() != start
+    # NetHack still draws the entrance staircase there; the frame shows floor.
+    assert env._glyph_at(start) == mh.UPSTAIR_GLYPH
+    view = env.view_glyphs
+    assert mh.UPSTAIR_GLYPH not in view
+    assert view[mh.VIEW_RADIUS - dy, mh.VIEW_RADIUS - dx] == mh.FLOOR_GLYPH
+    np.testing.assert_array_equal(mh.render_view(view), env.render())
+
+
+def test_unknown_name_suggests_closest():
+    with pytest.raises(EnvError, match="KeyChest"):
+        mh.make("KeyChst")
+    with pytest.raises(EnvError, match="KeyRoom-S15"):
+        make_env("minihack:KeyRoom-S51")
+    with pytest.raises(EnvError, match="colour"):
+        mh.make("KeyChest", colour=1)
+
+
+def test_same_seed_same_episode(keychest):
+    def rollout(seed):
+        keychest.reset(seed=seed)
+        layout = (keychest.level.key, keychest.level.target, keychest.level.doors)
+        frames = [keychest.step(a)[4]["frames"]["main"] for a in (0, 1, 2, 3, 1, 1, 2)]
+        return layout, np.stack(frames)
+
+    layout_a, frames_a = rollout(11)
+    layout_b, frames_b = rollout(11)
+    assert layout_a == layout_b
+    np.testing.assert_array_equal(frames_a, frames_b)
+    layouts = {rollout(seed)[0] for seed in range(12, 16)}
+    assert len(layouts) > 1
+
+
+def test_keychest_layout_is_key_corridor():
+    for seed in range(20):
+        level = mh.keychest_level(np.random.default_rng(seed))
+        assert level.walls.shape == (10, 10)
+        key_col, chest_col = level.key[0] // 3, level.target[0] // 3
+        assert {key_col, chest_col} == {0, 2}
+        assert level.start[0] // 3 == 1 and level.start[1] // 3 == 1
+        # The chest's room has exactly one door, onto the corridor.
+        cx, cy = level.target
+        room_x, room_y = (cx // 3) * 3, (cy // 3) * 3
+        room_doors = [d for d in level.doors
+                      if room_x <= d[0] <= room_x + 3 and room_y <= d[1] <= room_y + 3]
+        assert len(room_doors) == 1 and room_doors[0][0] in (3, 6)
+        # Every room is reachable from the start.
+        dist = mh.bfs_distances(level, level.start, diagonal=False)
+        floor = ~level.walls
+        assert (dist[floor] < mh.UNREACHABLE).all()
+
+
+def test_keyroom_layout():
+    for seed in range(20):
+        level = mh.keyroom_level(np.random.default_rng(seed))
+        assert level.walls.shape == (17, 17)
+        dist = mh.bfs_distances(level, level.start, diagonal=True)
+        for pos in (level.key, level.target, level.exit):
+            assert dist[pos[1], pos[0]] < mh.UNREACHABLE
+        assert len({level.start, level.key, level.exit}) == 3
+        # The exit is behind the door: closing the door cuts it off.
+        walled = mh.Level(level.des, level.walls.copy(), (), level.start, level.key,
+                          level.target, level.exit)
+        walled.walls[level.target[1], level.target[0]] = True
+        cut_off = mh.bfs_distances(walled, level.start, diagonal=True)
+        assert cut_off[level.exit[1], level.exit[0]] == mh.UNREACHABLE
+
+
+def _step_towards(env, goal):
+    """The move (action index) one step along a shortest path to ``goal``."""
+    dist = mh.bfs_distances(env.level, goal, env.diagonal)
+    x, y = env.agent_pos()
+    for action, (dx, dy) in enumerate(MOVES[:env.num_moves]):
+        nx, ny = x + dx, y + dy
+        if dist[ny, nx] == dist[y, x] - 1:
+            if dx and dy and ((x, y) in env.level.doors or (nx, ny) in env.level.doors):
+                continue
+            return action
+    raise AssertionError(f"no move from {(x, y)} towards {goal}")
+
+
+def _solve(env, seed, policy, limit=400):
+    """Run ``policy(env, info) -> action`` to the end: per step the interactions, reward, score."""
+    _, info = env.reset(seed=seed)
+    steps = [dict(info["interactions"], reward=0.0, score=info["oracle_score"], done=False)]
+    for _ in range(limit):
+        _, reward, terminated, truncated, info = env.step(policy(env, info))
+        steps.append(dict(info["interactions"], reward=reward, score=info["oracle_score"],
+                          done=terminated, truncated=truncated))
+        if terminated or truncated:
+            return steps
+    raise AssertionError(f"solver did not finish in {limit} steps")
+
+
+def _first(steps, name):
+    hits = [t for t, step in enumerate(steps) if step[name]]
+    assert hits, f"{name} never fired"
+    return hits[0]
+
+
+def keychest_policy(env, info):
+    """BFS over the privileged map: to the key, next to the chest, OPEN."""
+    level, (x, y) = env.level, env.agent_pos()
+    if not info["oracle"]["has_key"]:
+        return _step_towards(env, level.key)
+    if abs(level.target[0] - x) + abs(level.target[1] - y) <= 1:
+        return mh.KEYCHEST_ACTIONS.index("OPEN")
+    return _step_towards(env, level.target)
+
+
+def keyroom_policy(env, info):
+    """BFS over the privileged map: to the key, in front of the door, APPLY, to the exit."""
+    level, (x, y) = env.level, env.agent_pos()
+    if not info["oracle"]["has_key"]:
+        return _step_towards(env, level.key)
+    if not info["oracle"]["door_open"]:
+        if abs(level.target[0] - x) + abs(level.target[1] - y) == 1:
+            return mh.KEYROOM_ACTIONS.index("APPLY")
+        return _step_towards(env, level.target)
+    return _step_towards(env, level.exit)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_scripted_solver_opens_chest(keychest, seed):
+    steps = _solve(keychest, seed, keychest_policy)
+    picked, at_chest, opened = (_first(steps, n) for n in mh.KEYCHEST_INTERACTIONS)
+    assert 0 < picked < at_chest < opened == len(steps) - 1
+    assert sum(step["key_picked_up"] for step in steps) == 1
+    assert steps[-1]["reward"] == 1.0 and steps[-1]["done"] and not steps[-1]["truncated"]
+    assert not any(step["done"] for step in steps[:-1])
+    start = steps[0]["score"]
+    assert steps[picked]["score"] > start
+    assert steps[at_chest]["score"] > steps[picked]["score"]
+    assert steps[opened]["score"] > steps[at_chest]["score"]
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_scripted_solver_reaches_keyroom_exit(keyroom, seed):
+    steps = _solve(keyroom, seed, keyroom_policy)
+    picked, at_door, opened, exited = (_first(steps, n) for n in mh.KEYROOM_INTERACTIONS)
+    assert 0 < picked < at_door < opened < exited == len(steps) - 1
+    assert steps[-1]["reward"] == 1.0 and steps[-1]["done"] and not steps[-1]["truncated"]
+    assert not any(step["done"] for step in steps[:-1])
+    start = steps[0]["score"]
+    assert start < steps[picked]["score"] < steps[at_door]["score"] < steps[opened]["score"]
+    assert steps[exited]["score"] > steps[opened]["score"]
+
+
+def test_oracle_features_follow_the_agent(keychest):
+    _, info = keychest.reset(seed=4)
+    oracle = info["oracle"]
+    assert (oracle["agent_x"], oracle["agent_y"]) == keychest.level.start
+    dist = mh.bfs_distances(keychest.level, keychest.level.key, diagonal=False)
+    assert oracle["dist_to_key"] == dist[keychest.level.start[1], keychest.level.start[0]] > 0
+    while not keychest.has_key:
+        _, _, _, _, info = keychest.step(keychest_policy(keychest, info))
+        assert info["oracle"]["dist_to_key"] == (0.0 if keychest.has_key else dist[
+            keychest.agent_pos()[1], keychest.agent_pos()[0]])
+    assert info["oracle"]["has_key"] == 1.0 and info["interactions"]["key_picked_up"]
+
+
+def test_truncates_at_max_steps_for_idle_policy():
+    env = mh.make("KeyChest", max_steps=5)
+    env.reset(seed=0)
+    open_action = mh.KEYCHEST_ACTIONS.index("OPEN")  # without the key: does nothing
+    results = [env.step(open_action) for _ in range(5)]
+    env.close()
+    assert [r[3] for r in results] == [False] * 4 + [True]
+    assert not any(r[2] for r in results)
+    assert all(r[1] == mh.STILL_PENALTY for r in results)
+
+
+@pytest.mark.parametrize("name", mh.NAMES)
+def test_bumping_into_a_wall_costs(request, name):
+    env = _env(request, name)
+    env.reset(seed=7)
+    x, y = env.agent_pos()
+    bumps = [a for a, (dx, dy) in enumerate(MOVES[:4]) if env.level.walls[y + dy, x + dx]]
+    while not bumps:  # walk north until a wall is next to the agent
+        env.step(0)
+        x, y = env.agent_pos()
+        bumps = [a for a, (dx, dy) in enumerate(MOVES[:4]) if env.level.walls[y + dy, x + dx]]
+    _, reward, terminated, truncated, info = env.step(bumps[0])
+    assert env.agent_pos() == (x, y)
+    assert reward == mh.STILL_PENALTY and not terminated and not truncated
