@@ -12,6 +12,7 @@ from sensei.errors import SenseiError
 COMMAND_MODULES = [
     "sensei.envs.cli",
     "sensei.annotate.cli",
+    "sensei.motif.cli",
     "sensei.run_cli",
 ]
 
