@@ -99,6 +99,7 @@ def _oracle_answer(first: float, second: float) -> str:
 
 class _Handler(BaseHTTPRequestHandler):
     protocol_version = "HTTP/1.1"
+    disable_nagle_algorithm = True  # headers and body go in two writes; do not wait for an ACK
     server: "FakeVLMServer"
 
     def log_message(self, *args) -> None:
