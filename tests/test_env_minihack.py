@@ -149,6 +149,16 @@ def _step_towards(env, goal):
     raise AssertionError(f"no move from {(x, y)} towards {goal}")
 
 
+def _nearest_wall_side(level, pos):
+    """The floor cell next to a wall closest to ``pos`` (path length, doors avoided)."""
+    dist = mh.bfs_distances(level, pos, diagonal=False)
+    height, width = level.walls.shape
+    candidates = [(dist[y, x], (x, y)) for y in range(1, height - 1) for x in range(1, width - 1)
+                  if not level.walls[y, x] and (x, y) not in level.doors
+                  and any(level.walls[y + dy, x + dx] for dx, dy in MOVES[:4])]
+    return min(candidates)[1]
+
+
 def _solve(env, seed, policy, limit=400):
     """Run ``policy(env, info) -> action`` to the end: per step the interactions, reward, score."""
     _, info = env.reset(seed=seed)
@@ -244,12 +254,13 @@ def test_truncates_at_max_steps_for_idle_policy():
 def test_bumping_into_a_wall_costs(request, name):
     env = _env(request, name)
     env.reset(seed=7)
-    x, y = env.agent_pos()
-    bumps = [a for a, (dx, dy) in enumerate(MOVES[:4]) if env.level.walls[y + dy, x + dx]]
-    while not bumps:  # walk north until a wall is next to the agent
-        env.step(0)
+    for _ in range(20):  # walk towards the start's nearest wall until it is next to the agent
         x, y = env.agent_pos()
         bumps = [a for a, (dx, dy) in enumerate(MOVES[:4]) if env.level.walls[y + dy, x + dx]]
+        if bumps:
+            break
+        env.step(_step_towards(env, _nearest_wall_side(env.level, (x, y))))
+    assert bumps, "never got next to a wall"
     _, reward, terminated, truncated, info = env.step(bumps[0])
     assert env.agent_pos() == (x, y)
     assert reward == mh.STILL_PENALTY and not terminated and not truncated

@@ -4,7 +4,7 @@ Levels
     Both envs write a fresh des-file level every reset, laid out in Python from the env's
     ``np_random``, so the privileged layout (walls, doors, key, target, exit) is known exactly
     and the same seed gives the same level (NetHack's own RNGs are seeded from ``np_random``
-    too). Rewriting the level costs ~10 ms per reset.
+    too). Compiling the level takes ~5 ms of a reset.
 
     * ``KeyRoom-S15``: MiniHack's ``KeyRoom-S15`` (``key_and_door_tmp.des`` with room size 15,
       subroom size 5): a lit 15x15 room holding a 5x5 subroom whose only door is locked, the
@@ -28,8 +28,9 @@ Actions
     orthogonally) and otherwise does nothing.
     KeyChest (:data:`KEYCHEST_ACTIONS`): ``N, E, S, W`` and ``OPEN``, which ends the episode
     with success when the agent holds the key and stands on the chest or orthogonally next
-    to it, and otherwise does nothing. Autopickup is done by the env: stepping onto the key
-    picks it up in the same step (NetHack's own autopickup would also pick up the chest).
+    to it, and otherwise does nothing.
+    Both: autopickup is done by the env, stepping onto the key picks it up within the same
+    step (NetHack's own autopickup would pick up the chest as well).
 
 Observations
     ``info["frames"]["main"]``: the egocentric view, +-2 tiles around the agent, drawn from
@@ -41,6 +42,15 @@ Observations
 Reward
     1 on success (KeyRoom: standing on the exit; KeyChest: opening the chest, both end the
     episode), otherwise -0.01 when the action left the egocentric frame unchanged, else 0.
+    The frame is the screen here, so a move across open floor whose view looks the same
+    also costs -0.01, as do bumps into walls and actions that do nothing. NetHack itself
+    ends the episode (terminated, no reward) only if the character dies, which here means
+    starving: it faints from ~900 game turns on, beyond the default episode lengths.
+
+Speed
+    Random actions, 2 shared CPU cores, resets included: ~5.5k steps/s (KeyRoom-S15) and
+    ~6k steps/s (KeyChest); a reset takes ~15-20 ms. Stock MiniHack with its ``pixel_crop``
+    rendering gives ~1.3k steps/s on the same machine.
 
 Interactions (``info["interactions"]``, True on the step the event happens)
     ``key_picked_up`` (only on the pickup step); KeyRoom: ``at_door_with_key`` (holding the
@@ -357,7 +367,7 @@ class _NetHackLevel(MiniHackNavigation):
         return self.last_observation[self._observation_keys.index(key)]
 
     def send(self, *keys: int) -> bool:
-        """Type ``keys``, dismiss --More--, decline questions as NLE does; True if the game ended."""
+        """Type ``keys``, then skip --More-- and decline questions as NLE does; True if it ended."""
         observation, done = None, False
         for key in keys:
             observation, done = self.nethack.step(key)
