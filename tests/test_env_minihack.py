@@ -37,9 +37,9 @@ def test_contract_frames_and_image(request, name):
     obs, info = env.reset(seed=3)
     check_contract(env, obs, info)
     assert not any(info["interactions"].values())
-    previous = info["frames"]["main"]
     rng = np.random.default_rng(0)
     for _ in range(25):
+        previous = env._glyphs.copy()
         obs, reward, terminated, truncated, info = env.step(int(rng.integers(env.action_space.n)))
         check_contract(env, obs, info)
         frame = info["frames"]["main"]
@@ -47,9 +47,8 @@ def test_contract_frames_and_image(request, name):
         np.testing.assert_array_equal(obs["image"], resize(frame, 64))
         assert obs["vector"].shape == (1,) and obs["vector"][0] == float(env.has_key)
         if not terminated:
-            # The paper's rule: -0.01 exactly when the action left the frame unchanged.
-            assert reward == (mh.STILL_PENALTY if np.array_equal(frame, previous) else 0.0)
-        previous = frame
+            # The paper's rule: -0.01 exactly when the action left the screen unchanged.
+            assert reward == (mh.STILL_PENALTY if np.array_equal(env._glyphs, previous) else 0.0)
         if terminated or truncated:
             break
 

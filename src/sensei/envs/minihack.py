@@ -41,9 +41,11 @@ Observations
 
 Reward
     1 on success (KeyRoom: standing on the exit; KeyChest: opening the chest, both end the
-    episode), otherwise -0.01 when the action left the egocentric frame unchanged, else 0.
-    The frame is the screen here, so a move across open floor whose view looks the same
-    also costs -0.01, as do bumps into walls and actions that do nothing. NetHack itself
+    episode), otherwise -0.01 when the action left the screen unchanged, else 0. "The
+    screen" is NetHack's whole map (its glyphs), not the 5x5 crop: a move across open floor
+    changes where the agent stands on it and is free, while bumps into walls and actions
+    that do nothing cost -0.01 (the crop alone would penalise most moves in KeyRoom's big
+    room, where the floor around the agent looks the same after a step). NetHack itself
     ends the episode (terminated, no reward) only if the character dies, which here means
     starving: it faints from ~900 game turns on, beyond the default episode lengths.
 
@@ -113,7 +115,7 @@ VIEW_RADIUS = 2  # tiles each side of the agent: a 5x5-tile view
 TILE_PX = 16
 FRAME_PX = (2 * VIEW_RADIUS + 1) * TILE_PX  # 80
 SUCCESS_REWARD = 1.0
-STILL_PENALTY = -0.01  # an action that leaves the frame unchanged
+STILL_PENALTY = -0.01  # an action that leaves the screen (the whole map) unchanged
 KEY_NAME = "The Master Key of Thievery"
 IMAGE_CACHE_SIZE = 1024  # 64x64 images kept per env, keyed by their view's glyphs (12 MB)
 UNREACHABLE = 10_000  # bfs_distances of a cell with no path
@@ -479,7 +481,7 @@ class MiniHackKeyEnv(ContractEnv, abc.ABC):
         if not 0 <= action < len(self.action_names):
             raise ValueError(f"action {action} is outside 0..{len(self.action_names) - 1} "
                              f"({', '.join(self.action_names)})")
-        before, previous_frame = self._oracle_now, self._frame
+        before, previous_screen = self._oracle_now, self._glyphs.copy()
         self._steps += 1
         if action < self.num_moves:
             self._game_over = self._game.send(_MOVE_KEY[_MOVES[action]])
@@ -496,7 +498,7 @@ class MiniHackKeyEnv(ContractEnv, abc.ABC):
         if self._success:
             reward = SUCCESS_REWARD
         else:
-            reward = STILL_PENALTY if np.array_equal(self._frame, previous_frame) else 0.0
+            reward = STILL_PENALTY if np.array_equal(self._glyphs, previous_screen) else 0.0
         terminated = self._success or self._game_over
         truncated = not terminated and self._steps >= self.max_steps
         obs, info = self._observe(interactions)
