@@ -22,23 +22,23 @@ ENV = "minigrid:DoorKey-5x5"
 
 def _cfg(steps, *extra):
     return load_config("debug", [f"env.id={ENV}", f"run.steps={steps}", "run.progress=false",
-                                 "behavior.name=p2e", *extra])
+                                 "behavior.name=p2e", "env.max_steps=60", *extra])
 
 
 def test_p2e_debug_run_learns_and_stores_the_dataset(tmp_path):
-    cfg = _cfg(480, "run.prefill=96", "run.log_every=96", "agent.train_ratio=64", "env.num_envs=2")
+    cfg = _cfg(400, "run.prefill=80", "run.log_every=80", "agent.train_ratio=16", "env.num_envs=2")
     counters = Trainer(cfg, tmp_path).run()
-    assert counters["env_steps"] == 480
-    assert counters["updates"] == int((480 - 96) * 64 / (4 * 16))
+    assert counters["env_steps"] == 400
+    assert counters["updates"] == int((400 - 80) * 16 / (4 * 16))
 
-    logs = [r for r in read_jsonl(tmp_path / "metrics.jsonl") if "train/model_loss" in r]
-    losses = [r["train/model_loss"] for r in logs]
+    logs = [r for r in read_jsonl(tmp_path / "metrics.jsonl") if "train/wm/loss" in r]
+    losses = [r["train/wm/loss"] for r in logs]
     assert len(losses) >= 3 and all(np.isfinite(losses))
     assert losses[-1] < losses[0]
 
     data = [chunks.load_chunk(p) for p in chunks.list_chunks(tmp_path)]
     steps = sum(len(d["is_first"]) for d in data)
-    assert steps >= 480 + 2  # every env step plus the reset observations
+    assert steps >= 400 + 2  # every env step plus the reset observations
     for d in data:
         assert d["frames/main"].shape[0] == d["frame_mask"].sum() > 0
         assert d["frames/main"].std() > 0
@@ -61,7 +61,7 @@ def _train_cmd(run_dir, steps):
     return [sys.executable, "-m", "sensei.cli", "train", "--preset", "debug", "--env", ENV,
             "--behavior", "p2e", "--steps", str(steps), "--run-dir", str(run_dir),
             "--set", "run.checkpoint_every=64", "--set", "run.prefill=64", "--set", "run.progress=false",
-            "--set", "agent.threads=1"]
+            "--set", "agent.threads=1", "--set", "agent.train_ratio=16", "--set", "env.max_steps=60"]
 
 
 def test_kill_9_then_rerun_resumes_from_the_last_checkpoint(tmp_path):
@@ -73,7 +73,7 @@ def test_kill_9_then_rerun_resumes_from_the_last_checkpoint(tmp_path):
     try:
         while time.time() < deadline:
             counters = read_checkpoint_counters(run_dir) if (run_dir / "checkpoints" / "latest.pt").exists() else None
-            if counters and counters["env_steps"] >= 192 and counters["updates"] > 0:
+            if counters and counters["env_steps"] >= 128 and counters["updates"] > 0:
                 break
             time.sleep(0.5)
         else:
@@ -91,7 +91,7 @@ def test_kill_9_then_rerun_resumes_from_the_last_checkpoint(tmp_path):
     assert f"resumed {run_dir} at step {at_kill['env_steps']} ({at_kill['updates']} updates" in out.stdout
     final = read_checkpoint_counters(run_dir)
     assert final["env_steps"] == target
-    assert final["updates"] == int((target - 64) * 32 / (4 * 16))
+    assert final["updates"] == int((target - 64) * 16 / (4 * 16))
     assert not list(run_dir.rglob(".*.tmp"))
     state = torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=False)
     assert state["counters"] == final

@@ -397,7 +397,7 @@ class _Progress:
     def status(self, record: dict) -> None:
         if self.enabled:
             text = f"fps {record['fps']:.0f} ups {record['updates_per_s']:.2f}"
-            loss = record.get("train/model_loss")
+            loss = record.get("train/wm/loss")
             if loss is not None:
                 text += f" wm_loss {loss:.3g}"
             self._bar.update(self._task, status=text)
