@@ -14,7 +14,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "distill", help="train the semantic reward R_psi (VLM-Motif) on a label store",
         description="Train R_psi on annotated pairs; resumable (re-run the same command). "
                     "Settings: epochs, batch_size, lr, weight_decay, channels_max, pool, use_vector, "
-                    "val_fraction, seed, device, grid_batch_size, grid_lr, grid_weight_decay, grid_channels_max.")
+                    "val_fraction, seed, device, grid_batch_size, grid_lr, grid_weight_decay, grid_channels_max "
+                    "(with --grid the grid_* lists replace batch_size, lr, weight_decay and channels_max).")
     p.add_argument("run_dir", type=Path, help="run folder whose replay the labelled pairs come from")
     p.add_argument("--labels", type=Path, action="append", metavar="DB",
                    help="label store (repeat to train on several, e.g. generation 1 + 2); "
@@ -35,6 +36,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--raw", action="store_true", help="store raw R_psi outputs instead of normalised r_sem")
     p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--device", default="cpu")
+    p.add_argument("--limit", type=int, help="relabel at most this many chunks in this call")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_relabel)
 
@@ -67,9 +69,10 @@ def _relabel(args: argparse.Namespace) -> int:
 
     model = load_reward_model(args.motif, device=args.device)
     report = relabel(args.run_dir, model, normalize=not args.raw, batch_size=args.batch_size,
-                     checkpoint=str(args.motif.resolve()), progress=not args.no_progress)
-    print(f"relabelled {report.relabelled} chunks ({report.already_done} already done by this model; "
-          f"{report.from_frames} steps from kept frames, {report.from_image} from the agent image)")
+                     limit=args.limit, checkpoint=str(args.motif.resolve()), progress=not args.no_progress)
+    print(f"relabelled {report.relabelled} chunks ({report.already_done} already done by this model, "
+          f"{report.remaining} left; {report.from_frames} steps from kept frames, "
+          f"{report.from_image} from the agent image)")
     return 0
 
 

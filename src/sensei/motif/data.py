@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from sensei.data.chunks import StepRef, frame_at, load_chunk
+from sensei.data.chunks import StepRef, frame_at
 from sensei.errors import SenseiError
 from sensei.utils import atomic_write_text
 
@@ -108,34 +108,41 @@ def _parse_label(value: Any) -> int | None:
     return value if value in (LABEL_A, LABEL_B, LABEL_TIE, LABEL_UNKNOWN) else None
 
 
-class _StepLoader:
-    """Loads the frame (and vector) of a stored step, caching one chunk file at a time per path."""
-
-    def __init__(self, run_dir: Path, view: str):
-        self.run_dir, self.view = run_dir, view
-        self.chunks: dict[str, dict[str, np.ndarray] | str] = {}  # path -> chunk, or the load error
-
-    def load(self, ref_text: str) -> tuple[np.ndarray, np.ndarray | None]:
-        """The step's frame and vector; raises ValueError with a reason when it cannot."""
+def _load_steps(run_dir: Path, view: str, refs: set[str]) -> dict[str, tuple[np.ndarray, np.ndarray | None] | str]:
+    """Frame and vector of each ref, or the reason it cannot be loaded; each chunk is read once."""
+    out: dict[str, tuple[np.ndarray, np.ndarray | None] | str] = {}
+    by_chunk: dict[str, list[tuple[str, int]]] = {}
+    for text in refs:
         try:
-            ref = StepRef.parse(str(ref_text))
+            ref = StepRef.parse(str(text))
         except (ValueError, AttributeError):
-            raise ValueError(f"bad step reference {ref_text!r}")
-        if ref.chunk not in self.chunks:
-            try:
-                self.chunks[ref.chunk] = load_chunk(self.run_dir / ref.chunk)
-            except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
-                self.chunks[ref.chunk] = f"chunk {ref.chunk} unreadable ({type(err).__name__}: {err})"
-        chunk = self.chunks[ref.chunk]
-        if isinstance(chunk, str):
-            raise ValueError(chunk)
-        if not 0 <= ref.index < len(chunk.get("frame_mask", ())):
-            raise ValueError(f"{ref} is out of range (the chunk has {len(chunk.get('frame_mask', ()))} steps)")
-        frame = frame_at(chunk, ref.index, self.view)
-        if frame is None:
-            raise ValueError(f"frame {self.view!r} of {ref} was not kept")
-        vector = chunk["vector"][ref.index].astype(np.float32) if "vector" in chunk else None
-        return frame, vector
+            out[text] = f"bad step reference {text!r}"
+            continue
+        by_chunk.setdefault(ref.chunk, []).append((text, ref.index))
+    for chunk_path, wanted in sorted(by_chunk.items()):
+        try:
+            with np.load(run_dir / chunk_path, allow_pickle=False) as npz:
+                if "frame_mask" not in npz.files:
+                    raise KeyError("no frame_mask")
+                # Only the keys needed here, so the agent images are never decompressed.
+                chunk = {k: npz[k] for k in ("frame_mask", f"frames/{view}", "vector") if k in npz.files}
+        except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as err:
+            for text, _ in wanted:
+                out[text] = f"chunk {chunk_path} unreadable ({type(err).__name__}: {err})"
+            continue
+        steps = len(chunk["frame_mask"])
+        for text, index in wanted:
+            if not 0 <= index < steps:
+                out[text] = f"{text} is out of range (the chunk has {steps} steps)"
+                continue
+            frame = frame_at(chunk, index, view)
+            if frame is None:
+                out[text] = f"frame {view!r} of {text} was not kept"
+                continue
+            # Copies, so that the chunk's arrays are freed once the loop moves on.
+            vector = chunk["vector"][index].astype(np.float32) if "vector" in chunk else None
+            out[text] = (frame.copy(), vector)
+    return out
 
 
 def load_preferences(label_paths: list[str | os.PathLike], run_dir: str | os.PathLike | None = None,
@@ -166,21 +173,23 @@ def load_preferences(label_paths: list[str | os.PathLike], run_dir: str | os.Pat
         elif store_view != view:
             raise SenseiError(f"{label_path} labels frame {store_view!r} but the other stores use {view!r}; "
                               "distill stores of one view together")
-        loader = _StepLoader(store_run_dir, view)
         store_skipped: list[str] = []
         unknown = used = ties = 0
+        usable = []
         for pair_id, ref_a, ref_b, raw_label in rows:
             label = _parse_label(raw_label)
             if label is None:
                 store_skipped.append(f"{label_path}: pair {pair_id}: label {raw_label!r} is not 0, 1, 2 or 3")
-                continue
-            if label == LABEL_UNKNOWN:
+            elif label == LABEL_UNKNOWN:
                 unknown += 1
-                continue
-            try:
-                steps = [loader.load(ref_a), loader.load(ref_b)]
-            except ValueError as err:
-                store_skipped.append(f"{label_path}: pair {pair_id}: {err}")
+            else:
+                usable.append((pair_id, str(ref_a), str(ref_b), label))
+        loaded = _load_steps(store_run_dir, view, {ref for row in usable for ref in row[1:3]})
+        for pair_id, ref_a, ref_b, label in usable:
+            steps = [loaded[ref_a], loaded[ref_b]]
+            failed = [step for step in steps if isinstance(step, str)]
+            if failed:
+                store_skipped.append(f"{label_path}: pair {pair_id}: {failed[0]}")
                 continue
             pair_index = []
             for ref, (frame, vector) in zip((ref_a, ref_b), steps):

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from sensei import __version__
 from sensei.config import _coerce, parse_override
 from sensei.errors import ConfigError, SenseiError
 from sensei.motif.data import (LABEL_A, LABEL_B, LABEL_TIE, PreferenceData, apply_split, load_split,
@@ -168,8 +169,6 @@ def _export(out_dir: Path, net: RewardNet, train: PreferenceData, val_metrics: d
     vectors = train.vectors[steps] if net.arch.vector_dim else None
     stats = RewardStats.of(raw_rewards(net, train.frames[steps], vectors, cfg.eval_batch_size, device))
     sources = train.sources
-    from sensei import __version__
-
     save_reward_model(out_dir, net, {
         "env": sources[0].get("env") if sources else None,
         "train_view": sources[0].get("view") if sources else "main",
