@@ -1,0 +1,199 @@
+"""Actor-critic in imagination (DreamerV3 2023) with one twohot critic per reward source.
+
+Trajectory layout (``traj`` dicts): ``feat`` (H+1, N, F) for the imagined states s_0..s_H,
+``action`` (H, N, A) with a_t taken in s_t, ``cont`` (H, N) the continue probability of
+s_1..s_H, ``weight`` (H, N) the discounted probability of reaching s_0..s_{H-1}, and, for
+dynamics-backprop actors, ``entropy`` (H, N). Rewards per source are (H, N), r[t] belonging
+to the transition s_t -> s_{t+1}.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from torch import Tensor, nn
+
+from sensei.agent.distributions import (TwoHot, bounded_normal, categorical_entropy, mode_onehot, sample_onehot,
+                                        unimix_logits, unimix_probs)
+from sensei.agent.nets import MLP, lerp_params_
+from sensei.config import AgentConfig
+
+
+def lambda_return(rewards: Tensor, conts: Tensor, values: Tensor, discount: float, lambda_: float) -> Tensor:
+    """TD(lambda) returns (DreamerV3 eq. "R^lambda"): R_t = r_t + g c_t ((1 - l) v_{t+1} + l R_{t+1}), R_H = v_H.
+
+    rewards, conts: (H, N) of the transitions s_t -> s_{t+1}; values: (H+1, N) of s_0..s_H
+    -> (H, N) returns of s_0..s_{H-1}.
+    """
+    discounts = discount * conts
+    next_return = values[-1]
+    returns = []
+    for t in reversed(range(rewards.shape[0])):
+        next_return = rewards[t] + discounts[t] * ((1.0 - lambda_) * values[t + 1] + lambda_ * next_return)
+        returns.append(next_return)
+    return torch.stack(returns[::-1])
+
+
+class ReturnNormalizer(nn.Module):
+    """DreamerV3 return scale: EMA of the low/high percentiles of returns, S = max(1, high - low).
+
+    Both percentiles start at 0 and follow ``x <- decay * x + (1 - decay) * percentile``.
+    """
+
+    def __init__(self, low: float = 5.0, high: float = 95.0, decay: float = 0.99):
+        super().__init__()
+        self.decay = decay
+        self.register_buffer("quantiles", torch.tensor([low / 100.0, high / 100.0]), persistent=False)
+        self.register_buffer("low", torch.zeros(()))
+        self.register_buffer("high", torch.zeros(()))
+
+    @torch.no_grad()
+    def update(self, returns: Tensor) -> None:
+        """Fold this batch's percentiles of ``returns`` into the EMA."""
+        low, high = torch.quantile(returns.detach().flatten().float(), self.quantiles)
+        self.low.lerp_(low, 1.0 - self.decay)
+        self.high.lerp_(high, 1.0 - self.decay)
+
+    def scale(self) -> Tensor:
+        """max(1, high - low): returns are divided by this, never scaled up."""
+        return torch.clamp(self.high - self.low, min=1.0)
+
+
+def combine_advantages(advantages: dict[str, Tensor], weights: dict[str, float | Tensor]) -> Tensor:
+    """The actor's advantage: sum over sources of weight_source * normalised advantage_source.
+
+    Weights are scalars or per-step tensors broadcastable to the advantages (H, N).
+    """
+    return sum(weights[name] * adv for name, adv in advantages.items())
+
+
+class Actor(nn.Module):
+    """pi(a | s): one-hot categorical with unimix (discrete) or bounded normal in [-1, 1] (continuous)."""
+
+    def __init__(self, feat_dim: int, action_dim: int, discrete: bool, cfg: AgentConfig):
+        super().__init__()
+        self.discrete, self.unimix = discrete, cfg.unimix
+        self.net = MLP(feat_dim, cfg.units, cfg.layers, action_dim if discrete else 2 * action_dim)
+
+    def sample(self, feat: Tensor, with_entropy: bool = False) -> tuple[Tensor, Tensor | None]:
+        """A sampled action (reparameterised, clipped to [-1, 1] straight-through, if continuous) [and its entropy]."""
+        raw = self.net(feat)
+        if self.discrete:
+            if with_entropy:
+                log_probs = unimix_logits(raw, self.unimix)
+                return sample_onehot(log_probs.exp()).detach(), categorical_entropy(log_probs)
+            return sample_onehot(unimix_probs(raw, self.unimix)).detach(), None
+        dist = bounded_normal(raw)
+        action = dist.rsample()
+        action = action + (action.clamp(-1.0, 1.0) - action).detach()
+        return action, dist.entropy().sum(-1) if with_entropy else None
+
+    def mode(self, feat: Tensor) -> Tensor:
+        """The most likely action (argmax one-hot, or the mean)."""
+        raw = self.net(feat)
+        if self.discrete:
+            return mode_onehot(raw.float())
+        return bounded_normal(raw).mean
+
+    def log_prob_entropy(self, feat: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
+        """log pi(action | feat) and the entropy, for REINFORCE."""
+        raw = self.net(feat)
+        if self.discrete:
+            log_probs = unimix_logits(raw, self.unimix)
+            return (action * log_probs).sum(-1), categorical_entropy(log_probs)
+        dist = bounded_normal(raw)
+        return dist.log_prob(action.clamp(-0.999, 0.999)).sum(-1), dist.entropy().sum(-1)
+
+
+class ActorCritic(nn.Module):
+    """One actor trained on the weighted sum of normalised advantages of one critic per source.
+
+    Each critic is a twohot symlog value head regressed on lambda-returns that bootstrap from
+    its slow (EMA) copy, plus a regulariser towards the slow copy's predictions (DreamerV3).
+    """
+
+    def __init__(self, feat_dim: int, action_dim: int, discrete: bool, sources: tuple[str, ...], cfg: AgentConfig):
+        super().__init__()
+        if not sources:
+            raise ValueError("an ActorCritic needs at least one reward source")
+        self.cfg, self.sources = cfg, tuple(sources)
+        self.backprop = not discrete and cfg.actor_grad_cont == "backprop"
+        self.actor = Actor(feat_dim, action_dim, discrete, cfg)
+        self.critics = nn.ModuleDict({name: MLP(feat_dim, cfg.units, cfg.layers, cfg.bins, zero_out=True)
+                                      for name in sources})
+        self.slow_critics = copy.deepcopy(self.critics).requires_grad_(False)
+        self.normalizers = nn.ModuleDict({name: ReturnNormalizer(cfg.retnorm_low, cfg.retnorm_high,
+                                                                 cfg.retnorm_decay) for name in sources})
+        self.twohot = TwoHot(cfg.bins)
+        self.register_buffer("updates", torch.zeros((), dtype=torch.long))
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr, eps=cfg.ac_eps)
+        self.critic_opt = torch.optim.Adam(self.critics.parameters(), lr=cfg.critic_lr, eps=cfg.ac_eps)
+
+    def returns(self, traj: dict[str, Tensor], rewards: dict[str, Tensor]) -> dict[str, tuple[Tensor, Tensor]]:
+        """Per source: (lambda-return (H, N), slow-critic value (H+1, N)).
+
+        Differentiable through ``traj`` for a dynamics-backprop actor; detached otherwise.
+        """
+        out = {}
+        with torch.set_grad_enabled(self.backprop and torch.is_grad_enabled()):
+            for name in self.sources:
+                value = self.twohot.decode(self.slow_critics[name](traj["feat"]))  # (H+1, N)
+                ret = lambda_return(rewards[name].float(), traj["cont"], value, self.cfg.discount, self.cfg.lambda_)
+                out[name] = (ret, value)
+        return out
+
+    def advantages(self, returns: dict[str, tuple[Tensor, Tensor]]) -> dict[str, Tensor]:
+        """Update each source's return normaliser, then (R - v) / max(1, S) per source."""
+        advs = {}
+        for name, (ret, value) in returns.items():
+            self.normalizers[name].update(ret)
+            advs[name] = (ret - value[:-1]) / self.normalizers[name].scale()
+        return advs
+
+    def update(self, traj: dict[str, Tensor], returns: dict[str, tuple[Tensor, Tensor]],
+               weights: dict[str, float | Tensor]) -> dict[str, Tensor]:
+        """One actor step and one critic step; returns metrics as 0-d tensors."""
+        cfg = self.cfg
+        advs = self.advantages(returns)
+        adv = combine_advantages(advs, weights)  # (H, N)
+        weight = traj["weight"].detach()
+        if self.backprop:
+            actor_loss = -(weight * (adv + cfg.entropy * traj["entropy"])).mean()
+            entropy = traj["entropy"].detach()
+        else:
+            log_prob, entropy = self.actor.log_prob_entropy(traj["feat"][:-1].detach(), traj["action"].detach())
+            actor_loss = -(weight * (log_prob * adv.detach() + cfg.entropy * entropy)).mean()
+        metrics: dict[str, Tensor] = {"actor_loss": actor_loss.detach(), "entropy": entropy.detach().mean()}
+        self.actor_opt.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        metrics["actor_grad_norm"] = nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.ac_grad_clip)
+        self.actor_opt.step()
+
+        feat = traj["feat"][:-1].detach()
+        critic_loss = 0.0
+        for name, (ret, value) in returns.items():
+            logits = self.critics[name](feat)  # (H, N, bins)
+            loss = self.twohot.loss(logits, ret.detach()) + self.twohot.loss(logits, value[:-1].detach())
+            loss = (weight * loss).mean()
+            critic_loss = critic_loss + loss
+            metrics[f"critic_loss/{name}"] = loss.detach()
+            metrics[f"return/{name}"] = ret.detach().mean()
+            metrics[f"return_scale/{name}"] = self.normalizers[name].scale()
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        metrics["critic_grad_norm"] = nn.utils.clip_grad_norm_(self.critics.parameters(), cfg.ac_grad_clip)
+        self.critic_opt.step()
+        self.updates += 1
+        if int(self.updates) % cfg.slow_critic_every == 0:
+            lerp_params_(self.slow_critics, self.critics, cfg.slow_critic_fraction)
+        return metrics
+
+    def optimizer_states(self) -> dict:
+        """State of the actor and critic optimizers."""
+        return {"actor": self.actor_opt.state_dict(), "critic": self.critic_opt.state_dict()}
+
+    def load_optimizer_states(self, state: dict) -> None:
+        """Inverse of :meth:`optimizer_states`."""
+        self.actor_opt.load_state_dict(state["actor"])
+        self.critic_opt.load_state_dict(state["critic"])

@@ -1,0 +1,111 @@
+"""Building blocks of DreamerV3 (2023): LayerNorm + SiLU MLPs, the LayerNorm GRU cell, CNN en/decoder."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+
+class MLP(nn.Module):
+    """``layers`` x (Linear -> LayerNorm -> SiLU), then an optional linear output layer."""
+
+    def __init__(self, inp: int, units: int, layers: int, out: int | None = None, zero_out: bool = False):
+        super().__init__()
+        blocks: list[nn.Module] = []
+        for i in range(layers):
+            blocks += [nn.Linear(inp if i == 0 else units, units, bias=False), nn.LayerNorm(units), nn.SiLU()]
+        self.hidden = nn.Sequential(*blocks)
+        self.out = nn.Linear(units if layers else inp, out) if out is not None else None
+        if self.out is not None and zero_out:
+            # Reward and value heads start at exactly 0 so early targets do not explode (DreamerV3).
+            nn.init.zeros_(self.out.weight)
+            nn.init.zeros_(self.out.bias)
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = self.hidden(x)
+        return self.out(x) if self.out is not None else x
+
+
+class LayerNormGRUCell(nn.Module):
+    """DreamerV3's GRU: one fused linear, LayerNorm on the gates, update gate biased towards keeping h."""
+
+    def __init__(self, inp: int, size: int):
+        super().__init__()
+        self.linear = nn.Linear(inp + size, 3 * size, bias=False)
+        self.norm = nn.LayerNorm(3 * size)
+
+    def forward(self, x: Tensor, h: Tensor) -> Tensor:
+        reset, cand, update = self.norm(self.linear(torch.cat([x, h], -1))).chunk(3, -1)
+        reset = torch.sigmoid(reset)
+        cand = torch.tanh(reset * cand)
+        update = torch.sigmoid(update - 1.0)
+        return update * cand + (1.0 - update) * h
+
+
+class ChannelNorm(nn.LayerNorm):
+    """LayerNorm over the channels of an NCHW tensor (free of copies when it is channels_last)."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        return super().forward(x.permute(0, 2, 3, 1)).permute(0, 3, 1, 2)
+
+
+def _stage_channels(depth: int, stages: int) -> list[int]:
+    return [depth * 2**i for i in range(stages)]
+
+
+class ConvEncoder(nn.Module):
+    """64x64x3 uint8 -> flat features: 4 stride-2 convs (k4) with channels depth, 2*depth, 4*depth, 8*depth."""
+
+    stages = 4
+
+    def __init__(self, depth: int, channels_last: bool = True):
+        super().__init__()
+        self.channels_last = channels_last
+        layers: list[nn.Module] = []
+        inp = 3
+        for ch in _stage_channels(depth, self.stages):
+            layers += [nn.Conv2d(inp, ch, 4, 2, 1, bias=False), ChannelNorm(ch), nn.SiLU()]
+            inp = ch
+        self.net = nn.Sequential(*layers)
+        self.out_dim = inp * 4 * 4
+
+    def forward(self, image: Tensor) -> Tensor:
+        # image: (N, 64, 64, 3) uint8; permuting NHWC gives channels_last NCHW without a copy.
+        x = image.permute(0, 3, 1, 2).float() / 255.0 - 0.5
+        if not self.channels_last:
+            x = x.contiguous()
+        return self.net(x).flatten(1)  # (N, 8*depth*4*4)
+
+
+class ConvDecoder(nn.Module):
+    """Features -> 64x64x3 image in [-0.5, 0.5] (the encoder mirrored with transposed convs)."""
+
+    def __init__(self, inp: int, depth: int, channels_last: bool = True):
+        super().__init__()
+        self.channels_last = channels_last
+        chans = _stage_channels(depth, ConvEncoder.stages)[::-1]  # 8d, 4d, 2d, d
+        self.start_channels = chans[0]
+        self.linear = nn.Linear(inp, chans[0] * 4 * 4)
+        layers: list[nn.Module] = []
+        for ch_in, ch_out in zip(chans, chans[1:]):
+            layers += [nn.ConvTranspose2d(ch_in, ch_out, 4, 2, 1, bias=False), ChannelNorm(ch_out), nn.SiLU()]
+        layers.append(nn.ConvTranspose2d(chans[-1], 3, 4, 2, 1))
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, feat: Tensor) -> Tensor:
+        x = self.linear(feat).view(-1, self.start_channels, 4, 4)
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        return self.net(x).permute(0, 2, 3, 1)  # (N, 64, 64, 3)
+
+
+def lerp_params_(target: nn.Module, source: nn.Module, fraction: float) -> None:
+    """target <- (1 - fraction) * target + fraction * source, for the slow critic (EMA)."""
+    with torch.no_grad():
+        torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), fraction)
+
+
+def layer_norm_stacked(x: Tensor, weight: Tensor, bias: Tensor) -> Tensor:
+    """LayerNorm over the last axis with per-member affine parameters of shape (E, 1, units)."""
+    return torch.addcmul(bias, F.layer_norm(x, x.shape[-1:]), weight)

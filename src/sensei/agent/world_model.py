@@ -1,0 +1,176 @@
+"""The DreamerV3 world model: RSSM with 32x32 categorical latents, decoders and named scalar heads.
+
+Conventions: ``deter`` is h_t (deter,), ``stoch`` is the flattened one-hot z_t (stoch*classes,),
+``feat = cat(deter, stoch)``. Actions enter normalised: one-hot for discrete, [-1, 1] for
+continuous. Images are reconstructed in [-0.5, 0.5] (uint8 / 255 - 0.5) with an MSE summed
+over pixels; a binary ``vector`` (every bound in [0, 1]) is decoded as Bernoulli logits with
+BCE, any other vector with MSE in symlog space.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from sensei.agent.distributions import TwoHot, categorical_kl, sample_onehot, symlog, unimix_probs
+from sensei.agent.nets import MLP, ConvDecoder, ConvEncoder, LayerNormGRUCell
+from sensei.config import AgentConfig
+
+
+def kl_balanced_loss(post_logp: Tensor, prior_logp: Tensor, free_nats: float, dyn_scale: float,
+                     rep_scale: float) -> tuple[Tensor, Tensor, Tensor]:
+    """DreamerV3's KL balancing with free nats (its eq. "L_dyn" / "L_rep").
+
+    dyn = max(free, KL(sg(post) || prior)) trains the prior, rep = max(free, KL(post || sg(prior)))
+    the posterior; below ``free_nats`` each term is a constant without gradient.
+    Inputs (..., stoch, classes) log-probs -> (loss, dyn_kl, rep_kl), each (...,).
+    """
+    dyn_kl = categorical_kl(post_logp.detach(), prior_logp)
+    rep_kl = categorical_kl(post_logp, prior_logp.detach())
+    loss = dyn_scale * dyn_kl.clamp(min=free_nats) + rep_scale * rep_kl.clamp(min=free_nats)
+    return loss, dyn_kl, rep_kl
+
+
+class RSSM(nn.Module):
+    """h_{t+1} = f(h_t, z_t, a_t); prior p(z | h); posterior q(z | h, embed) (paper eqs. 1-3)."""
+
+    def __init__(self, embed_dim: int, action_dim: int, cfg: AgentConfig):
+        super().__init__()
+        self.deter, self.stoch, self.classes, self.unimix = cfg.deter, cfg.stoch, cfg.classes, cfg.unimix
+        latent = cfg.stoch * cfg.classes
+        self.img_in = MLP(latent + action_dim, cfg.units, 1)
+        self.gru = LayerNormGRUCell(cfg.units, cfg.deter)
+        self.prior_net = MLP(cfg.deter, cfg.units, 1, latent)
+        self.post_net = MLP(cfg.deter + embed_dim, cfg.units, 1, latent)
+
+    def initial(self, batch: int, device: torch.device) -> tuple[Tensor, Tensor]:
+        """Zero (deter, stoch) for ``batch`` sequences."""
+        return (torch.zeros(batch, self.deter, device=device),
+                torch.zeros(batch, self.stoch * self.classes, device=device))
+
+    def _probs(self, logits: Tensor) -> Tensor:
+        return unimix_probs(logits.unflatten(-1, (self.stoch, self.classes)), self.unimix)
+
+    def dynamics(self, deter: Tensor, stoch: Tensor, action: Tensor) -> Tensor:
+        """(h_t, z_t, a_t) -> h_{t+1}."""
+        return self.gru(self.img_in(torch.cat([stoch, action], -1)), deter)
+
+    def prior(self, deter: Tensor) -> Tensor:
+        """h -> prior probabilities (..., stoch, classes) with unimix."""
+        return self._probs(self.prior_net(deter))
+
+    def posterior(self, deter: Tensor, embed: Tensor) -> Tensor:
+        """(h, embed) -> posterior probabilities (..., stoch, classes) with unimix."""
+        return self._probs(self.post_net(torch.cat([deter, embed], -1)))
+
+    def sample(self, probs: Tensor) -> Tensor:
+        """(..., stoch, classes) -> flattened straight-through one-hot sample (..., stoch*classes)."""
+        return sample_onehot(probs).flatten(-2)
+
+    def observe(self, embed: Tensor, action: Tensor, is_first: Tensor,
+                start: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, Tensor, Tensor]:
+        """Filter a (B, T) sequence: returns deter (B,T,deter), stoch (B,T,S*K), post probs (B,T,S,K).
+
+        ``action[:, t]`` is the action taken before observation t; the state, and that
+        action, are zeroed where ``is_first`` so sequences may cross episode boundaries.
+        """
+        batch, length = embed.shape[:2]
+        deter, stoch = start if start is not None else self.initial(batch, embed.device)
+        keep = (~is_first).to(embed.dtype).unsqueeze(-1)  # (B, T, 1)
+        deters, stochs, post_probs = [], [], []
+        for t in range(length):
+            deter = self.dynamics(deter * keep[:, t], stoch * keep[:, t], action[:, t] * keep[:, t])
+            probs = self.posterior(deter, embed[:, t])
+            stoch = self.sample(probs)
+            deters.append(deter)
+            stochs.append(stoch)
+            post_probs.append(probs)
+        return torch.stack(deters, 1), torch.stack(stochs, 1), torch.stack(post_probs, 1)
+
+
+class WorldModel(nn.Module):
+    """Encoder, RSSM, image/vector decoders, continue head and named twohot scalar heads.
+
+    ``heads`` maps a head name to whether its gradient reaches the representation
+    (False: it is trained on stop-gradient features, as the paper does for rewards and
+    r_sem during task-free exploration).
+    """
+
+    def __init__(self, action_dim: int, cfg: AgentConfig, heads: dict[str, bool], vector_dim: int = 0,
+                 vector_binary: bool = True):
+        super().__init__()
+        self.cfg = cfg
+        self.head_grads = dict(heads)
+        self.vector_dim, self.vector_binary = vector_dim, vector_binary
+        self.encoder = ConvEncoder(cfg.cnn_depth, cfg.channels_last)
+        embed_dim = self.encoder.out_dim
+        if vector_dim:
+            self.vector_encoder = MLP(vector_dim, cfg.units, cfg.layers)
+            embed_dim += cfg.units
+        self.rssm = RSSM(embed_dim, action_dim, cfg)
+        self.feat_dim = cfg.deter + cfg.stoch * cfg.classes
+        self.decoder = ConvDecoder(self.feat_dim, cfg.cnn_depth, cfg.channels_last)
+        if vector_dim:
+            self.vector_decoder = MLP(self.feat_dim, cfg.units, cfg.layers, vector_dim)
+        self.cont_head = MLP(self.feat_dim, cfg.units, cfg.layers, 1)
+        self.heads = nn.ModuleDict({name: MLP(self.feat_dim, cfg.units, cfg.layers, cfg.bins, zero_out=True)
+                                    for name in heads})
+        self.twohot = TwoHot(cfg.bins)
+
+    def embed(self, image: Tensor, vector: Tensor | None = None) -> Tensor:
+        """(..., 64, 64, 3) uint8 [+ (..., D) float] -> (..., embed_dim)."""
+        lead = image.shape[:-3]
+        embed = self.encoder(image.reshape(-1, *image.shape[-3:]))
+        if self.vector_dim:
+            embed = torch.cat([embed, self.vector_encoder(symlog(vector.reshape(-1, self.vector_dim)))], -1)
+        return embed.view(*lead, -1)
+
+    @staticmethod
+    def feat(deter: Tensor, stoch: Tensor) -> Tensor:
+        """The features every head reads: cat(h, z)."""
+        return torch.cat([deter, stoch], -1)
+
+    def predict(self, name: str, feat: Tensor) -> Tensor:
+        """The decoded value of scalar head ``name`` at ``feat`` (...,)."""
+        return self.twohot.decode(self.heads[name](feat))
+
+    def continuation(self, feat: Tensor) -> Tensor:
+        """Probability that the episode continues after the state ``feat`` (...,)."""
+        return torch.sigmoid(self.cont_head(feat).squeeze(-1).float())
+
+    def loss(self, data: dict[str, Tensor]) -> tuple[Tensor, dict[str, Tensor], dict[str, Tensor]]:
+        """World-model loss on a (B, T) batch: (total, parts {name: scalar}, posterior states).
+
+        The posterior states dict holds ``deter`` (B,T,deter), ``stoch`` (B,T,S*K) and
+        ``post_probs`` (B,T,S*K) for the ensemble target and imagination starts.
+        """
+        cfg = self.cfg
+        embed = self.embed(data["image"], data.get("vector"))  # (B, T, E)
+        deter, stoch, post_probs = self.rssm.observe(embed, data["action"], data["is_first"])
+        prior_probs = self.rssm.prior(deter)  # all steps at once, outside the loop
+        kl_loss, dyn_kl, rep_kl = kl_balanced_loss(post_probs.log(), prior_probs.log(), cfg.free_nats,
+                                                   cfg.dyn_scale, cfg.rep_scale)
+        feat = self.feat(deter, stoch)  # (B, T, F)
+        flat_feat = feat.flatten(0, 1)
+        parts: dict[str, Tensor] = {}
+        target_image = data["image"].flatten(0, 1).float() / 255.0 - 0.5
+        parts["image"] = (self.decoder(flat_feat).float() - target_image).pow(2).sum((1, 2, 3)).mean()
+        if self.vector_dim:
+            vector_out = self.vector_decoder(flat_feat).float()
+            vector = data["vector"].flatten(0, 1).float()
+            if self.vector_binary:
+                parts["vector"] = F.binary_cross_entropy_with_logits(vector_out, vector, reduction="none").sum(-1).mean()
+            else:
+                parts["vector"] = (vector_out - symlog(vector)).pow(2).sum(-1).mean()
+        cont_target = (~data["is_terminal"]).flatten().float()
+        parts["cont"] = F.binary_cross_entropy_with_logits(self.cont_head(flat_feat).squeeze(-1).float(), cont_target)
+        detached_feat = flat_feat.detach()
+        for name, head in self.heads.items():
+            head_in = flat_feat if self.head_grads[name] else detached_feat
+            parts[name] = self.twohot.loss(head(head_in), data[name].flatten()).mean()
+        total = sum(parts.values()) + kl_loss.mean()
+        parts["dyn_kl"] = dyn_kl.mean()
+        parts["rep_kl"] = rep_kl.mean()
+        post = {"deter": deter, "stoch": stoch, "post_probs": post_probs.flatten(-2)}
+        return total, parts, post

@@ -1,0 +1,84 @@
+"""Reward sources per behaviour and SENSEI's Go-Explore switch (paper eq. r_expl, full form)."""
+
+import torch
+
+from sensei.agent.behaviors import (ExplorationReward, QuantileEMA, reward_head_gradient, reward_sources,
+                                    sensei_switch, static_weights, uses_disagreement)
+from sensei.config import BehaviorConfig
+
+
+def test_quantile_ema_first_batch_initialises_then_averages():
+    q = QuantileEMA(k=0.9, decay=0.99)
+    first = torch.arange(11.0)  # 0.9 quantile = 9
+    assert torch.isclose(q.update(first), torch.tensor(9.0))
+    second = torch.arange(11.0) + 100.0  # 0.9 quantile = 109
+    assert torch.isclose(q.update(second), torch.tensor(0.99 * 9.0 + 0.01 * 109.0))
+
+
+def test_switch_picks_explore_weights_at_or_above_threshold():
+    cfg = BehaviorConfig(name="sensei", chi=0.0, alpha_explore=0.3, beta_explore=1.0, alpha_go=1.0, beta_go=0.1)
+    s = torch.tensor([[0.1, 0.5], [0.9, 0.2]])
+    weights = sensei_switch(s, torch.tensor(0.5), cfg)
+    explore = torch.tensor([[False, True], [True, False]])
+    assert torch.equal(weights["r_sem"], torch.where(explore, 0.3, 1.0))
+    assert torch.equal(weights["r_dis"], torch.where(explore, 1.0, 0.1))
+    assert "reward" not in weights  # chi == 0: task-free
+    with_task = sensei_switch(s, 0.5, BehaviorConfig(name="sensei", chi=1.0))
+    assert with_task["reward"] == 1.0
+
+
+def _imagined(H=6, N=7):
+    torch.manual_seed(0)
+    rewards = {"r_sem": torch.randn(H, N), "r_dis": torch.rand(H, N)}
+    returns = {"r_sem": (torch.randn(H, N), torch.zeros(H + 1, N)), "r_dis": (torch.rand(H, N), torch.zeros(H + 1, N))}
+    return rewards, returns
+
+
+def test_switch_on_reward_uses_predicted_r_sem_and_on_return_uses_critic_return():
+    rewards, returns = _imagined()
+    for switch_on, signal in (("reward", rewards["r_sem"]), ("return", returns["r_sem"][0])):
+        cfg = BehaviorConfig(name="sensei", switch_on=switch_on, quantile=0.75)
+        weights, metrics = ExplorationReward(cfg).weights(rewards, returns)
+        threshold = torch.quantile(signal, 0.75)  # first batch: the EMA is this batch's quantile
+        assert torch.isclose(metrics["sensei/quantile"], threshold)
+        explore = signal >= threshold
+        assert torch.equal(weights["r_sem"], torch.where(explore, cfg.alpha_explore, cfg.alpha_go))
+        assert torch.equal(weights["r_dis"], torch.where(explore, cfg.beta_explore, cfg.beta_go))
+    assert not torch.equal(rewards["r_sem"] >= torch.quantile(rewards["r_sem"], 0.75),
+                           returns["r_sem"][0] >= torch.quantile(returns["r_sem"][0], 0.75))
+
+
+def test_quantile_estimate_persists_across_batches():
+    rewards, returns = _imagined()
+    explorer = ExplorationReward(BehaviorConfig(name="sensei", switch_on="reward", quantile=0.5, quantile_ema=0.9))
+    explorer.weights(rewards, returns)
+    shifted = {"r_sem": rewards["r_sem"] + 10.0, "r_dis": rewards["r_dis"]}
+    _, metrics = explorer.weights(shifted, returns)
+    expected = 0.9 * torch.quantile(rewards["r_sem"], 0.5) + 0.1 * torch.quantile(shifted["r_sem"], 0.5)
+    assert torch.isclose(metrics["sensei/quantile"], expected)
+    assert metrics["sensei/explore_fraction"] == 1.0  # every shifted step clears the slow threshold
+
+
+def test_sources_and_weights_per_behaviour():
+    assert reward_sources(BehaviorConfig(name="random")) == ()
+    assert reward_sources(BehaviorConfig(name="dreamer")) == ("reward",)
+    assert reward_sources(BehaviorConfig(name="p2e")) == ("r_dis",)
+    assert static_weights(BehaviorConfig(name="p2e", chi=0.5, beta=2.0)) == {"reward": 0.5, "r_dis": 2.0}
+    assert reward_sources(BehaviorConfig(name="sensei", chi=1.0)) == ("reward", "r_sem", "r_dis")
+    # motif is SENSEI with beta = 0: no disagreement source, no ensemble, alpha_explore on r_sem.
+    motif = BehaviorConfig(name="motif", alpha_explore=0.7)
+    assert reward_sources(motif) == ("r_sem",) and not uses_disagreement(motif)
+    assert static_weights(motif) == {"r_sem": 0.7}
+    assert reward_head_gradient(BehaviorConfig(name="dreamer"))
+    assert not reward_head_gradient(BehaviorConfig(name="sensei", chi=0.0))
+    assert reward_head_gradient(BehaviorConfig(name="sensei", chi=1.0))
+
+
+def test_fixed_has_no_switch():
+    rewards, returns = _imagined()
+    cfg = BehaviorConfig(name="fixed", chi=1.0, alpha_explore=0.2, beta_explore=0.8)
+    explorer = ExplorationReward(cfg)
+    assert explorer.quantile is None
+    for scale in (1.0, 100.0):
+        weights, metrics = explorer.weights({"r_sem": scale * rewards["r_sem"], "r_dis": rewards["r_dis"]}, returns)
+        assert weights == {"reward": 1.0, "r_sem": 0.2, "r_dis": 0.8} and metrics == {}
