@@ -46,6 +46,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--motif", type=Path, metavar="CKPT", help="score with this checkpoint (default: stored r_sem)")
     p.add_argument("--steps", help="comma-separated steps to show as frames (default: peaks of r_sem)")
     p.add_argument("--frames", type=int, default=6, help="number of frames when --steps is not given")
+    p.add_argument("--view", help="annotation frame to show (default: the checkpoint's train_view, else main)")
     p.add_argument("--out", type=Path, help="PNG path (default RUN_DIR/plots/r_sem_episode<K>.png)")
     p.set_defaults(func=_plot)
 
@@ -84,7 +85,7 @@ def _plot(args: argparse.Namespace) -> int:
     if not 0 <= args.episode < len(ids):
         raise SenseiError(f"--episode {args.episode}: the replay of {args.run_dir} has {len(ids)} episodes")
     model = load_reward_model(args.motif) if args.motif else None
-    view = str(model.metadata.get("train_view") or "main") if model else "main"
+    view = args.view or (str(model.metadata.get("train_view") or "main") if model else "main")
     episode = load_episode(args.run_dir, ids[args.episode], model, view=view)
     try:
         steps = [int(s) for s in args.steps.split(",")] if args.steps else None

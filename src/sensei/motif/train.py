@@ -183,6 +183,30 @@ def _export(out_dir: Path, net: RewardNet, train: PreferenceData, val_metrics: d
     })
 
 
+def _train_epoch(net: RewardNet, optimizer: torch.optim.Optimizer, train: PreferenceData, cfg: DistillConfig,
+                 epoch: int, use_vector: bool, device: torch.device, on_batch) -> dict[str, float]:
+    """One pass over the training pairs in an order fixed by (seed, epoch), so a resume repeats it."""
+    net.train()
+    order = np.random.default_rng([cfg.seed, epoch]).permutation(len(train))
+    loss_sum, correct, decided = 0.0, 0.0, 0
+    for start in range(0, len(order), cfg.batch_size):
+        rows = order[start:start + cfg.batch_size]
+        frames, vectors, labels = _batch_tensors(train, rows, use_vector, device)
+        rewards = net(frames, vectors)  # (2B,): a's then b's
+        reward_a, reward_b = rewards[: len(rows)], rewards[len(rows):]
+        loss = preference_loss(reward_a, reward_b, labels)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        loss_sum += float(loss.detach()) * len(rows)
+        n_decided = int(((labels == LABEL_A) | (labels == LABEL_B)).sum())
+        if n_decided:
+            correct += pair_accuracy(reward_a.detach(), reward_b.detach(), labels) * n_decided
+            decided += n_decided
+        on_batch()
+    return {"loss": loss_sum / len(train), "accuracy": correct / decided if decided else float("nan")}
+
+
 def train_reward_model(data: PreferenceData, out_dir: str | Path, cfg: DistillConfig,
                        split: dict[str, Any] | None = None, progress: bool = True) -> TrainResult:
     """Train R_psi into ``out_dir`` (resuming what is there); keeps the best-validation checkpoint."""
@@ -235,25 +259,8 @@ def train_reward_model(data: PreferenceData, out_dir: str | Path, cfg: DistillCo
     with bar:
         task = bar.add_task("distill", total=max(0, cfg.epochs - len(history)) * n_batches)
         for epoch in range(len(history), cfg.epochs):
-            net.train()
-            order = np.random.default_rng([cfg.seed, epoch]).permutation(len(train))
-            loss_sum, correct, decided = 0.0, 0.0, 0
-            for start in range(0, len(order), cfg.batch_size):
-                rows = order[start:start + cfg.batch_size]
-                frames, vectors, labels = _batch_tensors(train, rows, use_vector, device)
-                rewards = net(frames, vectors)  # (2B,)
-                reward_a, reward_b = rewards[: len(rows)], rewards[len(rows):]
-                loss = preference_loss(reward_a, reward_b, labels)
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                optimizer.step()
-                loss_sum += float(loss.detach()) * len(rows)
-                n_decided = int(((labels == LABEL_A) | (labels == LABEL_B)).sum())
-                if n_decided:
-                    correct += pair_accuracy(reward_a.detach(), reward_b.detach(), labels) * n_decided
-                    decided += n_decided
-                bar.advance(task)
-            train_metrics = {"loss": loss_sum / len(train), "accuracy": correct / decided if decided else float("nan")}
+            train_metrics = _train_epoch(net, optimizer, train, cfg, epoch, use_vector, device,
+                                         on_batch=lambda: bar.advance(task))
             val_metrics = evaluate(net, val, cfg.eval_batch_size, device)
             record = {"epoch": epoch, "train_loss": train_metrics["loss"], "train_accuracy": train_metrics["accuracy"],
                       "val_loss": val_metrics["loss"], "val_accuracy": val_metrics["accuracy"]}
