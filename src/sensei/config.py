@@ -216,7 +216,7 @@ def _unwrap_optional(tp: Any) -> tuple[Any, bool]:
     return tp, False
 
 
-def _coerce(value: Any, tp: Any, key: str) -> Any:
+def coerce(value: Any, tp: Any, key: str) -> Any:
     """Check ``value`` against the dataclass field type ``tp``; convert strings from the CLI."""
     inner, optional = _unwrap_optional(tp)
     if isinstance(value, str) and inner is not str:
@@ -288,7 +288,7 @@ def set_key(cfg: Config, key: str, value: Any) -> None:
         raise ConfigError(f"unknown config key {key!r}{hint}")
     section = getattr(cfg, parts[0])
     ftype = typing.get_type_hints(type(section))[parts[1]]
-    setattr(section, parts[1], _coerce(value, ftype, key))
+    setattr(section, parts[1], coerce(value, ftype, key))
 
 
 def parse_override(text: str) -> tuple[str, str]:

@@ -23,7 +23,7 @@ import torch
 import torch.nn.functional as F
 
 from sensei import __version__
-from sensei.config import _coerce, parse_override
+from sensei.config import coerce, parse_override
 from sensei.errors import ConfigError, SenseiError
 from sensei.motif.data import (LABEL_A, LABEL_B, LABEL_TIE, PreferenceData, apply_split, load_split,
                                make_split, save_split)
@@ -71,13 +71,13 @@ def apply_overrides(cfg: DistillConfig, overrides: list[str]) -> DistillConfig:
         if name not in hints:
             raise ConfigError(f"unknown distill setting {key!r} (known: {', '.join(hints)})")
         if typing.get_origin(hints[name]) is tuple:
-            items = _coerce(value, list, key)
+            items = coerce(value, list, key)
             if not isinstance(items, list) or not items:
                 raise ConfigError(f"{key}: expected a list like [1e-4, 1e-5], got {value!r}")
             element = typing.get_args(hints[name])[0]
-            setattr(cfg, name, tuple(_coerce(v, element, key) for v in items))
+            setattr(cfg, name, tuple(coerce(v, element, key) for v in items))
         else:
-            setattr(cfg, name, _coerce(value, hints[name], key))
+            setattr(cfg, name, coerce(value, hints[name], key))
     if cfg.epochs < 1 or cfg.batch_size < 1:
         raise ConfigError("epochs and batch_size must be >= 1")
     return cfg
