@@ -110,6 +110,8 @@ class _Handler(BaseHTTPRequestHandler):
         state = self.server.state
         if not self.path.endswith("/chat/completions"):
             return self._send(404, {"error": {"message": "not found"}})
+        if self.headers.get("Authorization") == "Bearer reject-me":
+            return self._send(401, {"error": {"message": "Incorrect API key provided"}})
         images = _images(body)
         if len(images) < 2:  # a context question: a free-text reply
             return self._reply(body, "A simulated environment. Interesting: interactions with objects.",
@@ -187,10 +189,12 @@ class FakeVLMServer(ThreadingHTTPServer):
 
 def make_run(run_dir, *, episodes: int = 4, episode_len: int = 25, chunk_len: int = 50,
              views: tuple[str, ...] = ("main",), size: int = 16, frame_every: int = 1,
-             scores: tuple[float, ...] = (0.0, 0.5, 1.0), seed: int = 0) -> dict[str, tuple[int, float]]:
+             scores: tuple[float, ...] = (0.0, 0.5, 1.0), seed: int = 0,
+             tiles: bool = False) -> dict[str, tuple[int, float]]:
     """Write a synthetic collected run (one stream) with stamped random frames; ref -> (uid, score).
 
     Step uid = its global index; ``vector[0]`` (the item flag) is 1 when the score is the highest.
+    Frames are pixel noise, or with ``tiles`` random 8x8-pixel tiles (game-like, compress as PNG).
     """
     from sensei.data.chunks import StepRef, save_chunk
 
@@ -217,7 +221,9 @@ def make_run(run_dir, *, episodes: int = 4, episode_len: int = 25, chunk_len: in
             "frame_mask": mask,
         }
         for v, view in enumerate(views):
-            frames = rng.integers(0, 256, (int(mask.sum()), size, size, 3), dtype=np.uint8)
+            cell = 8 if tiles else 1
+            frames = rng.integers(0, 256, (int(mask.sum()), size // cell, size // cell, 3), dtype=np.uint8)
+            frames = frames.repeat(cell, axis=1).repeat(cell, axis=2)
             chunk[f"frames/{view}"] = np.stack([stamp(f, int(uid), float(oracle[uid]), v)
                                                 for f, uid in zip(frames, idx[mask])]) if mask.any() else frames
         rel = f"replay/stream0/{seq:06d}.npz"

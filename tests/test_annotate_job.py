@@ -139,7 +139,7 @@ def test_two_view_agreement_keeps_only_agreeing_pairs(tmp_path):
 
 
 def test_answers_are_canonicalised_with_the_recorded_order(tmp_path):
-    refs = make_run(tmp_path, episodes=4)
+    make_run(tmp_path, episodes=4)
 
     class FirstAlways(Annotator):
         name = "first"

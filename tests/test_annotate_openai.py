@@ -103,6 +103,48 @@ def test_multi_turn_context_is_generated_once(tmp_path, server):
     assert "context" in dict(db.execute("SELECT key, value FROM meta"))
 
 
+def test_spent_retries_leave_the_pair_pending_for_a_rerun(tmp_path, monkeypatch):
+    refs = make_run(tmp_path, episodes=4)
+    srv = FakeVLMServer(ServerState(faults=Faults(rate_500=0.5))).start()
+    monkeypatch.delenv("OPENAI_API_KEY", raising=False)
+    try:
+        args = ["annotate", str(tmp_path), "--base-url", srv.base_url, "--model", "m", "--prompt", "robodesk",
+                "--pairs", "20", "--retries", "0", "--no-progress"]
+        assert main(args) == 0
+        pairs, requests = read_pairs(tmp_path, "openai")
+        failing = {p[0] for p in pairs if srv.state.faults.kind(presented_key(refs, p[1], p[2], p[3])) == "500"}
+        assert failing and {p[0] for p in pairs if p[4] == "pending"} == failing
+        assert all(r[6] == "HTTP 500" and r[1] is None for r in requests if r[0] in failing)
+        assert main(args) == 0  # the server's second attempt for a key succeeds
+        pairs, _ = read_pairs(tmp_path, "openai")
+        assert all(p[4] == "done" for p in pairs)
+    finally:
+        srv.stop()
+
+
+def test_a_rejected_key_stops_the_job_with_the_servers_message(tmp_path, server, monkeypatch, capsys):
+    make_run(tmp_path, episodes=2)
+    monkeypatch.setenv("OPENAI_API_KEY", "reject-me")
+    assert main(["annotate", str(tmp_path), "--base-url", server.base_url, "--pairs", "5", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "HTTP 401" in err and "Incorrect API key" in err and "reject-me" not in err
+
+
+def test_rate_limit_spaces_requests():
+    import asyncio
+
+    from sensei.annotate.openai_annotator import RateLimiter
+
+    async def five_waits():
+        limiter = RateLimiter(20.0)
+        start = time.monotonic()
+        for _ in range(5):
+            await limiter.wait()
+        return time.monotonic() - start
+
+    assert 0.19 <= asyncio.run(five_waits()) < 1.0
+
+
 def test_kill_9_loses_no_label_and_resends_no_completed_pair(tmp_path):
     refs = make_run(tmp_path, episodes=8)
     srv = FakeVLMServer(ServerState(latency=0.05)).start()

@@ -122,7 +122,7 @@ def _make_annotator(args: argparse.Namespace, max_tokens: int) -> Annotator:
     return OpenAIAnnotator(args.model, base_url=args.base_url, api_key_env=args.api_key_env,
                            temperature=args.temperature, detail=args.detail, max_tokens=max_tokens,
                            timeout=args.timeout, retries=args.retries, rate_limit=args.rate_limit,
-                           prices=load_prices(args.prices))
+                           max_connections=args.concurrency, prices=load_prices(args.prices))
 
 
 def _run_with_progress(run_dir: Path, store: LabelStore, annotator: Annotator, prompt: PromptTemplate | None,

@@ -29,7 +29,6 @@ from sensei.annotate.parse import canonical_label
 from sensei.annotate.pricing import TOKENS_PER_MESSAGE, PriceTable, image_tokens, text_tokens
 from sensei.annotate.prompts import PromptTemplate, pick_context
 from sensei.annotate.store import LabelStore, PendingPair, job_path
-from sensei.data.chunks import load_chunk
 from sensei.errors import ConfigError, SenseiError
 
 # Meta entries that must match when a job is resumed (otherwise labels would be mixed).
@@ -185,7 +184,10 @@ class FrameSource:
             return self._chunks[path]
         if not path.exists():
             raise SenseiError(f"replay chunk {path} is missing: was the run folder moved or pruned?")
-        chunk = load_chunk(path)
+        # Only the keys a query needs: the 64x64 agent images are most of a chunk's bytes.
+        wanted = {"frame_mask", "oracle_score", "vector", *(f"frames/{v}" for v in self.views)}
+        with np.load(path, allow_pickle=False) as npz:
+            chunk = {key: npz[key] for key in npz.files if key in wanted}
         self._chunks[path] = chunk
         if len(self._chunks) > self.cache_chunks:
             self._chunks.popitem(last=False)
@@ -224,7 +226,7 @@ class AnnotationJob:
             await self._ensure_context(pending[0])
         answered = self.store.answered_views()
         queue: asyncio.Queue = asyncio.Queue(maxsize=2 * self.settings.concurrency)
-        block = max(256, 4 * self.settings.concurrency)
+        block = max(64, 2 * self.settings.concurrency)  # small: the first requests start early
 
         async def produce() -> None:
             for start in range(0, len(pending), block):

@@ -79,7 +79,8 @@ class OpenAIAnnotator(Annotator):
     def __init__(self, model: str, *, base_url: str | None = None, api_key_env: str = "OPENAI_API_KEY",
                  temperature: float = 0.2, detail: str = "low", max_tokens: int = 16,
                  timeout: float = 60.0, retries: int = 6, backoff: float = 1.0, max_backoff: float = 60.0,
-                 rate_limit: float | None = None, prices: PriceTable | None = None):
+                 rate_limit: float | None = None, max_connections: int = 128,
+                 prices: PriceTable | None = None):
         import openai
 
         if detail not in ("low", "high", "auto"):
@@ -103,7 +104,11 @@ class OpenAIAnnotator(Annotator):
         self.limiter = RateLimiter(rate_limit)
         self.retried = 0  # attempts beyond the first, summed over all requests
         self._openai = openai
-        self._client = openai.AsyncOpenAI(api_key=api_key, base_url=base_url, timeout=timeout, max_retries=0)
+        # Keep a connection alive per request in flight (the SDK keeps 100): reconnecting costs a round trip.
+        limits = type(openai.DEFAULT_CONNECTION_LIMITS)(max_connections=max(max_connections, 1000),
+                                                        max_keepalive_connections=max_connections)
+        self._client = openai.AsyncOpenAI(api_key=api_key, base_url=base_url, timeout=timeout, max_retries=0,
+                                          http_client=openai.DefaultAsyncHttpxClient(limits=limits))
 
     @property
     def model(self) -> str:
@@ -139,8 +144,12 @@ class OpenAIAnnotator(Annotator):
         for attempt in range(1, self.retries + 2):
             await self.limiter.wait()
             try:
-                response = await self._client.chat.completions.create(
-                    model=self._model, messages=messages, temperature=self.temperature, max_tokens=max_tokens)
+                # client.post (the SDK's route for raw bodies) skips its per-field typed transform,
+                # which costs more CPU than the rest of a request; same errors, same response type.
+                response = await self._client.post(
+                    "/chat/completions", cast_to=self._openai.types.chat.ChatCompletion,
+                    body={"model": self._model, "messages": messages, "temperature": self.temperature,
+                          "max_tokens": max_tokens})
                 return response, attempt, None
             except openai.APIStatusError as err:
                 if err.status_code not in RETRYABLE_STATUS and err.status_code < 500:
