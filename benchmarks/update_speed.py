@@ -1,0 +1,272 @@
+"""Updates per second of sensei's agent vs sheeprl's p2e_dv3, side by side, on CPU.
+
+One update = world model + 8-member ensemble + exploration actor-critic + task actor-critic on a
+random B16 x T64 batch of 64x64 images with 7 discrete actions, at matched model sizes. Each
+measurement runs in a fresh subprocess so that its peak RSS belongs to one implementation; the
+sheeprl side runs ``benchmarks/sheeprl_p2e_update.py`` with the sheeprl venv's python.
+
+    python benchmarks/update_speed.py --sizes tiny,S --threads 2 --warmup 1 --iters 3
+
+Prints a table and writes the results as JSON to ``--out``. SPEC.md's target: ours >= 3x
+sheeprl's updates/s at tiny and >= 1.5x at S.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+SHEEPRL_SCRIPT = HERE / "sheeprl_p2e_update.py"
+DEFAULT_SHEEPRL_PYTHON = "/work/sheeprl-venv/bin/python"
+DEFAULT_OUT = HERE / "results" / "update_speed.json"
+SIZES = ("debug", "tiny", "S", "M", "L")
+TARGET_RATIO = {"tiny": 3.0, "S": 1.5}  # SPEC.md, "The number to beat"
+NUM_ACTIONS = 7  # MiniGrid's action space
+
+
+def random_batch(batch_size: int, batch_length: int, num_actions: int, seed: int) -> dict:
+    """A train batch in the layout Agent.train_step documents: (B, T) CPU tensors."""
+    import torch
+
+    gen = torch.Generator().manual_seed(seed)
+    B, T = batch_size, batch_length
+    is_first = torch.zeros(B, T, dtype=torch.bool)
+    is_first[:, 0] = True
+    action_index = torch.randint(num_actions, (B, T), generator=gen)
+    action = torch.nn.functional.one_hot(action_index, num_actions).float()  # (B, T, A)
+    action[is_first] = 0.0  # the action before an episode's first observation does not exist
+    return {
+        "image": torch.randint(0, 256, (B, T, 64, 64, 3), dtype=torch.uint8, generator=gen),
+        "action": action,
+        "reward": torch.randn(B, T, generator=gen),
+        "is_first": is_first,
+        "is_terminal": torch.zeros(B, T, dtype=torch.bool),
+    }
+
+
+def measure_ours(size: str, threads: int, warmup: int, iters: int, precision: str, channels_last: bool | None,
+                 batch_size: int, batch_length: int, ensemble_size: int, seed: int) -> dict:
+    """Build sensei's p2e agent (with a task policy, as sheeprl's p2e trains one) and time train_step."""
+    import gymnasium as gym
+    import numpy as np
+    import torch
+
+    from sensei.agent import Agent
+    from sensei.config import load_config
+
+    overrides = [
+        f"agent.size={size}",
+        f"agent.batch_size={batch_size}",
+        f"agent.batch_length={batch_length}",
+        f"agent.ensemble_size={ensemble_size}",
+        "behavior.name=p2e",
+        "behavior.task_policy=true",
+        f"agent.threads={threads}",
+        "agent.device=cpu",
+        f"agent.precision={precision}",
+    ]
+    if channels_last is not None:
+        overrides.append(f"agent.channels_last={str(channels_last).lower()}")
+    cfg = load_config("default", overrides)
+    torch.manual_seed(seed)
+    obs_space = gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)})
+    agent = Agent(obs_space, gym.spaces.Discrete(NUM_ACTIONS), cfg)
+    batch = random_batch(batch_size, batch_length, NUM_ACTIONS, seed)
+    for _ in range(warmup):
+        agent.train_step(batch)
+    start, start_cpu = time.perf_counter(), time.process_time()
+    for _ in range(iters):
+        agent.train_step(batch)
+    elapsed, elapsed_cpu = time.perf_counter() - start, time.process_time() - start_cpu
+    return {
+        "impl": "sensei",
+        "size": size,
+        "precision": precision,
+        "channels_last": cfg.agent.channels_last,
+        "threads": torch.get_num_threads(),
+        "batch_size": batch_size,
+        "batch_length": batch_length,
+        "ensemble_size": ensemble_size,
+        "iters": iters,
+        # CPU seconds summed over threads: less sensitive than wall time to other processes' load.
+        "cpu_sec_per_update": elapsed_cpu / iters,
+        "sec_per_update": elapsed / iters,
+        "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,  # ru_maxrss is in KiB
+        "params": sum(agent.parameter_count().values()),
+    }
+
+
+def run_child(command: list[str], threads: int, timeout: float | None) -> dict:
+    """Run one measurement in a fresh process and parse the JSON line it prints last."""
+    env = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
+    try:
+        proc = subprocess.run(command, capture_output=True, text=True, env=env, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return {"error": f"timed out after {timeout:.0f} s: {' '.join(command)}"}
+    lines = [line for line in proc.stdout.splitlines() if line.startswith("{")]
+    if proc.returncode != 0 or not lines:
+        tail = "\n".join(proc.stderr.strip().splitlines()[-15:])
+        return {"error": f"exit {proc.returncode}: {' '.join(command)}\n{tail}"}
+    return json.loads(lines[-1])
+
+
+def common_flags(args: argparse.Namespace, size: str) -> list[str]:
+    return ["--size", size, "--threads", str(args.threads), "--warmup", str(args.warmup), "--iters", str(args.iters),
+            "--batch-size", str(args.batch_size), "--batch-length", str(args.batch_length),
+            "--ensemble-size", str(args.ensemble_size), "--precision", args.precision, "--seed", str(args.seed)]
+
+
+def ours_command(args: argparse.Namespace, size: str) -> list[str]:
+    command = [sys.executable, str(Path(__file__).resolve()), "--measure-ours", *common_flags(args, size)]
+    if args.channels_last is not None:
+        command.append("--channels-last" if args.channels_last else "--no-channels-last")
+    return command
+
+
+def sheeprl_command(args: argparse.Namespace, size: str) -> list[str]:
+    return [args.sheeprl_python, str(SHEEPRL_SCRIPT), "--actions", str(NUM_ACTIONS), *common_flags(args, size)]
+
+
+def compare(ours: dict, sheeprl: dict | None) -> dict:
+    """Updates/s of each side and ours / sheeprl's (None where a side failed or was skipped)."""
+    row = {"ours": ours, "sheeprl": sheeprl, "ratio": None}
+    for side in ("ours", "sheeprl"):
+        result = row[side]
+        if result and "sec_per_update" in result:
+            result["updates_per_sec"] = 1.0 / result["sec_per_update"]
+    if "updates_per_sec" in ours and sheeprl and "updates_per_sec" in sheeprl:
+        row["ratio"] = ours["updates_per_sec"] / sheeprl["updates_per_sec"]
+    return row
+
+
+def format_table(rows: dict[str, dict]) -> str:
+    """The results as a markdown table, one row per size."""
+    columns = ["size", "ours s/update", "sheeprl s/update", "ours updates/s", "sheeprl updates/s", "ratio", "target",
+               "ours peak RSS GB", "sheeprl peak RSS GB", "params ours / sheeprl (M)"]
+
+    def cell(result: dict | None, key: str, fmt: str, scale: float = 1.0) -> str:
+        if result is None:
+            return "skipped"
+        if "error" in result:
+            return "failed"
+        return format(result[key] * scale, fmt)
+
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    for size, row in rows.items():
+        ours, sheeprl = row["ours"], row["sheeprl"]
+        target = TARGET_RATIO.get(size)
+        cells = [
+            size,
+            cell(ours, "sec_per_update", ".2f"), cell(sheeprl, "sec_per_update", ".2f"),
+            cell(ours, "updates_per_sec", ".3f"), cell(sheeprl, "updates_per_sec", ".3f"),
+            "-" if row["ratio"] is None else f"{row['ratio']:.2f}x",
+            "-" if target is None else f">= {target:g}x",
+            cell(ours, "peak_rss_gb", ".2f"), cell(sheeprl, "peak_rss_gb", ".2f"),
+            f"{cell(ours, 'params', '.1f', 1e-6)} / {cell(sheeprl, 'params', '.1f', 1e-6)}",
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def machine_info() -> dict:
+    """What the numbers depend on: CPU, cores, load (other processes running), torch version."""
+    import torch
+
+    cpu = platform.processor()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            cpu = next(line.split(":", 1)[1].strip() for line in fh if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__, "python": platform.python_version(),
+            "loadavg_1m_start": os.getloadavg()[0]}
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", default="tiny,S", help=f"comma-separated model sizes from {', '.join(SIZES)}")
+    parser.add_argument("--size", choices=SIZES, help=argparse.SUPPRESS)  # one size, for --measure-ours
+    parser.add_argument("--threads", type=int, default=2, help="torch threads of each measurement")
+    parser.add_argument("--warmup", type=int, default=1, help="untimed updates before timing")
+    parser.add_argument("--iters", type=int, default=3, help="timed updates")
+    parser.add_argument("--batch-size", type=int, default=16)
+    parser.add_argument("--batch-length", type=int, default=64)
+    parser.add_argument("--ensemble-size", type=int, default=8)
+    parser.add_argument("--precision", choices=("fp32", "bf16"), default="fp32",
+                        help="bf16: autocast for ours, fabric bf16-mixed for sheeprl")
+    parser.add_argument("--channels-last", action=argparse.BooleanOptionalAction, default=None,
+                        help="ours only: agent.channels_last (default: the config's)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--sheeprl-python", default=DEFAULT_SHEEPRL_PYTHON,
+                        help="python of a venv with sheeprl==0.8.4 installed")
+    parser.add_argument("--skip-sheeprl", action="store_true", help="time ours only")
+    parser.add_argument("--timeout", type=float, default=None, help="seconds allowed per measurement")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="where the JSON results are written")
+    parser.add_argument("--measure-ours", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    args.size_list = [s.strip() for s in args.sizes.split(",") if s.strip()]
+    unknown = [s for s in args.size_list if s not in SIZES]
+    if unknown:
+        parser.error(f"unknown size(s) {', '.join(unknown)}; choose from {', '.join(SIZES)}")
+    if args.iters < 1 or args.warmup < 0 or args.threads < 1:
+        parser.error("--iters and --threads must be >= 1 and --warmup >= 0")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    if args.measure_ours:
+        result = measure_ours(args.size or args.size_list[0], args.threads, args.warmup, args.iters, args.precision,
+                              args.channels_last, args.batch_size, args.batch_length, args.ensemble_size, args.seed)
+        print(json.dumps(result), flush=True)
+        return 0
+
+    run_sheeprl = not args.skip_sheeprl
+    if run_sheeprl and not Path(args.sheeprl_python).exists():
+        print(f"sheeprl skipped: {args.sheeprl_python} does not exist (make a venv with `pip install sheeprl==0.8.4` "
+              "and pass its python with --sheeprl-python)", file=sys.stderr)
+        run_sheeprl = False
+
+    info = machine_info()
+    rows: dict[str, dict] = {}
+    for size in args.size_list:
+        print(f"[{size}] sensei ...", file=sys.stderr, flush=True)
+        ours = run_child(ours_command(args, size), args.threads, args.timeout)
+        sheeprl = None
+        if run_sheeprl:
+            print(f"[{size}] sheeprl ...", file=sys.stderr, flush=True)
+            sheeprl = run_child(sheeprl_command(args, size), args.threads, args.timeout)
+        for name, result in (("sensei", ours), ("sheeprl", sheeprl)):
+            if result and "error" in result:
+                print(f"[{size}] {name} failed: {result['error']}", file=sys.stderr)
+        rows[size] = compare(ours, sheeprl)
+    info["loadavg_1m_end"] = os.getloadavg()[0]
+
+    print(format_table(rows))
+    if max(info["loadavg_1m_start"], info["loadavg_1m_end"]) > args.threads + 0.5:
+        print(f"note: load average {info['loadavg_1m_start']:.1f} -> {info['loadavg_1m_end']:.1f} on "
+              f"{info['cores']} cores: other processes were running, the numbers are noisy", file=sys.stderr)
+    report = {
+        "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+        "machine": info,
+        "settings": {k: v for k, v in vars(args).items() if k not in ("measure_ours", "size", "sizes", "out")},
+        "results": rows,
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(report, indent=2, default=str) + "\n")
+    print(f"results written to {args.out}", file=sys.stderr)
+    failed = any("error" in (row[side] or {}) for row in rows.values() for side in ("ours", "sheeprl"))
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
