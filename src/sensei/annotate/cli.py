@@ -156,7 +156,7 @@ def _dry_run(run_dir: Path, settings: JobSettings, args: argparse.Namespace, pro
         store = LabelStore(path)
         try:
             pending_refs = [p.ref_a for p in store.pending()]
-            stored = {(a, b) for a, b in store.db.execute("SELECT ref_a, ref_b FROM pairs")}
+            stored = store.pair_keys()
             context_done = "context" in store.meta()
         finally:
             store.close()

@@ -94,10 +94,14 @@ class LabelStore:
         with self._transaction():
             self.db.executemany("INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)", rows)
 
+    def pair_keys(self) -> set[tuple[str, str]]:
+        """(ref_a, ref_b) of every stored pair."""
+        return {(a, b) for a, b in self.db.execute("SELECT ref_a, ref_b FROM pairs")}
+
     def add_pairs(self, pairs: Iterable[PairRef]) -> int:
         """Insert pairs not already stored (in either order); returns how many were new."""
         now = time.time()
-        existing = {(a, b) for a, b in self.db.execute("SELECT ref_a, ref_b FROM pairs")}
+        existing = self.pair_keys()
         rows = [(p.ref_a, p.ref_b, p.episode_a, p.step_a, p.episode_b, p.step_b, int(p.swapped), now, now)
                 for p in pairs if (p.ref_a, p.ref_b) not in existing and (p.ref_b, p.ref_a) not in existing]
         with self._transaction():
