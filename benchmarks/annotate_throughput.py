@@ -5,6 +5,11 @@ Runs a job through the real openai SDK at each concurrency against
 this process's GIL). Target: >= 100 pairs/s at concurrency 128 with 1 s latency.
 
     python benchmarks/annotate_throughput.py [--latency 1] [--concurrency 1 32 128] [--size 80]
+
+Measured on the shared 2-core CPU box (load average ~3), 1 s latency, robodesk prompt, pairs/s
+(including job start: pair loading, store writes): 80x80 tiles: 1.0 / 30.1 / 109.6 at concurrency
+1 / 32 / 128; 80x80 pixel noise (PNG worst case): 93.9 at 128; 224x224 tiles: 75.1 at 128. The
+client spends ~3 ms CPU per pair (PNG encoding, HTTP, SQLite commit), so a quiet core allows ~300/s.
 """
 
 from __future__ import annotations
