@@ -143,6 +143,7 @@ class RunConfig:
     seed: int = 0
     progress: bool = True
     initial_dataset: bool = False  # marks the replay as D_init (set by `sensei collect`)
+    task: str = "reward"  # the task reward: "reward" = the env's reward, else info["task_rewards"][task]
 
 
 @dataclass
@@ -219,6 +220,8 @@ def _unwrap_optional(tp: Any) -> tuple[Any, bool]:
 def coerce(value: Any, tp: Any, key: str) -> Any:
     """Check ``value`` against the dataclass field type ``tp``; convert strings from the CLI."""
     inner, optional = _unwrap_optional(tp)
+    if optional and isinstance(value, str) and value.strip() in ("null", "None", "~"):
+        value = None
     if isinstance(value, str) and inner is not str:
         parsed = yaml.safe_load(value) if value.strip() else value
         value = parsed

@@ -52,8 +52,9 @@ def _flat(d: dict, prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def prepare_run_dir(run_dir: str | Path, cfg: Config, kind: str = "train") -> Config:
-    """Create or reopen a run folder; a reopened folder must have been made with the same config."""
+def prepare_run_dir(run_dir: str | Path, cfg: Config, kind: str = "train",
+                    init_from: str | Path | None = None, replay_sources: tuple = ()) -> dict[str, Any]:
+    """Create or reopen a run folder (a reopened one must have the same config); returns run.json."""
     run_dir = Path(run_dir)
     saved_path = run_dir / "config.yaml"
     if saved_path.exists():
@@ -73,8 +74,10 @@ def prepare_run_dir(run_dir: str | Path, cfg: Config, kind: str = "train") -> Co
         atomic_write_text(info_path, json.dumps({
             "kind": kind, "env": cfg.env.id, "behavior": cfg.behavior.name,
             "initial_dataset": bool(cfg.run.initial_dataset),
+            "init_from": str(init_from) if init_from else None,
+            "replay_sources": [str(p) for p in replay_sources],
             "created": time.strftime("%Y-%m-%dT%H:%M:%S")}, indent=1))
-    return cfg
+    return json.loads(info_path.read_text())
 
 
 class ActionCodec:
@@ -117,8 +120,12 @@ class Trainer:
     """Runs one training (or collection) job in a run folder; :meth:`run` resumes if possible."""
 
     def __init__(self, cfg: Config, run_dir: str | Path, kind: str = "train",
-                 scorer: Callable[[np.ndarray, np.ndarray | None], np.ndarray] | None = None):
-        self.cfg = prepare_run_dir(run_dir, cfg, kind)
+                 scorer: Callable[[np.ndarray, np.ndarray | None], np.ndarray] | None = None,
+                 init_from: str | Path | None = None, replay_sources: tuple = ()):
+        """``init_from``: a run folder whose world model initialises this run's (finetuning);
+        ``replay_sources``: run folders whose replay is sampled too. Both are kept in run.json."""
+        self.info = prepare_run_dir(run_dir, cfg, kind, init_from, replay_sources)
+        self.cfg = cfg
         self.run_dir = Path(run_dir)
         self.sem_view = "main"  # the annotation frame R_psi scores
         self.scorer = scorer if scorer is not None else self._load_scorer()
@@ -161,13 +168,16 @@ class Trainer:
         cfg = self.cfg
         codec = ActionCodec(envs.action_space)
         agent = Agent(envs.observation_space, envs.action_space, cfg)
-        replay = Replay(self.run_dir, cfg.replay, seed=cfg.run.seed)
+        replay = Replay(self.run_dir, cfg.replay, seed=cfg.run.seed, task=cfg.run.task,
+                        sources=tuple(self.info.get("replay_sources") or ()))
         rng = np.random.default_rng(cfg.run.seed)
         counters = {"env_steps": 0, "updates": 0, "episodes": 0}
         totals: dict[str, int] = defaultdict(int)
         resumed = self._load_checkpoint(agent, replay, counters, totals)
         if resumed:
             rng = np.random.default_rng([cfg.run.seed, counters["env_steps"]])
+        elif self.info.get("init_from"):
+            load_world_model(agent, self.info["init_from"])
 
         metrics_log = JsonlWriter(self.run_dir / "metrics.jsonl")
         episode_log = JsonlWriter(self.run_dir / "episodes.jsonl")
@@ -296,7 +306,7 @@ class Trainer:
         replay.add(stream, step)
         if not is_first:
             ep.length += 1
-            ep.ret += reward
+            ep.ret += reward if self.cfg.run.task == "reward" else float(info["task_rewards"][self.cfg.run.task])
         for name, flag in info["interactions"].items():
             ep.counts[name] += int(bool(flag))
 
@@ -349,6 +359,28 @@ class Trainer:
         np.random.set_state(state["numpy_rng"])
         random.setstate(state["python_rng"])
         return True
+
+
+def load_world_model(agent, run_dir: str | Path) -> None:
+    """Initialise ``agent``'s world model from the latest checkpoint of another run.
+
+    Heads the new agent does not have (e.g. ``r_sem`` when finetuning a SENSEI world model
+    with a task-only behaviour) are left out; every other tensor must match in shape.
+    """
+    path = Path(run_dir) / CHECKPOINT
+    if not path.exists():
+        raise SenseiError(f"{run_dir} has no checkpoint to initialise from (expected {path})")
+    nets = torch.load(path, map_location="cpu", weights_only=False)["agent"]["nets"]
+    prefix = "world_model."
+    own = agent.world_model.state_dict()
+    weights = {k[len(prefix):]: v for k, v in nets.items() if k.startswith(prefix) and k[len(prefix):] in own}
+    mismatched = [k for k, v in weights.items() if v.shape != own[k].shape]
+    if mismatched:
+        raise SenseiError(f"world model of {run_dir} has other sizes ({mismatched[0]}); finetune with its config")
+    missing = [k for k in own if k not in weights and not k.startswith("heads.")]
+    if missing:
+        raise SenseiError(f"world model of {run_dir} lacks {missing[0]}; finetune with its config")
+    agent.world_model.load_state_dict(weights, strict=False)
 
 
 def read_checkpoint_counters(run_dir: str | Path) -> dict[str, int] | None:

@@ -17,6 +17,7 @@ import numpy as np
 
 from sensei.config import ReplayConfig
 from sensei.data import chunks
+from sensei.errors import SenseiError
 
 #: Keys kept in memory and returned by :meth:`Replay.sample`.
 TRAIN_KEYS = ("image", "vector", "action", "reward", "is_first", "is_terminal", "r_sem")
@@ -54,23 +55,39 @@ class _Stream:
 class Replay:
     """In-memory sampling view plus the on-disk chunk store of a run folder."""
 
-    def __init__(self, run_dir: str | os.PathLike, cfg: ReplayConfig, seed: int = 0):
+    def __init__(self, run_dir: str | os.PathLike, cfg: ReplayConfig, seed: int = 0,
+                 task: str = "reward", sources: tuple[str | os.PathLike, ...] = ()):
+        """``task``: the reward the batches carry as ``reward`` ("reward" = the env reward, else
+        the chunks' ``task_reward/<task>``); ``sources``: other run folders whose replay is
+        loaded read-only (finetuning reuses the explored replay)."""
         self.run_dir = Path(run_dir)
         self.cfg = cfg
         self.rng = np.random.default_rng(seed)
+        self.task = task
+        self.reward_key = "reward" if task == "reward" else f"task_reward/{task}"
         self._streams: dict[str, _Stream] = {}
         self._pending: dict[str, list[dict[str, Any]]] = {}
         self._next_seq: dict[str, int] = {}
-        self._load_existing()
+        for source in sources:
+            self._load(Path(source), prefix=f"{Path(source).name}:")
+        self._load(self.run_dir)
 
     # ---- loading -------------------------------------------------------------------------
-    def _load_existing(self) -> None:
-        for stream, paths in chunks.streams(self.run_dir).items():
+    def _load(self, run_dir: Path, prefix: str = "") -> None:
+        for stream, paths in chunks.streams(run_dir).items():
             for path in paths:
-                data = chunks.load_chunk(path)
-                self._stream(stream).extend({k: data[k] for k in TRAIN_KEYS if k in data})
-            self._next_seq[stream] = int(paths[-1].stem) + 1
+                self._stream(prefix + stream).extend(self._train_arrays(chunks.load_chunk(path), path))
+            if not prefix:
+                self._next_seq[stream] = int(paths[-1].stem) + 1
         self._evict()
+
+    def _train_arrays(self, data: dict[str, np.ndarray], where: object) -> dict[str, np.ndarray]:
+        if self.reward_key not in data:
+            tasks = sorted(k.split("/", 1)[1] for k in data if k.startswith("task_reward/"))
+            raise SenseiError(f"{where} has no {self.reward_key!r}; its tasks are: {', '.join(tasks) or 'none'}")
+        out = {k: data[k] for k in TRAIN_KEYS if k in data and k != "reward"}
+        out["reward"] = data[self.reward_key].astype(np.float32)
+        return out
 
     def _stream(self, name: str) -> _Stream:
         if name not in self._streams:
@@ -84,8 +101,10 @@ class Replay:
         step = dict(step)
         step["frame_mask"] = bool(int(step["step"]) % self.cfg.frame_every == 0)
         pending.append(step)
-        self._stream(stream).extend(
-            {k: np.asarray(step[k])[None] for k in TRAIN_KEYS if k in step})
+        arrays = {k: np.asarray(step[k])[None] for k in TRAIN_KEYS if k in step and k != "reward"}
+        reward = step["reward"] if self.reward_key == "reward" else step["task_rewards"][self.task]
+        arrays["reward"] = np.asarray(reward, np.float32)[None]
+        self._stream(stream).extend(arrays)
         self._evict()
         if len(pending) >= self.cfg.chunk:
             self._write(stream)
