@@ -14,6 +14,7 @@ COMMAND_MODULES = [
     "sensei.annotate.cli",
     "sensei.motif.cli",
     "sensei.run_cli",
+    "sensei.pipeline",
 ]
 
 

@@ -38,7 +38,8 @@ from sensei.utils import JsonlWriter, atomic_save, atomic_write_text, clean_tmp_
 CHECKPOINT = Path("checkpoints") / "latest.pt"
 # Keys that may differ between the saved config of a run and the command resuming it.
 RESUMABLE_CHANGES = {"run.steps", "run.progress", "run.log_every", "run.checkpoint_every",
-                     "run.eval_every", "agent.threads", "agent.device"}
+                     "run.eval_every", "agent.threads", "agent.device",
+                     "motif.checkpoint"}  # generation 2 swaps the reward model and continues
 
 
 def _flat(d: dict, prefix: str = "") -> dict[str, Any]:
@@ -124,6 +125,9 @@ class Trainer:
                  init_from: str | Path | None = None, replay_sources: tuple = ()):
         """``init_from``: a run folder whose world model initialises this run's (finetuning);
         ``replay_sources``: run folders whose replay is sampled too. Both are kept in run.json."""
+        if scorer is None and not cfg.motif.checkpoint and cfg.behavior.name in ("sensei", "motif", "fixed"):
+            raise ConfigError(f"behavior {cfg.behavior.name!r} needs a semantic reward model: "
+                              "motif.checkpoint=FOLDER (written by `sensei distill`)")
         self.info = prepare_run_dir(run_dir, cfg, kind, init_from, replay_sources)
         self.cfg = cfg
         self.run_dir = Path(run_dir)
@@ -133,9 +137,10 @@ class Trainer:
     def _load_scorer(self):
         if not self.cfg.motif.checkpoint:
             return None
+        from sensei.agent.agent import resolve_device
         from sensei.motif import load_reward_model
 
-        model = load_reward_model(self.cfg.motif.checkpoint, device="cpu")
+        model = load_reward_model(self.cfg.motif.checkpoint, device=resolve_device(self.cfg.agent.device))
         self.sem_view = model.metadata.get("train_view", "main")
         return lambda frames, vector: model.score(frames, vector, normalize=self.cfg.motif.normalize)
 

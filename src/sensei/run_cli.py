@@ -19,6 +19,15 @@ def register(sub) -> None:
     add_config_arguments(train)
     train.set_defaults(func=_train)
 
+    explore = sub.add_parser(
+        "explore", help="explore with SENSEI (or the motif / fixed ablations) using a distilled R_psi")
+    explore.add_argument("--motif", required=True, metavar="CKPT", help="reward model folder from `sensei distill`")
+    explore.add_argument("--behavior", choices=("sensei", "motif", "fixed"), default="sensei",
+                         help="sensei (Go-Explore switch), motif (beta = 0) or fixed (no switch)")
+    explore.add_argument("--run-dir", required=True, help="run folder; re-running on it resumes")
+    add_config_arguments(explore)
+    explore.set_defaults(func=_explore)
+
     collect = sub.add_parser(
         "collect", help="collect the initial dataset D_init with Plan2Explore (a p2e run marked as D_init)")
     collect.add_argument("--run-dir", required=True, help="run folder; re-running on it resumes")
@@ -51,6 +60,18 @@ def _train(args) -> int:
     cfg = config_from_args(args, extra)
     counters = Trainer(cfg, args.run_dir, kind="train").run()
     print(f"done: {counters['env_steps']} env steps, {counters['updates']} updates -> {args.run_dir}")
+    return 0
+
+
+def _explore(args) -> int:
+    from sensei.run import Trainer
+
+    motif = Path(args.motif)
+    if not (motif / "metadata.json").exists():
+        raise SenseiError(f"{motif} is not a reward model folder (no metadata.json); run `sensei distill` first")
+    cfg = config_from_args(args, {"behavior.name": args.behavior, "motif.checkpoint": str(motif.resolve())})
+    counters = Trainer(cfg, args.run_dir, kind="explore").run()
+    print(f"explored {counters['env_steps']} steps ({counters['episodes']} episodes) -> {args.run_dir}")
     return 0
 
 

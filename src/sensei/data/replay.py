@@ -149,7 +149,9 @@ class Replay:
             raise ValueError(f"no stream holds {length} steps yet ({len(self)} steps stored)")
         starts_per_stream = np.array([len(s) - length + 1 for s in streams], dtype=np.float64)
         which = self.rng.choice(len(streams), size=batch_size, p=starts_per_stream / starts_per_stream.sum())
-        keys = streams[0].arrays.keys()
+        # Keys every stream has: a finetune run's own steps carry no r_sem while the reused
+        # SENSEI replay does, and the task behaviour needs none.
+        keys = set.intersection(*(set(s.arrays) for s in streams))
         batch = {k: [] for k in keys}
         for idx in which:
             stream = streams[idx]

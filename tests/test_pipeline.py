@@ -1,0 +1,68 @@
+"""The whole pipeline at debug size, end to end, and again after an interruption in a stage."""
+
+import json
+
+import pytest
+
+pytest.importorskip("minigrid")
+
+from sensei.cli import main  # noqa: E402
+from sensei.data import chunks  # noqa: E402
+from sensei.errors import ConfigError  # noqa: E402
+from sensei.pipeline import Pipeline, PipelineSettings  # noqa: E402
+from sensei.run import read_checkpoint_counters  # noqa: E402
+
+FLAGS = ["--env", "minigrid:DoorKey-5x5", "--preset", "debug", "--set", "env.max_steps=40",
+         "--set", "run.prefill=48", "--set", "agent.train_ratio=8", "--collect-steps", "200", "--pairs", "150",
+         "--distill-epochs", "2", "--explore-steps", "120", "--finetune-steps", "48", "--no-progress"]
+
+
+def test_pipeline_end_to_end_then_resume_after_an_interrupted_stage(tmp_path, capsys, monkeypatch):
+    root = tmp_path / "pipe"
+    # Interrupt the explore stage on its first sensei run: the stages before it must be kept.
+    import sensei.run as run_module
+
+    original = run_module.Trainer.run
+    calls = {"n": 0}
+
+    def interrupted(self):
+        calls["n"] += 1
+        if calls["n"] == 2:  # 1 = collect, 2 = the first exploration run
+            raise KeyboardInterrupt
+        return original(self)
+
+    monkeypatch.setattr(run_module.Trainer, "run", interrupted)
+    assert main(["pipeline", "--run-dir", str(root), *FLAGS]) == 130
+    state = json.loads((root / "pipeline.json").read_text())
+    assert state["done"] == ["collect", "annotate", "distill"]
+    monkeypatch.setattr(run_module.Trainer, "run", original)
+
+    assert main(["pipeline", "--run-dir", str(root), *FLAGS]) == 0
+    out = capsys.readouterr().out
+    assert "[pipeline:collect] complete, skipped" in out and "[pipeline:distill] complete, skipped" in out
+    state = json.loads((root / "pipeline.json").read_text())
+    assert state["done"] == ["collect", "annotate", "distill", "explore", "finetune", "report"]
+    assert read_checkpoint_counters(root / "collect")["env_steps"] == 200
+    for method in ("sensei", "p2e"):
+        assert read_checkpoint_counters(root / "explore" / f"{method}-s0")["env_steps"] == 120
+    for method in ("sensei", "p2e", "scratch"):
+        assert read_checkpoint_counters(root / "finetune" / f"{method}-s0")["env_steps"] == 48
+    # SENSEI stored R_psi's r_sem for every step it took.
+    sensei_chunks = [chunks.load_chunk(p) for p in chunks.list_chunks(root / "explore" / "sensei-s0")]
+    assert all("r_sem" in c for c in sensei_chunks)
+    assert not any("r_sem" in chunks.load_chunk(p) for p in chunks.list_chunks(root / "explore" / "p2e-s0"))
+    report = (root / "report" / "report.md").read_text()
+    for png in ("interactions.png", "task_reward.png", "finetune.png", "r_sem_episode.png"):
+        assert (root / "report" / png).stat().st_size > 5000
+        assert png in report
+    assert "| sensei | 1 |" in report and "| p2e | 1 |" in report
+
+    # A third run has nothing left to do.
+    assert main(["pipeline", "--run-dir", str(root), *FLAGS]) == 0
+    assert "[pipeline:finetune] complete, skipped" in capsys.readouterr().out
+
+
+def test_pipeline_refuses_other_settings(tmp_path):
+    Pipeline(tmp_path, PipelineSettings(env="minigrid:DoorKey-5x5"))._save()
+    with pytest.raises(ConfigError, match="pairs"):
+        Pipeline(tmp_path, PipelineSettings(env="minigrid:DoorKey-5x5", pairs=7))
