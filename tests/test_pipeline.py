@@ -1,12 +1,15 @@
 """The whole pipeline at debug size, end to end, and again after an interruption in a stage."""
 
 import json
+from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("minigrid")
 
 from sensei.cli import main  # noqa: E402
+from sensei.config import read_config  # noqa: E402
 from sensei.data import chunks  # noqa: E402
 from sensei.errors import ConfigError  # noqa: E402
 from sensei.pipeline import Pipeline, PipelineSettings  # noqa: E402
@@ -66,3 +69,56 @@ def test_pipeline_refuses_other_settings(tmp_path):
     Pipeline(tmp_path, PipelineSettings(env="minigrid:DoorKey-5x5"))._save()
     with pytest.raises(ConfigError, match="pairs"):
         Pipeline(tmp_path, PipelineSettings(env="minigrid:DoorKey-5x5", pairs=7))
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    root = tmp_path_factory.mktemp("pipe")
+    assert main(["pipeline", "--run-dir", str(root), *FLAGS, "--finetune-steps", "0"]) == 0
+    return root
+
+
+def _stored_vs_scored(run_dir, model):
+    stored, scored = [], []
+    for path in chunks.list_chunks(run_dir):
+        chunk = chunks.load_chunk(path)
+        mask = chunk["frame_mask"]
+        stored.append(chunk["r_sem"][mask])
+        scored.append(model.score(chunk["frames/main"], chunk["vector"][mask]))
+    return np.concatenate(stored), np.concatenate(scored)
+
+
+def test_r_sem_in_the_sensei_replay_equals_r_psi_on_those_frames(finished):
+    from sensei.motif import load_reward_model
+
+    model = load_reward_model(finished / "motif")
+    stored, scored = _stored_vs_scored(finished / "explore" / "sensei-s0", model)
+    assert len(stored) >= 120 and stored.std() > 0
+    np.testing.assert_allclose(stored, scored, rtol=1e-4, atol=1e-5)
+
+
+def test_reannotate_generation_2(finished, capsys):
+    from sensei.annotate.store import LabelStore
+    from sensei.motif import load_reward_model
+
+    run_dir = finished / "explore" / "sensei-s0"
+    argv = ["reannotate", str(run_dir), "--steps", "40", "--pairs", "60", "--epochs", "1", "--no-progress"]
+    assert main(argv) == 0
+    store = LabelStore(run_dir / "annotations" / "gen2" / "labels.sqlite")
+    try:
+        assert store.counts()["done"] == 60
+    finally:
+        store.close()
+    gen2 = load_reward_model(run_dir / "motif-gen2")
+    sources = gen2.metadata["label_source"]["stores"]
+    assert [Path(s["run_dir"]).name for s in sources] == ["collect", "sensei-s0"]
+    assert read_checkpoint_counters(run_dir)["env_steps"] == 160
+    cfg = read_config(run_dir / "config.yaml")
+    assert Path(cfg.motif.checkpoint) == (run_dir / "motif-gen2").resolve()
+    # Every stored step, old (relabelled) and new, carries generation 2's reward.
+    stored, scored = _stored_vs_scored(run_dir, gen2)
+    np.testing.assert_allclose(stored, scored, rtol=1e-4, atol=1e-5)
+    assert json.loads((run_dir / "reannotate.json").read_text())["done"] == ["annotate", "distill", "relabel", "explore"]
+    capsys.readouterr()
+    assert main(argv) == 0  # resumes: nothing left to do
+    assert "[pipeline:reannotate" not in capsys.readouterr().out

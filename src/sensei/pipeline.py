@@ -29,6 +29,19 @@ from sensei.utils import atomic_write_text
 STAGES = ("collect", "annotate", "distill", "explore", "finetune", "report")
 
 
+def run_sensei(stage: str, argv: list[str]) -> None:
+    """Run one ``sensei`` subcommand as a pipeline stage; a failure names the command to fix."""
+    from sensei.cli import main
+
+    print(f"[pipeline:{stage}] sensei {shlex.join(argv)}", flush=True)
+    status = main(argv)
+    if status == 130:
+        raise KeyboardInterrupt
+    if status != 0:
+        raise SenseiError(f"pipeline stage {stage!r} failed: sensei {shlex.join(argv)} "
+                          "(fix the cause and re-run; finished stages are kept)")
+
+
 @dataclass
 class PipelineSettings:
     """What the pipeline runs; stored in pipeline.json, a resumed pipeline must match it."""
@@ -98,17 +111,6 @@ class Pipeline:
             flags += ["--set", text]
         return flags
 
-    def _sensei(self, stage: str, argv: list[str]) -> None:
-        from sensei.cli import main
-
-        print(f"[pipeline:{stage}] sensei {shlex.join(argv)}", flush=True)
-        status = main(argv)
-        if status == 130:
-            raise KeyboardInterrupt
-        if status != 0:
-            raise SenseiError(f"pipeline stage {stage!r} failed: sensei {shlex.join(argv)} "
-                              "(fix the cause and re-run the pipeline; finished stages are kept)")
-
     def run(self) -> Path:
         """Run every stage not yet complete; returns the report's path."""
         self.root.mkdir(parents=True, exist_ok=True)
@@ -124,7 +126,7 @@ class Pipeline:
 
     def _stage_collect(self) -> None:
         s = self.settings
-        self._sensei("collect", ["collect", "--run-dir", str(self.collect_dir), "--steps", str(s.collect_steps),
+        run_sensei("collect", ["collect", "--run-dir", str(self.collect_dir), "--steps", str(s.collect_steps),
                                  *self._train_flags(s.seeds[0])])
 
     def _stage_annotate(self) -> None:
@@ -133,7 +135,7 @@ class Pipeline:
                 *s.annotate_args]
         if not s.progress:
             argv.append("--no-progress")
-        self._sensei("annotate", argv)
+        run_sensei("annotate", argv)
         from sensei.annotate.store import LabelStore
         from sensei.motif.distill import find_label_stores
 
@@ -153,7 +155,7 @@ class Pipeline:
                 "--epochs", str(s.distill_epochs), *s.distill_args]
         if not s.progress:
             argv.append("--no-progress")
-        self._sensei("distill", argv)
+        run_sensei("distill", argv)
 
     def _stage_explore(self) -> None:
         s = self.settings
@@ -165,7 +167,7 @@ class Pipeline:
                 else:
                     argv = ["train", "--behavior", method]
                 argv += ["--run-dir", run_dir, "--steps", str(s.explore_steps), *self._train_flags(seed)]
-                self._sensei("explore", argv)
+                run_sensei("explore", argv)
 
     def _stage_finetune(self) -> None:
         s = self.settings
@@ -175,9 +177,9 @@ class Pipeline:
                   f"run.progress={str(s.progress).lower()}"]
         for seed in s.seeds:
             for method in self.methods():
-                self._sensei("finetune", ["finetune", str(self.explore_dir(method, seed)), *common,
+                run_sensei("finetune", ["finetune", str(self.explore_dir(method, seed)), *common,
                                           "--out", str(self.finetune_dir(method, seed))])
-            self._sensei("finetune", ["finetune", str(self.explore_dir("sensei", seed)), *common, "--scratch",
+            run_sensei("finetune", ["finetune", str(self.explore_dir("sensei", seed)), *common, "--scratch",
                                       "--out", str(self.finetune_dir("scratch", seed))])
 
     def _stage_report(self) -> None:
@@ -234,8 +236,80 @@ DEMO = PipelineSettings(
 )
 
 
+GEN2_STAGES = ("annotate", "distill", "relabel", "explore")
+
+
+def reannotate(run_dir: str | Path, steps: int, pairs: int, annotate_args: list[str] | None = None,
+               epochs: int = 10, progress: bool = True) -> Path:
+    """Generation 2 (paper, Pokemon Red): label pairs from a SENSEI run's own replay with the same
+    annotator and prompt, retrain R_psi on old + new labels, relabel the replay, explore ``steps`` more.
+
+    Stages are tracked in ``RUN_DIR/reannotate.json``; re-running resumes. Returns the new R_psi folder.
+    """
+    from sensei.config import read_config
+    from sensei.run import read_checkpoint_counters
+
+    run_dir = Path(run_dir)
+    cfg = read_config(run_dir / "config.yaml") if (run_dir / "config.yaml").exists() else None
+    if cfg is None or not cfg.motif.checkpoint:
+        raise SenseiError(f"{run_dir} is not a SENSEI run with a reward model (motif.checkpoint); "
+                          "run `sensei explore` first")
+    state_path = run_dir / "reannotate.json"
+    if state_path.exists():
+        state = json.loads(state_path.read_text())
+    else:
+        gen1 = Path(cfg.motif.checkpoint)
+        stores = json.loads((gen1 / "metadata.json").read_text())["label_source"]["stores"]
+        counters = read_checkpoint_counters(run_dir) or {"env_steps": 0}
+        state = {"gen1": str(gen1), "old_labels": [st["path"] for st in stores], "annotator": stores[0]["annotator"],
+                 "model": stores[0]["model"], "prompt": stores[0]["prompt"], "view": stores[0]["view"],
+                 "target_steps": counters["env_steps"] + steps, "done": []}
+    gen2 = run_dir / "motif-gen2"
+
+    def save() -> None:
+        atomic_write_text(state_path, json.dumps(state, indent=1))
+
+    save()
+    no_progress = [] if progress else ["--no-progress"]
+    for stage in GEN2_STAGES:
+        if stage in state["done"]:
+            continue
+        if stage == "annotate":
+            argv = ["annotate", str(run_dir), "--annotator", state["annotator"], "--job", "gen2",
+                    "--pairs", str(pairs), "--views", state["view"], *no_progress]
+            if state["annotator"] != "oracle":
+                argv += ["--model", state["model"], "--prompt", state["prompt"]]
+            run_sensei("reannotate:annotate", argv + list(annotate_args or []))
+        elif stage == "distill":
+            labels = [*state["old_labels"], str(run_dir / "annotations" / "gen2" / "labels.sqlite")]
+            run_sensei("reannotate:distill", ["distill", str(run_dir), "--out", str(gen2), "--epochs", str(epochs), *no_progress,
+                           *[arg for path in labels for arg in ("--labels", path)]])
+        elif stage == "relabel":
+            run_sensei("reannotate:relabel", ["relabel", str(run_dir), "--motif", str(gen2), *no_progress])
+        else:
+            from sensei.run import Trainer
+
+            cfg.motif.checkpoint, cfg.run.steps, cfg.run.progress = str(gen2.resolve()), state["target_steps"], progress
+            print(f"[pipeline:reannotate:explore] continuing {run_dir} to step {cfg.run.steps} with {gen2}", flush=True)
+            Trainer(cfg, run_dir, kind="explore").run()
+        state["done"].append(stage)
+        save()
+    return gen2
+
+
 def register(sub) -> None:
-    """Add ``sensei pipeline`` and ``sensei demo``."""
+    """Add ``sensei pipeline``, ``sensei demo`` and ``sensei reannotate``."""
+    r = sub.add_parser("reannotate", help="generation 2: annotate a SENSEI run's own data, retrain R_psi on "
+                                          "old + new labels, relabel, continue exploring")
+    r.add_argument("run_dir", help="a SENSEI exploration run folder")
+    r.add_argument("--steps", type=int, required=True, help="further exploration steps with the new R_psi")
+    r.add_argument("--pairs", type=int, default=1000, help="new pairs to annotate")
+    r.add_argument("--epochs", type=int, default=10, help="R_psi training epochs")
+    r.add_argument("--annotate-args", default="", help="extra `sensei annotate` flags as one string "
+                                                       "(e.g. \"--base-url URL\" for an openai endpoint)")
+    r.add_argument("--no-progress", action="store_true")
+    r.set_defaults(func=_reannotate)
+
     p = sub.add_parser("pipeline", help="collect -> annotate -> distill -> explore -> finetune -> report, resumable")
     p.add_argument("--env", required=True, help="environment id")
     p.add_argument("--run-dir", required=True, help="pipeline folder; re-running on it resumes")
@@ -287,4 +361,11 @@ def _demo(args) -> int:
     start = time.time()
     report = Pipeline(args.run_dir, settings).run()
     print(f"demo finished in {(time.time() - start) / 60:.1f} min; report: {report}")
+    return 0
+
+
+def _reannotate(args) -> int:
+    gen2 = reannotate(args.run_dir, args.steps, args.pairs, shlex.split(args.annotate_args), args.epochs,
+                      progress=not args.no_progress)
+    print(f"generation 2 reward model: {gen2}; exploration continued in {args.run_dir}")
     return 0
