@@ -11,9 +11,9 @@ from sensei.errors import SenseiError
 # Modules with ``register(subparsers)``; each adds its subcommands and sets ``func``.
 COMMAND_MODULES = [
     "sensei.envs.cli",
+    "sensei.run_cli",
     "sensei.annotate.cli",
     "sensei.motif.cli",
-    "sensei.run_cli",
     "sensei.pipeline",
 ]
 
