@@ -17,7 +17,7 @@ Public API (what the loop calls)::
     agent.checkpoint_state() -> dict; agent.load_checkpoint_state(d)
 
 Helpers for tests and analysis: ``agent.world_model.loss(batch)`` (total, parts, posterior
-states), ``agent.disagreement(cat(h, z, a))`` (r_dis), ``agent.imagine`` / ``agent.imagined_rewards``.
+states), ``agent.disagreement(h, z, a)`` (r_dis), ``agent.imagine`` / ``agent.imagined_rewards``.
 
 Modules: ``distributions`` (symlog, twohot, unimix categoricals), ``nets`` (MLP, GRU, CNNs),
 ``world_model`` (RSSM, heads, KL balancing), ``ensemble`` (Plan2Explore), ``actor_critic``

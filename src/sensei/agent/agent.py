@@ -16,6 +16,7 @@ from sensei.agent.actor_critic import ActorCritic
 from sensei.agent.behaviors import (ExplorationReward, reward_head_gradient, reward_sources, uses_disagreement,
                                     uses_semantic_reward)
 from sensei.agent.ensemble import Ensemble
+from sensei.agent.nets import LatentFeat
 from sensei.agent.world_model import WorldModel
 from sensei.config import Config, resolve_sizes
 from sensei.errors import ConfigError, SenseiError
@@ -77,9 +78,8 @@ class Agent:
 
         self.world_model = WorldModel(self.action_dim, agent_cfg, heads, vector_dim, vector_binary)
         feat_dim = self.world_model.feat_dim
-        latent_dim = agent_cfg.stoch * agent_cfg.classes
-        self.ensemble = (Ensemble(agent_cfg.ensemble_size, feat_dim + self.action_dim, latent_dim,
-                                  agent_cfg.ensemble_units, agent_cfg.ensemble_layers)
+        self.ensemble = (Ensemble(agent_cfg.ensemble_size, agent_cfg.deter + self.action_dim, agent_cfg.stoch,
+                                  agent_cfg.classes, agent_cfg.ensemble_units, agent_cfg.ensemble_layers)
                          if uses_disagreement(behavior_cfg) else None)
         self.exploration_reward = ExplorationReward(behavior_cfg)
         sources = reward_sources(behavior_cfg)
@@ -218,11 +218,12 @@ class Agent:
         deter, stoch = post["deter"].detach(), post["stoch"].detach()  # (B, T, deter), (B, T, S*K)
         if self.ensemble is not None:
             # Pair (h_t, z_t, a_t) with z_{t+1}; a_t is stored with observation t+1.
-            inputs = torch.cat([deter[:, :-1], stoch[:, :-1], data["action"][:, 1:]], -1).flatten(0, 1)
+            dense = torch.cat([deter[:, :-1], data["action"][:, 1:]], -1).flatten(0, 1)  # (B*(T-1), deter+A)
+            stoch_index = self.ensemble.stoch_index(stoch[:, :-1]).flatten(0, 1)  # (B*(T-1), S)
             target = post["post_probs"][:, 1:].detach().flatten(0, 1)
             valid = ~data["is_first"][:, 1:].flatten()
             with self._autocast():
-                ensemble_loss = self.ensemble.loss(inputs, target, valid)
+                ensemble_loss = self.ensemble.loss(dense, stoch_index, target, valid)
             self.ensemble_opt.zero_grad(set_to_none=True)
             ensemble_loss.backward()
             metrics["ensemble/loss"] = ensemble_loss.detach()
@@ -253,21 +254,34 @@ class Agent:
             metrics[f"reward/{name}"] = reward.detach().float().mean()
         return metrics
 
-    def imagine(self, ac: ActorCritic, start: dict[str, Tensor]) -> dict[str, Tensor]:
-        """Roll the prior forward ``horizon`` steps under ``ac``'s actor (trajectory layout of actor_critic)."""
-        rssm, horizon = self.world_model.rssm, self.cfg.agent.horizon
+    def imagine(self, ac: ActorCritic, start: dict[str, Tensor]) -> dict[str, Tensor | LatentFeat]:
+        """Roll the prior forward ``horizon`` steps under ``ac``'s actor (trajectory layout of actor_critic).
+
+        Without gradients (REINFORCE actors) the features are :class:`LatentFeat`, which every
+        head reads as cheaply as dense ones; a dynamics-backprop actor gets dense features.
+        """
+        rssm, horizon, classes = self.world_model.rssm, self.cfg.agent.horizon, self.cfg.agent.classes
         deter, stoch = start["deter"], start["stoch"]  # (N, deter), (N, S*K)
-        feats = [self.world_model.feat(deter, stoch)]
+
+        def features(deter: Tensor, stoch: Tensor) -> Tensor | LatentFeat:
+            if ac.backprop:
+                return self.world_model.feat(deter, stoch)
+            return LatentFeat.from_dense(deter, stoch, classes)
+
+        feats = [features(deter, stoch)]
         actions, entropies = [], []
         for _ in range(horizon):
             # The actor sees stop-gradient states; dynamics gradients reach it through its action.
             action, entropy = ac.actor.sample(feats[-1].detach(), with_entropy=ac.backprop)
             deter = rssm.dynamics(deter, stoch, action.to(stoch.dtype))
             stoch = rssm.sample(rssm.prior(deter))
-            feats.append(self.world_model.feat(deter, stoch))
+            feats.append(features(deter, stoch))
             actions.append(action)
             entropies.append(entropy)
-        feat = torch.stack(feats)  # (H+1, N, F)
+        if ac.backprop:
+            feat = torch.stack(feats)  # (H+1, N, F)
+        else:
+            feat = LatentFeat(torch.stack([f.deter for f in feats]), torch.stack([f.index for f in feats]), classes)
         cont = self.world_model.continuation(feat[1:])  # (H, N)
         reach = torch.cat([start["cont"].unsqueeze(0), self.cfg.agent.discount * cont[:-1].detach()])
         traj = {"feat": feat, "action": torch.stack(actions), "cont": cont, "weight": torch.cumprod(reach, 0)}
@@ -275,27 +289,36 @@ class Agent:
             traj["entropy"] = torch.stack(entropies)
         return traj
 
-    def imagined_rewards(self, sources: tuple[str, ...], traj: dict[str, Tensor]) -> dict[str, Tensor]:
+    def imagined_rewards(self, sources: tuple[str, ...], traj: dict[str, Tensor | LatentFeat]) -> dict[str, Tensor]:
         """{source: (H, N)} rewards of the imagined transitions s_t -> s_{t+1}.
 
-        Head rewards are read at s_{t+1}; r_dis from (h_t, z_t, a_t). r_dis carries no
-        gradient except for a dynamics-backprop actor, which needs it to reach the actions.
+        Head rewards are read at s_{t+1}; r_dis from (h_t, z_t, a_t). r_dis is computed without
+        gradient except for a dynamics-backprop actor, where it reaches the action through h_t and a_t.
         """
         rewards = {}
         for name in sources:
             if name == "r_dis":
-                inputs = torch.cat([traj["feat"][:-1], traj["action"].to(traj["feat"].dtype)], -1)  # (H, N, F+A)
-                with torch.set_grad_enabled(torch.is_grad_enabled() and inputs.requires_grad):
-                    rewards[name] = self.disagreement(inputs.flatten(0, 1)).view(inputs.shape[:2])
+                feat = traj["feat"][:-1]
+                if isinstance(feat, LatentFeat):
+                    deter, stoch_index = feat.deter, feat.index  # (H, N, deter), (H, N, S)
+                else:
+                    deter = feat[..., :self.cfg.agent.deter]
+                    stoch_index = self.ensemble.stoch_index(feat[..., self.cfg.agent.deter:])
+                action = traj["action"]
+                with torch.set_grad_enabled(torch.is_grad_enabled() and action.requires_grad):
+                    dense = torch.cat([deter, action.to(deter.dtype)], -1).flatten(0, 1)
+                    r_dis = self.ensemble.disagreement(dense, stoch_index.flatten(0, 1))
+                rewards[name] = r_dis.view(action.shape[:2])
             else:
                 rewards[name] = self.world_model.predict(name, traj["feat"][1:])
         return rewards
 
-    def disagreement(self, inputs: Tensor) -> Tensor:
-        """Ensemble disagreement r_dis for (N, feat + action) inputs cat(h, z, a) -> (N,)."""
+    def disagreement(self, deter: Tensor, stoch: Tensor, action: Tensor) -> Tensor:
+        """Ensemble disagreement r_dis of (h_t, z_t, a_t): (N, deter), (N, S*K) one-hot, (N, A) -> (N,)."""
         if self.ensemble is None:
             raise SenseiError(f"behaviour {self.cfg.behavior.name!r} has no ensemble; use p2e, sensei or fixed")
-        return self.ensemble.disagreement(inputs)
+        dense = torch.cat([deter, action.to(deter.dtype)], -1)
+        return self.ensemble.disagreement(dense, self.ensemble.stoch_index(stoch))
 
     # -- checkpoints --------------------------------------------------------------------------
     def _optimizers(self) -> dict[str, torch.optim.Optimizer]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from sensei.agent.nets import layer_norm_stacked
@@ -19,43 +20,67 @@ class Ensemble(nn.Module):
     """``size`` MLPs g_theta^n(h_t, z_t, a_t) -> z_{t+1} (paper eq. "Ensemble predictor").
 
     Each member is ``layers`` x (Linear -> LayerNorm -> SiLU) + a linear output, all members'
-    weights stacked on a leading axis so one ``baddbmm`` evaluates the whole ensemble. The
-    target is the next posterior's flattened stoch x classes probabilities (softer than the
-    one-hot sample, so the members' variance measures disagreement rather than sampling noise).
+    weights stacked on a leading axis so one ``bmm`` evaluates the whole ensemble. The input is
+    split into its dense part cat(h_t, a_t) and the one-hot z_t given as class indices: the
+    first layer's z_t product is then a sum of ``stoch`` weight rows (``embedding_bag``) instead
+    of a (N, stoch*classes) matmul, the largest cost of the ensemble. The target is the next
+    posterior's flattened stoch x classes probabilities (softer than the one-hot sample, so the
+    members' variance measures disagreement rather than sampling noise).
     """
 
-    def __init__(self, size: int, inp: int, out: int, units: int, layers: int):
+    def __init__(self, size: int, dense_dim: int, stoch: int, classes: int, units: int, layers: int):
         super().__init__()
-        self.size = size
-        dims = [inp] + [units] * layers
-        self.weights = nn.ParameterList(_uniform((size, d_in, d_out), d_in) for d_in, d_out in zip(dims, dims[1:]))
+        if layers < 1:
+            raise ValueError("the ensemble needs at least one hidden layer (agent.ensemble_layers >= 1)")
+        self.size, self.stoch, self.classes, self.units = size, stoch, classes, units
+        fan_in = dense_dim + stoch * classes
+        # First layer of all members side by side: (in, E * units), member e in columns e*units:(e+1)*units.
+        self.dense_weight = _uniform((dense_dim, size * units), fan_in)
+        self.stoch_weight = _uniform((stoch * classes, size * units), fan_in)
+        self.weights = nn.ParameterList(_uniform((size, units, units), units) for _ in range(layers - 1))
         self.norm_weights = nn.ParameterList(nn.Parameter(torch.ones(size, 1, units)) for _ in range(layers))
         self.norm_biases = nn.ParameterList(nn.Parameter(torch.zeros(size, 1, units)) for _ in range(layers))
-        self.out_weight = _uniform((size, dims[-1], out), dims[-1])
-        self.out_bias = nn.Parameter(torch.zeros(size, 1, out))
+        self.out_weight = _uniform((size, units, stoch * classes), units)
+        self.out_bias = nn.Parameter(torch.zeros(size, 1, stoch * classes))
+        self.register_buffer("class_offsets", torch.arange(stoch) * classes, persistent=False)
 
-    def forward(self, x: Tensor) -> Tensor:
-        """(N, inp) -> (E, N, out) predictions of every member."""
-        first = self.weights[0]  # (E, inp, units)
-        # The input is shared by all members: one (N, inp) @ (inp, E*units) GEMM instead of E.
-        hidden = (x @ first.permute(1, 0, 2).reshape(first.shape[1], -1)).view(x.shape[0], self.size, -1)
-        hidden = hidden.transpose(0, 1)  # (E, N, units)
-        hidden = nn.functional.silu(layer_norm_stacked(hidden, self.norm_weights[0], self.norm_biases[0]))
-        for weight, norm_w, norm_b in zip(self.weights[1:], self.norm_weights[1:], self.norm_biases[1:]):
-            hidden = nn.functional.silu(layer_norm_stacked(torch.bmm(hidden, weight), norm_w, norm_b))
-        return torch.baddbmm(self.out_bias, hidden, self.out_weight)  # (E, N, out)
+    def stoch_index(self, stoch: Tensor) -> Tensor:
+        """Flattened one-hot z (..., stoch*classes) -> class indices (..., stoch)."""
+        return stoch.unflatten(-1, (self.stoch, self.classes)).argmax(-1)
 
-    def loss(self, x: Tensor, target: Tensor, mask: Tensor | None = None) -> Tensor:
+    def hidden(self, dense: Tensor, stoch_index: Tensor) -> Tensor:
+        """The last hidden layer of every member (E, N, units)."""
+        hidden = dense @ self.dense_weight  # (N, E*units)
+        hidden = hidden + F.embedding_bag(stoch_index + self.class_offsets, self.stoch_weight, mode="sum")
+        hidden = hidden.view(dense.shape[0], self.size, self.units).transpose(0, 1)  # (E, N, units)
+        hidden = F.silu(layer_norm_stacked(hidden, self.norm_weights[0], self.norm_biases[0]))
+        for weight, norm_w, norm_b in zip(self.weights, self.norm_weights[1:], self.norm_biases[1:]):
+            hidden = F.silu(layer_norm_stacked(torch.bmm(hidden, weight), norm_w, norm_b))
+        return hidden
+
+    def forward(self, dense: Tensor, stoch_index: Tensor) -> Tensor:
+        """dense (N, D) = cat(h, a), stoch_index (N, stoch) -> (E, N, stoch*classes) predictions of every member."""
+        return torch.baddbmm(self.out_bias, self.hidden(dense, stoch_index), self.out_weight)
+
+    def loss(self, dense: Tensor, stoch_index: Tensor, target: Tensor, mask: Tensor | None = None) -> Tensor:
         """Mean squared error of every member against ``target`` (N, out), summed over members."""
-        sq_err = (self(x) - target.unsqueeze(0)).pow(2).mean(-1)  # (E, N)
+        sq_err = (self(dense, stoch_index) - target.unsqueeze(0)).pow(2).mean(-1)  # (E, N)
         if mask is None:
             return sq_err.mean(-1).sum()
         mask = mask.to(sq_err.dtype)
         return ((sq_err * mask).sum(-1) / mask.sum().clamp(min=1.0)).sum()
 
-    def disagreement(self, x: Tensor, chunk: int = 2048) -> Tensor:
-        """r_dis = (1/J) sum_j Var_n(z_hat^n_j) (paper eq. for r^dis): (N, inp) -> (N,).
+    def disagreement(self, dense: Tensor, stoch_index: Tensor, chunk: int = 512) -> Tensor:
+        """r_dis = (1/J) sum_j Var_n(z_hat^n_j) (paper eq. for r^dis): (N, D), (N, stoch) -> (N,).
 
-        Evaluated ``chunk`` rows at a time so the (E, chunk, out) predictions stay in cache.
+        The population variance over members, evaluated ``chunk`` rows at a time so the
+        (E, chunk, J) predictions stay in cache, centred in place (several times faster on
+        CPU than ``Tensor.var(0)`` on the stacked predictions).
         """
-        return torch.cat([self(part).float().var(0, unbiased=False).mean(-1) for part in x.split(chunk)])
+        centred_bias = (self.out_bias - self.out_bias.mean(0)).float()  # (E, 1, J)
+        out = []
+        for dense_part, index_part in zip(dense.split(chunk), stoch_index.split(chunk)):
+            preds = torch.bmm(self.hidden(dense_part, index_part), self.out_weight).float()  # (E, n, J)
+            centred = preds.sub_(preds.mean(0)).add_(centred_bias)
+            out.append(torch.linalg.vector_norm(centred, dim=(0, 2)).square() / (self.size * centred.shape[-1]))
+        return torch.cat(out)

@@ -7,6 +7,40 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 
+class LatentFeat:
+    """The features cat(h, z) with the one-hot z kept as class indices.
+
+    Imagination without gradients passes these instead of the dense (..., deter + stoch*classes)
+    features: an :class:`MLP`'s first layer then sums ``stoch`` weight rows (``embedding_bag``)
+    instead of multiplying by a mostly-zero matrix, about 5x cheaper at 32x32 latents.
+    """
+
+    __slots__ = ("deter", "index", "classes")
+
+    def __init__(self, deter: Tensor, index: Tensor, classes: int):
+        self.deter, self.index, self.classes = deter, index, classes  # (..., deter), (..., stoch) long
+
+    @classmethod
+    def from_dense(cls, deter: Tensor, stoch: Tensor, classes: int) -> "LatentFeat":
+        """From h and the flattened one-hot z (..., stoch*classes)."""
+        return cls(deter, stoch.unflatten(-1, (-1, classes)).argmax(-1), classes)
+
+    def __getitem__(self, item) -> "LatentFeat":
+        return LatentFeat(self.deter[item], self.index[item], self.classes)
+
+    @property
+    def shape(self) -> torch.Size:
+        return self.deter.shape
+
+    def detach(self) -> "LatentFeat":
+        return LatentFeat(self.deter.detach(), self.index, self.classes)
+
+    def dense(self) -> Tensor:
+        """The equivalent dense features cat(h, one_hot(z))."""
+        onehot = F.one_hot(self.index, self.classes).flatten(-2).to(self.deter.dtype)
+        return torch.cat([self.deter, onehot], -1)
+
+
 class MLP(nn.Module):
     """``layers`` x (Linear -> LayerNorm -> SiLU), then an optional linear output layer."""
 
@@ -22,9 +56,23 @@ class MLP(nn.Module):
             nn.init.zeros_(self.out.weight)
             nn.init.zeros_(self.out.bias)
 
-    def forward(self, x: Tensor) -> Tensor:
-        x = self.hidden(x)
+    def forward(self, x: Tensor | LatentFeat) -> Tensor:
+        if isinstance(x, LatentFeat):
+            x = self.hidden[1:](self._latent_first_layer(x))
+        else:
+            x = self.hidden(x)
         return self.out(x) if self.out is not None else x
+
+    def _latent_first_layer(self, feat: LatentFeat) -> Tensor:
+        if not len(self.hidden):
+            raise ValueError("LatentFeat inputs need an MLP with at least one hidden layer")
+        first = self.hidden[0]
+        deter_dim, stoch = feat.deter.shape[-1], feat.index.shape[-1]
+        offsets = torch.arange(stoch, device=feat.index.device) * feat.classes
+        index = (feat.index + offsets).reshape(-1, stoch)  # rows of the z part of the weight
+        z_weight = first.weight[:, deter_dim:].t().contiguous()  # (stoch*classes, units); strided gathers are slow
+        z_part = F.embedding_bag(index, z_weight, mode="sum")
+        return F.linear(feat.deter, first.weight[:, :deter_dim]) + z_part.view(*feat.deter.shape[:-1], -1)
 
 
 class LayerNormGRUCell(nn.Module):
