@@ -90,3 +90,11 @@ def test_kl_above_free_nats_balances_dyn_and_rep():
     grad_post, grad_prior = torch.autograd.grad(kl.sum(), [post_logits, prior_logits])
     assert torch.allclose(prior_logits.grad, 0.5 * grad_prior, atol=1e-6)
     assert torch.allclose(post_logits.grad, 0.1 * grad_post, atol=1e-6)
+
+
+def test_twohot_loss_equals_cross_entropy_with_the_code():
+    twohot = TwoHot(255)
+    logits = torch.randn(6, 255)
+    x = torch.tensor([-1e5, -2.0, 0.0, 0.3, 17.0, 1e9])
+    expected = -(twohot.encode(x) * torch.log_softmax(logits, -1)).sum(-1)
+    assert torch.allclose(twohot.loss(logits, x), expected, atol=1e-5)

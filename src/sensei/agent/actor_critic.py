@@ -103,7 +103,7 @@ class Actor(nn.Module):
             log_probs = unimix_logits(raw, self.unimix)
             return (action * log_probs).sum(-1), categorical_entropy(log_probs)
         dist = bounded_normal(raw)
-        return dist.log_prob(action.clamp(-0.999, 0.999)).sum(-1), dist.entropy().sum(-1)
+        return dist.log_prob(action).sum(-1), dist.entropy().sum(-1)
 
 
 class ActorCritic(nn.Module):
@@ -173,8 +173,8 @@ class ActorCritic(nn.Module):
         feat = traj["feat"][:-1].detach()
         critic_loss = 0.0
         for name, (ret, value) in returns.items():
-            logits = self.critics[name](feat)  # (H, N, bins)
-            loss = self.twohot.loss(logits, ret.detach()) + self.twohot.loss(logits, value[:-1].detach())
+            log_probs = torch.log_softmax(self.critics[name](feat).float(), -1)  # (H, N, bins)
+            loss = self.twohot.nll(log_probs, ret.detach()) + self.twohot.nll(log_probs, value[:-1].detach())
             loss = (weight * loss).mean()
             critic_loss = critic_loss + loss
             metrics[f"critic_loss/{name}"] = loss.detach()

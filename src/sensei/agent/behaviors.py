@@ -122,8 +122,11 @@ class ExplorationReward(nn.Module):
                 ) -> tuple[dict[str, Tensor | float], dict[str, Tensor]]:
         """{source: weight} for imagined rewards (H, N) and per-source (return, value); plus metrics.
 
-        For SENSEI the switch signal is the predicted r_sem (``switch_on: reward``, the paper's
-        text) or the lambda-return of the r_sem critic (``switch_on: return``, the authors' code).
+        For SENSEI the switch signal of step t is the predicted r_sem of the transition
+        s_t -> s_{t+1} (``switch_on: reward``, the paper's text) or the lambda-return R_t of the
+        r_sem critic (``switch_on: return``, the authors' code). The first thresholds how
+        interesting the next state is, the second how interesting the future reachable from s_t
+        is, which is smoother and switches to "explore" already on the way to an interesting state.
         """
         if self.quantile is None:
             return static_weights(self.cfg), {}

@@ -28,25 +28,36 @@ class TwoHot(torch.nn.Module):
         super().__init__()
         self.register_buffer("bins", torch.linspace(low, high, bins), persistent=False)
 
-    def encode(self, x: Tensor) -> Tensor:
-        """(...,) real values -> (..., bins) weights on the two bins around symlog(x), clipped to the ends."""
+    def _neighbours(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """Index of the bin below symlog(x) (clipped into the bins' range) and the weight of the one above."""
         bins = self.bins
         y = symlog(x.float()).clamp(bins[0], bins[-1])
         below = (torch.searchsorted(bins, y.contiguous(), right=True) - 1).clamp(0, len(bins) - 2)
-        above = below + 1
-        weight_above = ((y - bins[below]) / (bins[above] - bins[below])).clamp(0.0, 1.0)
-        target = torch.zeros(*y.shape, len(bins), device=y.device, dtype=y.dtype)
+        weight_above = ((y - bins[below]) / (bins[below + 1] - bins[below])).clamp(0.0, 1.0)
+        return below, weight_above
+
+    def encode(self, x: Tensor) -> Tensor:
+        """(...,) real values -> (..., bins) weights on the two bins around symlog(x), clipped to the ends."""
+        below, weight_above = self._neighbours(x)
+        target = torch.zeros(*below.shape, len(self.bins), device=below.device)
         target.scatter_(-1, below.unsqueeze(-1), (1.0 - weight_above).unsqueeze(-1))
-        target.scatter_add_(-1, above.unsqueeze(-1), weight_above.unsqueeze(-1))
+        target.scatter_add_(-1, below.unsqueeze(-1) + 1, weight_above.unsqueeze(-1))
         return target
 
     def decode(self, logits: Tensor) -> Tensor:
         """(..., bins) logits -> (...,) the symexp of the expected bin value."""
         return symexp((torch.softmax(logits.float(), -1) * self.bins).sum(-1))
 
+    def nll(self, log_probs: Tensor, x: Tensor) -> Tensor:
+        """(..., bins) log-probabilities, (...,) targets -> (...,) cross-entropy against the twohot code of x."""
+        below, weight_above = self._neighbours(x)
+        pair = torch.stack([below, below + 1], -1)  # (..., 2): the code is zero everywhere else
+        log_p = log_probs.gather(-1, pair)
+        return -((1.0 - weight_above) * log_p[..., 0] + weight_above * log_p[..., 1])
+
     def loss(self, logits: Tensor, x: Tensor) -> Tensor:
         """(..., bins) logits, (...,) targets -> (...,) cross-entropy against the twohot code of x."""
-        return -(self.encode(x) * torch.log_softmax(logits.float(), -1)).sum(-1)
+        return self.nll(torch.log_softmax(logits.float(), -1), x)
 
 
 def unimix_probs(logits: Tensor, unimix: float) -> Tensor:
