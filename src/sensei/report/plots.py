@@ -37,6 +37,15 @@ def _pyplot():
     return plt
 
 
+def _save(fig, out: str | os.PathLike) -> Path:
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    _pyplot().close(fig)
+    return out
+
+
 def plot_interactions(runs: Runs, out: str | os.PathLike, title: str = "Interactions during exploration") -> Path:
     """Grouped bars: mean interaction count per method with the std over seeds as error bars."""
     plt = _pyplot()
@@ -58,12 +67,7 @@ def plot_interactions(runs: Runs, out: str | os.PathLike, title: str = "Interact
     ax.set_ylabel("count (summed over episodes)")
     ax.set_title(title)
     ax.legend()
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    return _save(fig, out)
 
 
 def _curve(run_dir: Path, grid: np.ndarray, key: str) -> np.ndarray:
@@ -103,9 +107,4 @@ def plot_curves(runs: Runs, out: str | os.PathLike, key: str = "return", bins: i
     ax.set_ylabel(f"episode {key}")
     ax.set_title(title)
     ax.legend()
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    return _save(fig, out)
