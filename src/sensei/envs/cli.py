@@ -9,6 +9,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+from rich.markup import escape
 
 from sensei.envs.base import FAMILIES, check_contract, family_module, make_env
 from sensei.errors import EnvError, SenseiError
@@ -57,10 +58,10 @@ def list_envs(args: argparse.Namespace) -> int:
         try:
             module = family_module(family)
         except EnvError:
-            console.print(f"{title}\n  missing: pip install 'sensei[{spec.extra}]'")
+            console.print(f"{title}\n  missing: pip install 'sensei[{spec.extra}]'", markup=False)
             continue
         except ImportError as err:
-            console.print(f"{title}\n  unavailable: {err}")
+            console.print(f"{title}\n  unavailable: {err}", markup=False)
             continue
         table = Table(title=title, title_justify="left")
         for column in ("id", "vector", "actions", "frames"):
@@ -70,7 +71,7 @@ def list_envs(args: argparse.Namespace) -> int:
             try:
                 env = make_env(env_id)
             except SenseiError as err:
-                table.add_row(env_id, "", "", f"unavailable: {err}")
+                table.add_row(env_id, "", "", escape(f"unavailable: {err}"))
                 continue
             spaces = env.observation_space.spaces
             vector = describe_space(spaces["vector"]) if "vector" in spaces else "-"
