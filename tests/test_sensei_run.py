@@ -1,0 +1,50 @@
+"""A tiny SENSEI exploration run: R_psi scores every real step, the world model learns to predict it."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("minigrid")
+
+from sensei.config import load_config  # noqa: E402
+from sensei.data import chunks  # noqa: E402
+from sensei.errors import ConfigError  # noqa: E402
+from sensei.run import Trainer  # noqa: E402
+from sensei.utils import read_jsonl  # noqa: E402
+
+
+def brightness(frames, vector):
+    """A stand-in R_psi: mean brightness of the frame plus the carrying flag."""
+    return frames.reshape(len(frames), -1).mean(1) / 64.0 + vector[:, 0]
+
+
+def test_r_sem_head_learns_the_stored_semantic_reward(tmp_path):
+    calls = []
+
+    def scorer(frames, vector):
+        calls.append(len(frames))
+        return brightness(frames, vector)
+
+    cfg = load_config("debug", ["env.id=minigrid:DoorKey-5x5", "env.max_steps=50", "env.num_envs=2",
+                                "behavior.name=sensei", "run.steps=480", "run.prefill=64", "run.log_every=64",
+                                "agent.train_ratio=16", "run.progress=false"])
+    Trainer(cfg, tmp_path, scorer=scorer).run()
+    # One batched call per vector step (both envs at once), plus one per reset.
+    assert max(calls) == 2
+    logs = [r for r in read_jsonl(tmp_path / "metrics.jsonl") if "train/wm/r_sem" in r]
+    losses = [r["train/wm/r_sem"] for r in logs]
+    # Twohot NLL over 255 bins starts at log(255) = 5.54 (zero-initialised head) and falls steadily.
+    half = len(losses) // 2
+    assert len(losses) >= 4 and losses[-1] < losses[0] - 0.3
+    assert np.mean(losses[half:]) < np.mean(losses[:half])
+    for path in chunks.list_chunks(tmp_path):
+        chunk = chunks.load_chunk(path)
+        mask = chunk["frame_mask"]
+        np.testing.assert_allclose(chunk["r_sem"][mask], brightness(chunk["frames/main"], chunk["vector"][mask]),
+                                   rtol=1e-5)
+
+
+def test_semantic_behaviours_need_a_reward_model(tmp_path):
+    cfg = load_config("debug", ["behavior.name=sensei"])
+    with pytest.raises(ConfigError, match="motif.checkpoint"):
+        Trainer(cfg, tmp_path / "run")
+    assert not (tmp_path / "run").exists()
