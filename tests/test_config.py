@@ -63,3 +63,17 @@ def test_defaults_are_the_dreamerv3_2023_spec():
     a = Config().agent
     assert (a.stoch, a.classes, a.unimix, a.free_nats, a.dyn_scale, a.rep_scale, a.bins) == (32, 32, 0.01, 1.0, 0.5, 0.1, 255)
     assert a.horizon == 15 and a.entropy == 3e-4
+
+
+def test_robodesk_and_pokemon_presets_follow_the_paper_table():
+    variants = {name: load_config(name).behavior for name in
+                ("robodesk-gpt4-2cam", "robodesk-gpt4-right", "robodesk-oracle-p2x", "robodesk-oracle-ceeus")}
+    assert [b.quantile for b in variants.values()] == [0.75, 0.85, 0.75, 0.80]
+    assert [b.alpha_explore for b in variants.values()] == [0.1, 0.1, 0.05, 0.01]
+    assert all((b.beta_explore, b.alpha_go, b.beta_go, b.chi) == (1.0, 1.0, 0.0, 0.0) for b in variants.values())
+    pokemon = load_config("pokemon")
+    assert (pokemon.behavior.chi, pokemon.behavior.alpha_explore, pokemon.behavior.beta_explore,
+            pokemon.behavior.alpha_go, pokemon.behavior.beta_go, pokemon.behavior.quantile) == (1.0, 0.025, 0.5, 0.5, 0.1, 0.6)
+    assert pokemon.agent.deter == 2048
+    tiny = load_config("keychest-tiny")
+    assert tiny.agent.deter == 256 and tiny.behavior.alpha_explore == 0.25

@@ -26,7 +26,8 @@ def _cfg(steps, *extra):
 
 
 def test_p2e_debug_run_learns_and_stores_the_dataset(tmp_path):
-    cfg = _cfg(400, "run.prefill=80", "run.log_every=80", "agent.train_ratio=16", "env.num_envs=2")
+    cfg = _cfg(400, "run.prefill=80", "run.log_every=80", "agent.train_ratio=16", "env.num_envs=2",
+               "run.eval_every=200", "run.eval_episodes=1")
     counters = Trainer(cfg, tmp_path).run()
     assert counters["env_steps"] == 400
     assert counters["updates"] == int((400 - 80) * 16 / (4 * 16))
@@ -47,6 +48,9 @@ def test_p2e_debug_run_learns_and_stores_the_dataset(tmp_path):
         assert np.all(d["action"][d["is_first"]] == 0)
     assert (tmp_path / "config.yaml").exists() and (tmp_path / "tb").is_dir()
     assert len(read_jsonl(tmp_path / "episodes.jsonl")) >= 1
+    evals = [r for r in read_jsonl(tmp_path / "metrics.jsonl") if "eval/return" in r]
+    assert [r["env_steps"] for r in evals] == [200, 400]
+    assert all(0 < r["eval/length"] <= 60 for r in evals)
 
 
 def test_resume_refuses_a_different_config(tmp_path):

@@ -207,6 +207,33 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
 }
 
+# Robodesk's four variants (paper table, left to right): GPT-4 annotations of Plan2Explore data
+# with two cameras, GPT-4 with the right camera only, the oracle on Plan2Explore data, the
+# oracle on CEE-US data. The Robodesk and Pokemon env families are not implemented yet; these
+# presets carry the paper's exploration hyperparameters for when they are.
+for _name, (_quantile, _alpha_explore) in {
+    "robodesk-gpt4-2cam": (0.75, 0.1), "robodesk-gpt4-right": (0.85, 0.1),
+    "robodesk-oracle-p2x": (0.75, 0.05), "robodesk-oracle-ceeus": (0.80, 0.01),
+}.items():
+    PRESETS[_name] = {
+        "env.id": "robodesk:desk", "env.max_steps": 250, "agent.size": "M", "agent.train_ratio": 512,
+        "behavior.name": "sensei", "behavior.quantile": _quantile, "behavior.chi": 0.0,
+        "behavior.alpha_explore": _alpha_explore, "behavior.beta_explore": 1.0,
+        "behavior.alpha_go": 1.0, "behavior.beta_go": 0.0, "run.steps": 1_000_000,
+    }
+PRESETS["pokemon"] = {
+    "env.id": "pokemon:red", "agent.size": "L", "agent.train_ratio": 512, "behavior.name": "sensei",
+    "behavior.quantile": 0.6, "behavior.chi": 1.0, "behavior.alpha_explore": 0.025,
+    "behavior.beta_explore": 0.5, "behavior.alpha_go": 0.5, "behavior.beta_go": 0.1,
+    "behavior.beta": 0.5,  # the Plan2Explore baseline there: r + 0.5 r_dis (paper)
+    "run.steps": 750_000,
+}
+# CPU-sized versions of the MiniHack presets and a MiniGrid one with the same SENSEI weights.
+PRESETS["keyroom-tiny"] = {**PRESETS["keyroom"], **PRESETS["tiny"], "run.steps": 50_000}
+PRESETS["keychest-tiny"] = {**PRESETS["keychest"], **PRESETS["tiny"], "run.steps": 50_000}
+PRESETS["minigrid-tiny"] = {**PRESETS["keychest"], **PRESETS["tiny"], "env.id": "minigrid:DoorKey-5x5",
+                            "env.max_steps": 100, "run.steps": 20_000}
+
 
 def _unwrap_optional(tp: Any) -> tuple[Any, bool]:
     origin = typing.get_origin(tp)
