@@ -325,8 +325,7 @@ class Trainer:
                 state = agent.initial_state(1)
                 first, done, ret, length = np.ones(1, bool), False, 0.0, 0
                 while not done:
-                    batch_obs = {key: value[None] for key, value in obs.items()}
-                    action, state = agent.act(batch_obs, first, state, mode="eval")
+                    action, state = agent.act(stack_obs([obs]), first, state, mode="eval")
                     obs, reward, terminated, truncated, _ = env.step(codec.to_env(action[0]))
                     first = np.zeros(1, bool)
                     ret += float(reward)
