@@ -9,24 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sensei.annotate.store import SCHEMA
 from sensei.data.chunks import REPLAY_DIR, StepRef, load_chunk, new_episode_id, save_chunk
-
-LABEL_STORE_SCHEMA = """
-CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
-CREATE TABLE pairs (
-   id INTEGER PRIMARY KEY,
-   ref_a TEXT NOT NULL, ref_b TEXT NOT NULL,
-   episode_a INTEGER, step_a INTEGER, episode_b INTEGER, step_b INTEGER,
-   swapped INTEGER NOT NULL,
-   status TEXT NOT NULL DEFAULT 'pending',
-   label INTEGER,
-   created REAL, updated REAL,
-   UNIQUE(ref_a, ref_b));
-CREATE TABLE requests (
-   id INTEGER PRIMARY KEY, pair_id INTEGER NOT NULL REFERENCES pairs(id), view TEXT NOT NULL,
-   answer INTEGER, raw TEXT, prompt_tokens INTEGER, completion_tokens INTEGER, cost REAL,
-   attempts INTEGER, error TEXT, started REAL, finished REAL);
-"""
 
 
 def synthetic_frame(rng: np.random.Generator, size: int, key: bool, chest: bool) -> np.ndarray:
@@ -106,7 +90,7 @@ def write_label_store(db_path: Path, run_dir: Path, pairs: list[tuple[str, str, 
     db_path.parent.mkdir(parents=True, exist_ok=True)
     conn = sqlite3.connect(db_path)
     conn.execute("PRAGMA journal_mode=WAL")
-    conn.executescript(LABEL_STORE_SCHEMA)
+    conn.executescript(SCHEMA)
     values = {"run_dir": str(Path(run_dir).resolve()), "annotator": "oracle", "model": "oracle",
               "prompt": "none", "prompt_version": "0", "views": json.dumps(["main"]), "train_view": "main",
               "env": "synthetic:test", "created": "2025-01-01T00:00:00", **(meta or {})}
