@@ -332,7 +332,7 @@ def register(sub) -> None:
     p.set_defaults(func=_pipeline)
 
     d = sub.add_parser("demo", help="the whole pipeline on MiniGrid DoorKey-5x5 with the oracle, SENSEI vs "
-                                    "Plan2Explore, sized for a laptop CPU (~15 minutes on 2 cores)")
+                                    "Plan2Explore, sized for a laptop CPU (about 12 minutes on 2 cores)")
     d.add_argument("--run-dir", default="runs/demo", help="pipeline folder (default runs/demo); re-run resumes")
     d.add_argument("--no-progress", action="store_true")
     d.set_defaults(func=_demo)
