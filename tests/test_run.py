@@ -65,6 +65,7 @@ def _train_cmd(run_dir, steps):
     return [sys.executable, "-m", "sensei.cli", "train", "--preset", "debug", "--env", ENV,
             "--behavior", "p2e", "--steps", str(steps), "--run-dir", str(run_dir),
             "--set", "run.checkpoint_every=64", "--set", "run.prefill=64", "--set", "run.progress=false",
+            "--set", "run.log_every=48",
             "--set", "agent.threads=1", "--set", "agent.train_ratio=16", "--set", "env.max_steps=60"]
 
 
@@ -97,5 +98,7 @@ def test_kill_9_then_rerun_resumes_from_the_last_checkpoint(tmp_path):
     assert final["env_steps"] == target
     assert final["updates"] == int((target - 64) * 16 / (4 * 16))
     assert not list(run_dir.rglob(".*.tmp"))
+    logged = [r["env_steps"] for r in read_jsonl(run_dir / "metrics.jsonl")]
+    assert logged == sorted(set(logged)) and logged[-1] == target  # one timeline, no repeats
     state = torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=False)
     assert state["counters"] == final

@@ -33,7 +33,8 @@ from sensei.data.replay import Replay
 from sensei.envs.base import env_factory
 from sensei.envs.vector import VectorEnv, stack_obs
 from sensei.errors import ConfigError, SenseiError
-from sensei.utils import JsonlWriter, atomic_save, atomic_write_text, clean_tmp_files, seed_everything
+from sensei.utils import (JsonlWriter, atomic_save, atomic_write_text, clean_tmp_files, seed_everything,
+                          truncate_jsonl)
 
 CHECKPOINT = Path("checkpoints") / "latest.pt"
 # Keys that may differ between the saved config of a run and the command resuming it.
@@ -181,6 +182,8 @@ class Trainer:
         resumed = self._load_checkpoint(agent, replay, counters, totals)
         if resumed:
             rng = np.random.default_rng([cfg.run.seed, counters["env_steps"]])
+            for name in ("metrics.jsonl", "episodes.jsonl"):
+                truncate_jsonl(self.run_dir / name, "env_steps", counters["env_steps"])
         elif self.info.get("init_from"):
             load_world_model(agent, self.info["init_from"])
 

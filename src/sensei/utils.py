@@ -80,6 +80,16 @@ def read_jsonl(path: str | os.PathLike) -> list[dict]:
     return records
 
 
+def truncate_jsonl(path: str | os.PathLike, key: str, last: float) -> None:
+    """Keep only the records whose ``key`` is <= ``last`` (a resumed run drops what came after
+    its checkpoint, so its logs have one timeline); rewrites the file atomically."""
+    path = Path(path)
+    if not path.exists():
+        return
+    kept = [r for r in read_jsonl(path) if r.get(key, last) <= last]
+    atomic_write_text(path, "".join(json.dumps(r, default=_json_default) + "\n" for r in kept))
+
+
 def _json_default(obj: Any) -> Any:
     if isinstance(obj, (np.integer,)):
         return int(obj)
