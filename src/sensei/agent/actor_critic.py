@@ -110,7 +110,7 @@ class ActorCritic(nn.Module):
     """One actor trained on the weighted sum of normalised advantages of one critic per source.
 
     Each critic is a twohot symlog value head regressed on lambda-returns that bootstrap from
-    its slow (EMA) copy, plus a regulariser towards the slow copy's predictions (DreamerV3).
+    the critic, plus a regulariser towards its slow (EMA) copy's predictions (DreamerV3).
     """
 
     def __init__(self, feat_dim: int, action_dim: int, discrete: bool, sources: tuple[str, ...], cfg: AgentConfig):
@@ -131,14 +131,16 @@ class ActorCritic(nn.Module):
         self.critic_opt = torch.optim.Adam(self.critics.parameters(), lr=cfg.critic_lr, eps=cfg.ac_eps)
 
     def returns(self, traj: dict[str, Tensor], rewards: dict[str, Tensor]) -> dict[str, tuple[Tensor, Tensor]]:
-        """Per source: (lambda-return (H, N), slow-critic value (H+1, N)).
+        """Per source: (lambda-return (H, N), critic value (H+1, N)).
 
-        Differentiable through ``traj`` for a dynamics-backprop actor; detached otherwise.
+        The returns bootstrap from the critic itself, as DreamerV3 does; the slow copy is only the
+        target of the critic's regulariser. Differentiable through ``traj`` for a dynamics-backprop
+        actor; detached otherwise.
         """
         out = {}
         with torch.set_grad_enabled(self.backprop and torch.is_grad_enabled()):
             for name in self.sources:
-                value = self.twohot.decode(self.slow_critics[name](traj["feat"]))  # (H+1, N)
+                value = self.twohot.decode(self.critics[name](traj["feat"]))  # (H+1, N)
                 ret = lambda_return(rewards[name].float(), traj["cont"], value, self.cfg.discount, self.cfg.lambda_)
                 out[name] = (ret, value)
         return out
@@ -174,7 +176,9 @@ class ActorCritic(nn.Module):
         critic_loss = 0.0
         for name, (ret, value) in returns.items():
             log_probs = torch.log_softmax(self.critics[name](feat).float(), -1)  # (H, N, bins)
-            loss = self.twohot.nll(log_probs, ret.detach()) + self.twohot.nll(log_probs, value[:-1].detach())
+            with torch.no_grad():
+                slow_value = self.twohot.decode(self.slow_critics[name](feat))  # (H, N)
+            loss = self.twohot.nll(log_probs, ret.detach()) + self.twohot.nll(log_probs, slow_value)
             loss = (weight * loss).mean()
             critic_loss = critic_loss + loss
             metrics[f"critic_loss/{name}"] = loss.detach()
