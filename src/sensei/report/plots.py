@@ -95,13 +95,14 @@ def plot_curves(runs: Runs, out: str | os.PathLike, key: str = "return", bins: i
                     for r in read_jsonl(Path(d) / "episodes.jsonl")), default=1)
     grid = np.linspace(max_step / bins, max_step, bins)
     fig, ax = plt.subplots(figsize=(6, 4))
-    for method, dirs in runs.items():
+    styles = ("-", "--", ":", "-.")  # lines that coincide (e.g. all at 0) stay visible
+    for k, (method, dirs) in enumerate(runs.items()):
         curves = np.array([_curve(Path(d), grid, key) for d in dirs])
         with warnings.catch_warnings():  # bins before a seed's first episode are NaN
             warnings.simplefilter("ignore", RuntimeWarning)
             mean = np.nanmean(curves, 0) if len(curves) else grid * np.nan
             std = np.nanstd(curves, 0) if len(curves) > 1 else np.zeros_like(mean)
-        ax.plot(grid, mean, label=f"{method} (n={len(dirs)})")
+        ax.plot(grid, mean, styles[k % len(styles)], linewidth=2, label=f"{method} (n={len(dirs)})")
         ax.fill_between(grid, mean - std, mean + std, alpha=0.2)
     ax.set_xlabel("environment steps")
     ax.set_ylabel(f"episode {key}")
