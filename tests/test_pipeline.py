@@ -125,34 +125,20 @@ def test_reannotate_generation_2(finished, capsys):
 
 
 def test_pipeline_kill_9_in_the_middle_of_a_stage_then_rerun(tmp_path):
-    import os
-    import signal
     import subprocess
     import sys
-    import time
+
+    from kill_helpers import SUBPROCESS_ENV, kill_when_checkpointed
 
     root = tmp_path / "pipe"
     cmd = [sys.executable, "-m", "sensei.cli", "pipeline", "--run-dir", str(root), *FLAGS,
            "--set", "run.checkpoint_every=32", "--explore-steps", "400", "--finetune-steps", "0"]
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     sensei_run = root / "explore" / "sensei-s0"
-    deadline = time.time() + 240
-    try:
-        while time.time() < deadline:
-            counters = read_checkpoint_counters(sensei_run) if (sensei_run / "checkpoints" / "latest.pt").exists() else None
-            if counters and counters["env_steps"] >= 96:
-                break
-            time.sleep(0.3)
-        else:
-            pytest.fail("the explore stage did not checkpoint in time")
-    finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
+    kill_when_checkpointed(cmd, sensei_run, lambda c: c["env_steps"] >= 96)
     assert json.loads((root / "pipeline.json").read_text())["done"] == ["collect", "annotate", "distill"]
     at_kill = read_checkpoint_counters(sensei_run)["env_steps"]
     assert at_kill < 400
-    out = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    out = subprocess.run(cmd, env=SUBPROCESS_ENV, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
     assert f"resumed {sensei_run} at step {at_kill}" in out.stdout
     assert "[pipeline:distill] complete, skipped" in out.stdout

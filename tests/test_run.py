@@ -1,10 +1,7 @@
 """The training loop end to end at debug size: storage, learning signal, kill -9 and resume."""
 
-import os
-import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -16,6 +13,7 @@ from sensei.config import load_config  # noqa: E402
 from sensei.data import chunks  # noqa: E402
 from sensei.run import Trainer, read_checkpoint_counters  # noqa: E402
 from sensei.utils import read_jsonl  # noqa: E402
+from kill_helpers import SUBPROCESS_ENV, kill_when_checkpointed  # noqa: E402
 
 ENV = "minigrid:DoorKey-5x5"
 
@@ -71,27 +69,13 @@ def _train_cmd(run_dir, steps):
 
 def test_kill_9_then_rerun_resumes_from_the_last_checkpoint(tmp_path):
     run_dir = tmp_path / "run"
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(_train_cmd(run_dir, 100_000), env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT)
-    deadline = time.time() + 240
-    try:
-        while time.time() < deadline:
-            counters = read_checkpoint_counters(run_dir) if (run_dir / "checkpoints" / "latest.pt").exists() else None
-            if counters and counters["env_steps"] >= 128 and counters["updates"] > 0:
-                break
-            time.sleep(0.5)
-        else:
-            pytest.fail("no checkpoint with updates appeared in time")
-    finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-    at_kill = read_checkpoint_counters(run_dir)
+    at_kill = kill_when_checkpointed(_train_cmd(run_dir, 100_000), run_dir,
+                                     lambda c: c["env_steps"] >= 128 and c["updates"] > 0)
     for path in chunks.list_chunks(run_dir):
         chunks.load_chunk(path)  # no corrupt file
 
     target = at_kill["env_steps"] + 64
-    out = subprocess.run(_train_cmd(run_dir, target), env=env, capture_output=True, text=True, timeout=240)
+    out = subprocess.run(_train_cmd(run_dir, target), env=SUBPROCESS_ENV, capture_output=True, text=True, timeout=240)
     assert out.returncode == 0, out.stdout + out.stderr
     assert f"resumed {run_dir} at step {at_kill['env_steps']} ({at_kill['updates']} updates" in out.stdout
     final = read_checkpoint_counters(run_dir)

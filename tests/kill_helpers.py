@@ -1,0 +1,30 @@
+"""Start a sensei command in a subprocess and kill -9 it once its run has checkpointed far enough."""
+
+import os
+import signal
+import subprocess
+import time
+
+import pytest
+
+from sensei.run import CHECKPOINT, read_checkpoint_counters
+
+SUBPROCESS_ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+
+def kill_when_checkpointed(cmd, run_dir, ready, timeout: float = 240) -> dict:
+    """Run ``cmd``; SIGKILL it once ``ready(counters)`` holds for ``run_dir``'s checkpoint; return the counters."""
+    proc = subprocess.Popen(cmd, env=SUBPROCESS_ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + timeout
+    try:
+        while time.time() < deadline:
+            counters = read_checkpoint_counters(run_dir) if (run_dir / CHECKPOINT).exists() else None
+            if counters and ready(counters):
+                break
+            time.sleep(0.3)
+        else:
+            pytest.fail(f"{run_dir} did not checkpoint far enough within {timeout} s")
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    return read_checkpoint_counters(run_dir)
