@@ -152,6 +152,13 @@ def resize(image: np.ndarray, size: int | tuple[int, int]) -> np.ndarray:
     return np.asarray(pil, dtype=np.uint8)
 
 
+def contract_info(interactions: dict[str, bool], oracle: dict[str, float], oracle_score: float,
+                  frames: dict[str, np.ndarray], task_rewards: dict[str, float] | None = None) -> dict[str, Any]:
+    """The ``info`` dict every env returns (see the module docstring for its keys)."""
+    return {"interactions": interactions, "oracle": oracle, "oracle_score": float(oracle_score),
+            "frames": frames, "task_rewards": task_rewards or {}}
+
+
 def check_contract(env: ContractEnv, obs: dict, info: dict) -> None:
     """Raise ``AssertionError`` naming the first way ``obs``/``info`` break the contract."""
     space = env.observation_space

@@ -38,7 +38,7 @@ import crafter.constants
 import gymnasium as gym
 import numpy as np
 
-from sensei.envs.base import AGENT_RES, ContractEnv, resize
+from sensei.envs.base import AGENT_RES, ContractEnv, contract_info, resize
 from sensei.errors import EnvError
 
 NAMES: tuple[str, ...] = ("reward", "noreward")
@@ -125,14 +125,8 @@ class CrafterContractEnv(ContractEnv):
         oracle["tool_tier"] = float(_tool_tier(inventory))
         oracle["achievement_depth"] = float(sum(
             ACHIEVEMENT_DEPTH[name] for name, happened in interactions.items() if happened))
-        info = {
-            "interactions": interactions,
-            "oracle": oracle,
-            "oracle_score": oracle_score(oracle),
-            "frames": {"main": frame},
-            "task_rewards": {},
-        }
-        return {"image": resize(frame, AGENT_RES)}, info
+        return ({"image": resize(frame, AGENT_RES)},
+                contract_info(interactions, oracle, oracle_score(oracle), {"main": frame}))
 
 
 def oracle_score(oracle: dict[str, float]) -> float:

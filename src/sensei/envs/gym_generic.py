@@ -25,7 +25,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sensei.envs.base import AGENT_RES, ContractEnv, resize
+from sensei.envs.base import AGENT_RES, ContractEnv, contract_info, resize
 from sensei.errors import EnvError
 
 # pygame (classic-control rendering) otherwise opens an audio device it never uses, and
@@ -118,14 +118,7 @@ class GymContractEnv(ContractEnv):
         obs = {"image": resize(frame, AGENT_RES)}
         if self._has_vector:
             obs["vector"] = np.asarray(raw_obs, dtype=np.float32).ravel()
-        info = {
-            "interactions": {},
-            "oracle": {},
-            "oracle_score": 0.0,
-            "frames": {"main": frame},
-            "task_rewards": {},
-        }
-        return obs, info
+        return obs, contract_info({}, {}, 0.0, {"main": frame})
 
 
 def _cap_size(image: np.ndarray, max_side: int) -> np.ndarray:

@@ -68,7 +68,7 @@ import numpy as np
 from minigrid.core.world_object import Box, Door, Key, WorldObj
 from minigrid.minigrid_env import MiniGridEnv
 
-from sensei.envs.base import AGENT_RES, ContractEnv, resize
+from sensei.envs.base import AGENT_RES, ContractEnv, contract_info, resize
 from sensei.errors import EnvError
 
 NAMES: tuple[str, ...] = (
@@ -224,14 +224,7 @@ class MiniGridContractEnv(ContractEnv):
             "image": resize(frame, AGENT_RES),
             "vector": np.array([float(carrying)], dtype=np.float32),
         }
-        info = {
-            "interactions": interactions,
-            "oracle": oracle,
-            "oracle_score": oracle_score(oracle),
-            "frames": {"main": frame},
-            "task_rewards": {},
-        }
-        return obs, info
+        return obs, contract_info(interactions, oracle, oracle_score(oracle), {"main": frame})
 
     def _oracle(self, interactions: dict[str, bool]) -> dict[str, float]:
         env = self.grid_env

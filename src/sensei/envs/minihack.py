@@ -93,7 +93,7 @@ from typing import Any, Callable
 import gymnasium as gym
 import numpy as np
 
-from sensei.envs.base import AGENT_RES, ContractEnv, resize
+from sensei.envs.base import AGENT_RES, ContractEnv, contract_info, resize
 from sensei.errors import EnvError
 
 with warnings.catch_warnings():
@@ -594,14 +594,8 @@ class MiniHackKeyEnv(ContractEnv, abc.ABC):
             "image": image.copy(),
             "vector": np.array([float(self._has_key)], dtype=np.float32),
         }
-        info = {
-            "interactions": interactions,
-            "oracle": self._oracle_now,
-            "oracle_score": oracle_score(self._oracle_now),
-            "frames": {"main": self._frame},
-            "task_rewards": {},
-        }
-        return obs, info
+        return obs, contract_info(interactions, self._oracle_now, oracle_score(self._oracle_now),
+                                  {"main": self._frame})
 
 
 class KeyRoomEnv(MiniHackKeyEnv):
