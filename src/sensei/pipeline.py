@@ -281,9 +281,11 @@ def reannotate(run_dir: str | Path, steps: int, pairs: int, annotate_args: list[
                 argv += ["--model", state["model"], "--prompt", state["prompt"]]
             run_sensei("reannotate:annotate", argv + list(annotate_args or []))
         elif stage == "distill":
-            labels = [*state["old_labels"], str(run_dir / "annotations" / "gen2" / "labels.sqlite")]
-            run_sensei("reannotate:distill", ["distill", str(run_dir), "--out", str(gen2), "--epochs", str(epochs), *no_progress,
-                           *[arg for path in labels for arg in ("--labels", path)]])
+            from sensei.annotate.store import job_path
+
+            labels = [*state["old_labels"], str(job_path(run_dir, "gen2"))]
+            run_sensei("reannotate:distill", ["distill", str(run_dir), "--out", str(gen2), "--epochs", str(epochs),
+                                              *no_progress, *[arg for path in labels for arg in ("--labels", path)]])
         elif stage == "relabel":
             run_sensei("reannotate:relabel", ["relabel", str(run_dir), "--motif", str(gen2), *no_progress])
         else:
