@@ -77,3 +77,45 @@ def test_robodesk_and_pokemon_presets_follow_the_paper_table():
     assert pokemon.agent.deter == 2048
     tiny = load_config("keychest-tiny")
     assert tiny.agent.deter == 256 and tiny.behavior.alpha_explore == 0.25
+
+
+def test_annotation_distillation_and_pipeline_settings_are_config_sections():
+    cfg = load_config("default", ["annotate.pairs=300", "annotate.views=[right, left]", "distill.grid_lr=[1e-4]",
+                                  "pipeline.seeds=[0, 1]", "pipeline.baselines=[p2e, motif]"])
+    assert cfg.annotate.pairs == 300 and cfg.annotate.views == ["right", "left"]
+    assert cfg.distill.grid_lr == (1e-4,) and cfg.pipeline.seeds == [0, 1]
+    from sensei.config import from_dict
+
+    assert from_dict(yaml.safe_load(yaml.safe_dump(to_dict(cfg)))) == cfg
+    with pytest.raises(ConfigError, match="annotate.pairs"):
+        load_config("default", ["annotate.pairs=0"])
+    with pytest.raises(ConfigError, match="pipeline.seeds"):
+        load_config("default", ["pipeline.seeds=[a]"])
+    with pytest.raises(ConfigError, match="did you mean 'annotate.concurrency'"):
+        load_config("default", ["annotate.concurency=4"])
+
+
+def test_the_demo_is_a_preset_of_the_pipeline():
+    cfg = load_config("demo")
+    assert (cfg.env.id, cfg.annotate.annotator, cfg.annotate.pairs) == ("minigrid:DoorKey-5x5", "oracle", 1500)
+    assert (cfg.pipeline.collect_steps, cfg.pipeline.explore_steps, cfg.distill.epochs) == (3000, 4000, 8)
+
+
+def test_every_key_has_help_text_from_its_field_comment(capsys):
+    from sensei.cli import main
+    from sensei.config import all_keys, keys_help
+
+    helps = {key: text for key, _, text in keys_help()}
+    assert set(helps) == set(all_keys())
+    assert helps["distill.weight_decay"] == "Adam's L2 weight decay"
+    assert helps["annotate.api_key_env"].startswith("environment variable holding the API key")
+    assert main(["config", "--keys"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert "agent.train_ratio = 512.0    # replayed steps per policy step" in lines
+    assert len(lines) == len(helps)
+
+
+def test_config_that_did_nothing_is_gone():
+    from sensei.config import all_keys
+
+    assert not {"replay.recent_fraction", "agent.image_loss"} & set(all_keys())

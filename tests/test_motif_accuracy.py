@@ -5,7 +5,8 @@ from test_motif_helpers import collect, oracle_pairs, write_label_store
 
 from sensei.motif import load_reward_model
 from sensei.motif.data import apply_split, load_preferences, load_split
-from sensei.motif.train import DistillConfig, evaluate, train_reward_model
+from sensei.config import DistillConfig
+from sensei.motif.train import evaluate, train_reward_model
 
 pytest.importorskip("minigrid")
 pytest.importorskip("sensei.envs.minigrid")

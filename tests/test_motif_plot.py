@@ -13,7 +13,8 @@ from sensei.motif.cli import register
 from sensei.motif.data import load_preferences
 from sensei.motif.plot import choose_steps, episode_ids, load_episode
 from sensei.motif.relabel import relabel
-from sensei.motif.train import DistillConfig, train_reward_model
+from sensei.config import DistillConfig
+from sensei.motif.train import train_reward_model
 
 
 def _cli(argv):

@@ -18,7 +18,8 @@ from sensei.errors import ConfigError, SenseiError
 from sensei.motif import load_reward_model
 from sensei.motif.cli import register
 from sensei.motif.data import apply_split, load_preferences, load_split
-from sensei.motif.train import DistillConfig, apply_overrides, evaluate, train_reward_model
+from sensei.config import DistillConfig, load_config
+from sensei.motif.train import evaluate, train_reward_model
 from sensei.utils import read_jsonl
 
 FAST = DistillConfig(epochs=10, lr=2e-3, channels_max=16, batch_size=32, val_fraction=0.2)
@@ -68,7 +69,8 @@ _TRAIN_SCRIPT = """
 import sys, torch
 torch.set_num_threads(1)
 from sensei.motif.data import load_preferences
-from sensei.motif.train import DistillConfig, train_reward_model
+from sensei.config import DistillConfig
+from sensei.motif.train import train_reward_model
 cfg = DistillConfig(epochs={epochs}, lr=1e-3, channels_max=16, val_fraction=0.2)
 train_reward_model(load_preferences([sys.argv[1]]), sys.argv[2], cfg, progress=False)
 """
@@ -129,18 +131,18 @@ def test_resuming_with_other_settings_is_refused(labelled_run, tmp_path):
                            progress=False)
 
 
-def test_overrides_accept_the_motif_prefix_and_lists():
-    cfg = apply_overrides(DistillConfig(), ["motif.lr=3e-5", "batch_size=64", "grid_lr=[1e-4, 1e-5]"])
+def test_distill_settings_are_config_keys_with_lists():
+    cfg = load_config("default", ["distill.lr=3e-5", "distill.batch_size=64", "distill.grid_lr=[1e-4, 1e-5]"]).distill
     assert (cfg.lr, cfg.batch_size, cfg.grid_lr) == (3e-5, 64, (1e-4, 1e-5))
-    with pytest.raises(ConfigError, match="unknown distill setting"):
-        apply_overrides(DistillConfig(), ["motif.learning_rate=1"])
-    with pytest.raises(ConfigError):
-        apply_overrides(DistillConfig(), ["epochs=many"])
+    with pytest.raises(ConfigError, match="unknown config key 'distill.learning_rate'"):
+        load_config("default", ["distill.learning_rate=1"])
+    with pytest.raises(ConfigError, match="distill.epochs"):
+        load_config("default", ["distill.epochs=many"])
 
 
 def test_distill_command_writes_a_loadable_checkpoint_into_run_dir_motif(labelled_run):
     run_dir, _ = labelled_run
-    assert _distill_cli(["distill", str(run_dir), "--epochs", "2", "--set", "channels_max=8",
+    assert _distill_cli(["distill", str(run_dir), "--epochs", "2", "--set", "distill.channels_max=8",
                          "--no-progress"]) == 0
     model = load_reward_model(Path(run_dir) / "motif")
     assert model.metadata["training"]["epochs"] == 2 and (Path(run_dir) / "motif" / "split.json").exists()
@@ -150,9 +152,9 @@ def test_grid_search_tries_every_combination_and_promotes_the_best(labelled_run,
     run_dir, db = labelled_run
     out = tmp_path / "grid"
     assert _distill_cli(["distill", str(run_dir), "--labels", str(db), "--out", str(out), "--grid",
-                         "--epochs", "2", "--no-progress", "--set", "grid_lr=[1e-3,1e-6]",
-                         "--set", "grid_batch_size=[32]", "--set", "grid_weight_decay=[0,1e-4]",
-                         "--set", "grid_channels_max=[8]"]) == 0
+                         "--epochs", "2", "--no-progress", "--set", "distill.grid_lr=[1e-3,1e-6]",
+                         "--set", "distill.grid_batch_size=[32]", "--set", "distill.grid_weight_decay=[0,1e-4]",
+                         "--set", "distill.grid_channels_max=[8]"]) == 0
     table = (out / "grid_results.csv").read_text().splitlines()
     assert len(table) == 1 + 4
     trial_losses = {}

@@ -12,7 +12,8 @@ from sensei.cli import main  # noqa: E402
 from sensei.config import read_config  # noqa: E402
 from sensei.data import chunks  # noqa: E402
 from sensei.errors import ConfigError  # noqa: E402
-from sensei.pipeline import Pipeline, PipelineSettings  # noqa: E402
+from sensei.config import load_config  # noqa: E402
+from sensei.pipeline import Pipeline  # noqa: E402
 from sensei.run import read_checkpoint_counters  # noqa: E402
 
 FLAGS = ["--env", "minigrid:DoorKey-5x5", "--preset", "debug", "--set", "env.max_steps=40",
@@ -66,9 +67,9 @@ def test_pipeline_end_to_end_then_resume_after_an_interrupted_stage(tmp_path, ca
 
 
 def test_pipeline_refuses_other_settings(tmp_path):
-    Pipeline(tmp_path, PipelineSettings(env="minigrid:DoorKey-5x5"))._save()
+    Pipeline(tmp_path, load_config("default", ["env.id=minigrid:DoorKey-5x5"])).tracker.save()
     with pytest.raises(ConfigError, match="pairs"):
-        Pipeline(tmp_path, PipelineSettings(env="minigrid:DoorKey-5x5", pairs=7))
+        Pipeline(tmp_path, load_config("default", ["env.id=minigrid:DoorKey-5x5", "annotate.pairs=7"]))
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ COMMAND_MODULES = [
     "sensei.run_cli",
     "sensei.annotate.cli",
     "sensei.motif.cli",
-    "sensei.pipeline",
+    "sensei.pipeline_cli",
 ]
 
 

@@ -9,7 +9,9 @@ field's type, fills model sizes from ``agent.size`` and returns a :class:`Config
 from __future__ import annotations
 
 import dataclasses
-import difflib
+import inspect
+import io
+import tokenize
 import os
 import types
 import typing
@@ -19,7 +21,7 @@ from typing import Any, Literal, Optional
 
 import yaml
 
-from sensei.errors import ConfigError
+from sensei.errors import ConfigError, did_you_mean
 
 
 @dataclass
@@ -51,7 +53,6 @@ class AgentConfig:
     free_nats: float = 1.0
     dyn_scale: float = 0.5
     rep_scale: float = 0.1
-    image_loss: Literal["mse"] = "mse"
     model_lr: float = 1e-4
     model_eps: float = 1e-8
     model_grad_clip: float = 1000.0
@@ -119,7 +120,6 @@ class ReplayConfig:
     capacity: Optional[int] = None  # steps kept for sampling; None keeps everything
     chunk: int = 256  # steps per file written to disk
     frame_every: int = 1  # keep the high-resolution annotation frames of every k-th step
-    recent_fraction: float = 0.0  # share of each batch drawn from the newest chunks
 
 
 @dataclass
@@ -147,6 +147,72 @@ class RunConfig:
 
 
 @dataclass
+class DistillConfig:
+    """Training R_psi (`sensei distill`); defaults from the paper's table "MOTIF Training" (MiniHack)."""
+
+    epochs: int = 50  # passes over the training pairs; the epoch with the lowest validation loss is kept
+    batch_size: int = 32  # pairs per gradient step
+    lr: float = 1e-4  # Adam learning rate
+    weight_decay: float = 1e-5  # Adam's L2 weight decay
+    channels_max: int = 64  # the conv encoder's width (num_channels_max)
+    pool: int = 4  # output size of the adaptive max-pool after the convs
+    use_vector: bool = True  # use the observation 'vector' branch when the steps carry one
+    val_fraction: float = 0.1  # share of the pairs held out for validation
+    seed: int = 0  # split and initialisation seed
+    eval_batch_size: int = 256  # pairs per forward pass when evaluating
+    device: str = "cpu"  # cpu | cuda | cuda:N | auto
+    # The grid searched by `sensei distill --grid` (2 x 3 x 3 x 1 = the paper's 18 combinations).
+    grid_batch_size: tuple[int, ...] = (32, 64)  # batch sizes tried by --grid
+    grid_lr: tuple[float, ...] = (1e-4, 3e-5, 1e-5)  # learning rates tried by --grid
+    grid_weight_decay: tuple[float, ...] = (0.0, 1e-5, 1e-4)  # weight decays tried by --grid
+    grid_channels_max: tuple[int, ...] = (64,)  # encoder widths tried by --grid
+
+
+@dataclass
+class AnnotateConfig:
+    """Labelling observation pairs (`sensei annotate`): which pairs, which annotator, how fast."""
+
+    annotator: Literal["openai", "oracle", "transformers"] = "openai"  # who answers
+    job: Optional[str] = None  # label-store name under RUN/annotations/ (default: the annotator's name)
+    pairs: int = 1000  # pairs in the job; asking for more extends it
+    seed: int = 0  # pair sampling and presentation-order seed
+    views: list = field(default_factory=lambda: ["main"])  # annotation frames; with two, a pair is kept only when both agree
+    train_view: Optional[str] = None  # the frame R_psi trains on (default: the first view)
+    contrastive: float = 0.0  # PRIVILEGED: share of pairs drawn across the oracle-score threshold
+    contrastive_threshold: float = 0.0  # oracle score above which a step counts as interesting
+    same_episode: bool = False  # allow both steps of a pair from one episode
+    prompt: Optional[str] = None  # robodesk | general | minihack | pokemon | PATH.yaml | PATH.txt (default: the env's)
+    concurrency: int = 16  # requests in flight
+    limit: Optional[int] = None  # send at most this many requests in one invocation
+    model: str = "gpt-4o"  # model id of an OpenAI-compatible endpoint
+    base_url: Optional[str] = None  # e.g. http://localhost:8000/v1 for vLLM (default: OpenAI)
+    api_key_env: str = "OPENAI_API_KEY"  # environment variable holding the API key (never stored)
+    temperature: float = 0.2  # sampling temperature (paper: 0.2)
+    detail: Literal["low", "high", "auto"] = "low"  # image detail sent to the endpoint
+    max_tokens: Optional[int] = None  # reply length cap (default: from the prompt)
+    timeout: float = 60.0  # seconds per request attempt
+    retries: int = 6  # retries on 429 / 5xx / timeouts, with backoff
+    rate_limit: Optional[float] = None  # requests per second at most
+    prices: Optional[str] = None  # YAML/JSON {model: {input: USD/1M, output: USD/1M}}
+    model_path: Optional[str] = None  # transformers: folder of a saved image-text-to-text model
+    device: str = "auto"  # transformers: auto | cpu | cuda | cuda:N
+    margin: float = 0.0  # oracle: scores this close are a tie (answer 2)
+    progress: bool = True  # show a progress bar
+
+
+@dataclass
+class PipelineConfig:
+    """`sensei pipeline`: the length of each stage and the methods compared."""
+
+    collect_steps: int = 5000  # env steps of the initial Plan2Explore dataset D_init
+    explore_steps: int = 5000  # env steps of each exploration run
+    finetune_steps: int = 2000  # env steps of each downstream run; 0 skips finetuning
+    baselines: list = field(default_factory=lambda: ["p2e"])  # behaviours explored beside sensei
+    seeds: list = field(default_factory=lambda: [0])  # seeds of the exploration and finetuning runs
+    task: str = "reward"  # downstream task: "reward" (the env's) or a name in info["task_rewards"]
+
+
+@dataclass
 class Config:
     """The whole resolved configuration of a run."""
 
@@ -156,6 +222,14 @@ class Config:
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     motif: MotifConfig = field(default_factory=MotifConfig)
     run: RunConfig = field(default_factory=RunConfig)
+    annotate: AnnotateConfig = field(default_factory=AnnotateConfig)
+    distill: DistillConfig = field(default_factory=DistillConfig)
+    pipeline: PipelineConfig = field(default_factory=PipelineConfig)
+
+
+#: The sections a training run (collect / train / explore / finetune) is made of; the others
+#: configure the annotation, distillation and pipeline phases.
+TRAINING_SECTIONS = ("env", "agent", "behavior", "replay", "motif", "run")
 
 
 # Named presets: dotted overrides applied on top of the defaults. Paper values from the
@@ -234,6 +308,17 @@ PRESETS["keychest-tiny"] = {**PRESETS["keychest"], **PRESETS["tiny"], "run.steps
 PRESETS["minigrid-tiny"] = {**PRESETS["keychest"], **PRESETS["tiny"], "env.id": "minigrid:DoorKey-5x5",
                             "env.max_steps": 100, "run.steps": 20_000}
 
+# `sensei demo`: SENSEI vs Plan2Explore on a small MiniGrid task with the oracle annotator, sized
+# for a 2-core CPU (about 12 minutes; see README). `sensei demo` = `sensei pipeline --preset demo`.
+PRESETS["demo"] = {
+    **PRESETS["tiny"], "env.id": "minigrid:DoorKey-5x5", "env.max_steps": 100,
+    "agent.batch_size": 8, "agent.batch_length": 32, "agent.train_ratio": 16, "agent.threads": 2,
+    "run.prefill": 500, "run.log_every": 500, "run.checkpoint_every": 1000, "replay.frame_every": 1,
+    "annotate.annotator": "oracle", "annotate.pairs": 1500, "distill.epochs": 8,
+    "pipeline.collect_steps": 3000, "pipeline.explore_steps": 4000, "pipeline.finetune_steps": 1500,
+    "pipeline.baselines": ["p2e"], "pipeline.seeds": [0],
+}
+
 
 def _unwrap_optional(tp: Any) -> tuple[Any, bool]:
     origin = typing.get_origin(tp)
@@ -265,9 +350,8 @@ def coerce(value: Any, tp: Any, key: str) -> Any:
     if origin is Literal:
         choices = typing.get_args(inner)
         if value not in choices:
-            close = difflib.get_close_matches(str(value), [str(c) for c in choices], n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
-            raise ConfigError(f"{key}: {value!r} is not one of {', '.join(map(str, choices))}{hint}")
+            raise ConfigError(f"{key}: {value!r} is not one of {', '.join(map(str, choices))}"
+                              f"{did_you_mean(value, choices)}")
         return value
     if inner is bool:
         if isinstance(value, bool):
@@ -283,6 +367,12 @@ def coerce(value: Any, tp: Any, key: str) -> Any:
         return float(value)
     if inner is str:
         return str(value)
+    if origin is tuple:
+        items = yaml.safe_load(value) if isinstance(value, str) else value
+        if not isinstance(items, (list, tuple)) or not items:
+            raise ConfigError(f"{key}: expected a non-empty list like [1e-4, 1e-5], got {value!r}")
+        element = typing.get_args(inner)[0]
+        return tuple(coerce(v, element, key) for v in items)
     if inner is list or origin is list:
         if not isinstance(value, list):
             raise ConfigError(f"{key}: expected a list like [a, b], got {value!r}")
@@ -313,8 +403,7 @@ def set_key(cfg: Config, key: str, value: Any) -> None:
     if len(parts) != 2 or not hasattr(cfg, parts[0]) or parts[1] not in {
         f.name for f in dataclasses.fields(getattr(cfg, parts[0]))
     }:
-        close = difflib.get_close_matches(key, all_keys(cfg), n=1, cutoff=0.5)
-        hint = f"; did you mean {close[0]!r}?" if close else "; `sensei config --keys` lists them"
+        hint = did_you_mean(key, all_keys(cfg), cutoff=0.5) or "; `sensei config --keys` lists them"
         raise ConfigError(f"unknown config key {key!r}{hint}")
     section = getattr(cfg, parts[0])
     ftype = typing.get_type_hints(type(section))[parts[1]]
@@ -353,6 +442,22 @@ def validate(cfg: Config) -> Config:
         raise ConfigError("agent.ensemble_size must be >= 2 (disagreement needs two members)")
     if cfg.replay.frame_every < 1:
         raise ConfigError("replay.frame_every must be >= 1")
+    d = cfg.distill
+    if d.epochs < 1 or d.batch_size < 1:
+        raise ConfigError("distill.epochs and distill.batch_size must be >= 1")
+    if not 0.0 < d.val_fraction < 1.0:
+        raise ConfigError(f"distill.val_fraction must lie in (0, 1), got {d.val_fraction}")
+    n = cfg.annotate
+    if n.pairs < 1 or n.concurrency < 1:
+        raise ConfigError("annotate.pairs and annotate.concurrency must be >= 1")
+    if not n.views or not all(isinstance(v, str) and v for v in n.views):
+        raise ConfigError("annotate.views needs at least one frame name, e.g. [main]")
+    p = cfg.pipeline
+    if min(p.collect_steps, p.explore_steps) < 1 or p.finetune_steps < 0:
+        raise ConfigError("pipeline.collect_steps and pipeline.explore_steps must be >= 1, "
+                          "pipeline.finetune_steps >= 0")
+    if not p.seeds or not all(isinstance(x, int) for x in p.seeds):
+        raise ConfigError(f"pipeline.seeds must be a list of integers like [0, 1], got {p.seeds!r}")
     return cfg
 
 
@@ -363,9 +468,7 @@ def load_config(preset: str | list[str] = "default", overrides: list[str] | None
     names = [preset] if isinstance(preset, str) else list(preset)
     for name in names:
         if name not in PRESETS:
-            close = difflib.get_close_matches(name, list(PRESETS), n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
-            raise ConfigError(f"unknown preset {name!r} (known: {', '.join(PRESETS)}){hint}")
+            raise ConfigError(f"unknown preset {name!r} (known: {', '.join(PRESETS)}){did_you_mean(name, PRESETS)}")
         for key, value in PRESETS[name].items():
             set_key(cfg, key, value)
     for text in overrides or []:
@@ -374,8 +477,9 @@ def load_config(preset: str | list[str] = "default", overrides: list[str] | None
 
 
 def to_dict(cfg: Config) -> dict:
-    """The config as nested plain data."""
-    return dataclasses.asdict(cfg)
+    """The config as nested plain data (tuples as lists, so it is plain YAML)."""
+    return {section: {k: list(v) if isinstance(v, tuple) else v for k, v in values.items()}
+            for section, values in dataclasses.asdict(cfg).items()}
 
 
 def from_dict(data: dict) -> Config:
@@ -387,6 +491,53 @@ def from_dict(data: dict) -> Config:
         for key, value in (values or {}).items():
             set_key(cfg, f"{section}.{key}", value)
     return validate(resolve_sizes(cfg))
+
+
+def flat_dict(cfg: Config) -> dict[str, Any]:
+    """``{"section.key": value}`` of every field (``env.kwargs`` stays one mapping)."""
+    return {f"{section}.{key}": value for section, values in to_dict(cfg).items() for key, value in values.items()}
+
+
+def changed_keys(old: Config, new: Config, sections=None, allowed=()) -> list[str]:
+    """The dotted keys whose values differ between ``old`` and ``new`` (within ``sections``,
+    leaving out ``allowed``), sorted."""
+    before, after = flat_dict(old), flat_dict(new)
+    return sorted(k for k in after if after[k] != before.get(k) and k not in allowed
+                  and (sections is None or k.split(".", 1)[0] in sections))
+
+
+def describe_changes(old: Config, new: Config, keys: list[str], limit: int = 4) -> str:
+    """``"a.b: 1 -> 2, ..."`` for the first ``limit`` of ``keys``."""
+    before, after = flat_dict(old), flat_dict(new)
+    return ", ".join(f"{k}: {before.get(k)!r} -> {after[k]!r}" for k in keys[:limit])
+
+
+def field_help(section_cls: type) -> dict[str, str]:
+    """The trailing ``# comment`` of each field of a config dataclass: its help text."""
+    out: dict[str, str] = {}
+    tokens = tokenize.generate_tokens(io.StringIO(inspect.getsource(section_cls)).readline)
+    pending: str | None = None
+    line_of_field: int | None = None
+    for tok in tokens:
+        if tok.type == tokenize.NAME and pending is None and tok.start[1] == 4 and tok.string not in ("def", "class"):
+            pending, line_of_field = tok.string, tok.start[0]
+        elif tok.type == tokenize.COMMENT and pending is not None and tok.start[0] == line_of_field:
+            out[pending] = tok.string.lstrip("#").strip()
+        elif tok.type == tokenize.NEWLINE:
+            pending = None
+    return out
+
+
+def keys_help(cfg: Config | None = None) -> list[tuple[str, Any, str]]:
+    """``(dotted key, default, help)`` for every key, the help from the field comments."""
+    cfg = cfg or Config()
+    rows = []
+    for section in dataclasses.fields(cfg):
+        values = getattr(cfg, section.name)
+        helps = field_help(type(values))
+        for f in dataclasses.fields(values):
+            rows.append((f"{section.name}.{f.name}", getattr(values, f.name), helps.get(f.name, "")))
+    return rows
 
 
 def save_config(cfg: Config, path: str | os.PathLike) -> None:
@@ -402,25 +553,50 @@ def read_config(path: str | os.PathLike) -> Config:
         return from_dict(yaml.safe_load(fh))
 
 
-def add_config_arguments(parser, env: bool = True) -> None:
+def add_config_arguments(parser, env: bool = True, steps: bool = True, seed: bool = True) -> None:
     """Add ``--preset``/``--set`` (and the common shortcuts) to an argparse parser."""
     parser.add_argument("--preset", action="append", default=None, metavar="NAME",
                         help=f"named preset(s), applied in order (known: {', '.join(PRESETS)})")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="override a config value, e.g. --set agent.size=tiny (repeatable)")
+                        help="override a config value, e.g. --set agent.size=tiny (repeatable; "
+                             "`sensei config --keys` lists every key)")
     if env:
         parser.add_argument("--env", help="environment id, e.g. minigrid:DoorKey-5x5 (= env.id)")
-    parser.add_argument("--steps", type=int, help="environment steps (= run.steps)")
-    parser.add_argument("--seed", type=int, help="seed (= run.seed and env.seed)")
+    if steps:
+        parser.add_argument("--steps", type=int, help="environment steps (= run.steps)")
+    if seed:
+        parser.add_argument("--seed", type=int, help="seed (= run.seed and env.seed)")
 
 
-def config_from_args(args, extra: dict[str, Any] | None = None) -> Config:
-    """Resolve the config named by :func:`add_config_arguments`' flags (+ ``extra`` overrides)."""
-    overrides = [f"{k}={v}" for k, v in (extra or {}).items()]
+def _cli_value(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_cli_value(v) for v in value) + "]"
+    return str(value)
+
+
+def config_from_args(args, extra: dict[str, Any] | None = None, flags: dict[str, str] | None = None,
+                     defaults: dict[str, Any] | None = None) -> Config:
+    """Resolve the config named by :func:`add_config_arguments`' flags.
+
+    Applied in order: ``defaults`` (the command's own defaults), the presets, ``flags`` (argparse
+    dest -> dotted key, for the flags the user gave, i.e. not None), ``extra``, then ``--set``.
+    """
+    base = load_config([], [f"{k}={_cli_value(v)}" for k, v in (defaults or {}).items()]) if defaults else None
+    overrides = []
+    for dest, key in (flags or {}).items():
+        value = getattr(args, dest, None)
+        if value is not None:
+            overrides.append(f"{key}={_cli_value(value)}")
+    overrides += [f"{k}={_cli_value(v)}" for k, v in (extra or {}).items()]
     if getattr(args, "env", None):
         overrides.append(f"env.id={args.env}")
     if getattr(args, "steps", None) is not None:
         overrides.append(f"run.steps={args.steps}")
     if getattr(args, "seed", None) is not None:
         overrides += [f"run.seed={args.seed}", f"env.seed={args.seed}"]
-    return load_config(args.preset or ["default"], overrides + list(args.overrides))
+    return load_config(getattr(args, "preset", None) or ["default"], overrides + list(getattr(args, "overrides", [])),
+                       base=base)

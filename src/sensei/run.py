@@ -27,51 +27,41 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from sensei.config import Config, read_config, save_config, to_dict
+from sensei import paths
+from sensei.config import (TRAINING_SECTIONS, Config, changed_keys, describe_changes, read_config, save_config,
+                           to_dict)
 from sensei.data import chunks
 from sensei.data.replay import Replay
 from sensei.envs.base import env_factory
 from sensei.envs.vector import VectorEnv, stack_obs
 from sensei.errors import ConfigError, SenseiError
-from sensei.utils import (JsonlWriter, atomic_save, atomic_write_text, clean_tmp_files, seed_everything,
-                          truncate_jsonl)
+from sensei.progress import ProgressBar
+from sensei.utils import (JsonlWriter, atomic_save, atomic_write_text, clean_tmp_files, resolve_device,
+                          seed_everything, truncate_jsonl)
 
-CHECKPOINT = Path("checkpoints") / "latest.pt"
+CHECKPOINT = paths.CHECKPOINT
 # Keys that may differ between the saved config of a run and the command resuming it.
 RESUMABLE_CHANGES = {"run.steps", "run.progress", "run.log_every", "run.checkpoint_every",
                      "run.eval_every", "agent.threads", "agent.device",
                      "motif.checkpoint"}  # generation 2 swaps the reward model and continues
 
 
-def _flat(d: dict, prefix: str = "") -> dict[str, Any]:
-    out = {}
-    for k, v in d.items():
-        key = f"{prefix}{k}"
-        if isinstance(v, dict) and k != "kwargs":
-            out.update(_flat(v, key + "."))
-        else:
-            out[key] = v
-    return out
-
-
 def prepare_run_dir(run_dir: str | Path, cfg: Config, kind: str = "train",
                     init_from: str | Path | None = None, replay_sources: tuple = ()) -> dict[str, Any]:
     """Create or reopen a run folder (a reopened one must have the same config); returns run.json."""
     run_dir = Path(run_dir)
-    saved_path = run_dir / "config.yaml"
+    saved_path = run_dir / paths.CONFIG
     if saved_path.exists():
         saved = read_config(saved_path)
-        new, old = _flat(to_dict(cfg)), _flat(to_dict(saved))
-        changed = sorted(k for k in new if new[k] != old.get(k) and k not in RESUMABLE_CHANGES)
+        changed = changed_keys(saved, cfg, sections=TRAINING_SECTIONS, allowed=RESUMABLE_CHANGES)
         if changed:
-            detail = ", ".join(f"{k}: {old.get(k)!r} -> {new[k]!r}" for k in changed[:4])
             raise ConfigError(
-                f"{run_dir} was started with another config ({detail}); resume with the same "
-                f"settings or choose a new --run-dir")
+                f"{run_dir} was started with another config ({describe_changes(saved, cfg, changed)}); resume "
+                f"with the same settings or choose a new --run-dir")
     run_dir.mkdir(parents=True, exist_ok=True)
     clean_tmp_files(run_dir)
     save_config(cfg, saved_path)
-    info_path = run_dir / "run.json"
+    info_path = run_dir / paths.RUN_INFO
     if not info_path.exists():
         atomic_write_text(info_path, json.dumps({
             "kind": kind, "env": cfg.env.id, "behavior": cfg.behavior.name,
@@ -138,7 +128,6 @@ class Trainer:
     def _load_scorer(self):
         if not self.cfg.motif.checkpoint:
             return None
-        from sensei.agent.agent import resolve_device
         from sensei.motif import load_reward_model
 
         model = load_reward_model(self.cfg.motif.checkpoint, device=resolve_device(self.cfg.agent.device))
@@ -182,14 +171,14 @@ class Trainer:
         resumed = self._load_checkpoint(agent, replay, counters, totals)
         if resumed:
             rng = np.random.default_rng([cfg.run.seed, counters["env_steps"]])
-            for name in ("metrics.jsonl", "episodes.jsonl"):
+            for name in (paths.METRICS, paths.EPISODES):
                 truncate_jsonl(self.run_dir / name, "env_steps", counters["env_steps"])
         elif self.info.get("init_from"):
             load_world_model(agent, self.info["init_from"])
 
-        metrics_log = JsonlWriter(self.run_dir / "metrics.jsonl")
-        episode_log = JsonlWriter(self.run_dir / "episodes.jsonl")
-        tb = _tensorboard(self.run_dir / "tb")
+        metrics_log = JsonlWriter(self.run_dir / paths.METRICS)
+        episode_log = JsonlWriter(self.run_dir / paths.EPISODES)
+        tb = _tensorboard(self.run_dir / paths.TENSORBOARD)
         streams = [chunks.new_stream_id(i) for i in range(envs.num)]
         episodes = [_Episode(envs.interaction_names) for _ in range(envs.num)]
         zero_action = np.zeros(codec.dim, np.float32)
@@ -208,8 +197,8 @@ class Trainer:
         next_log = counters["env_steps"] + cfg.run.log_every
         next_ckpt = counters["env_steps"] + cfg.run.checkpoint_every
         next_eval = counters["env_steps"] + cfg.run.eval_every if cfg.run.eval_every else None
-        progress = _Progress(cfg.run.steps, counters["env_steps"], enabled=cfg.run.progress,
-                             label=f"{cfg.behavior.name} {cfg.env.id}")
+        progress = ProgressBar(cfg.run.steps, f"{cfg.behavior.name} {cfg.env.id}", done=counters["env_steps"],
+                               enabled=cfg.run.progress, fields={"status": ""})
         if resumed:
             progress.print(f"resumed {self.run_dir} at step {counters['env_steps']} "
                            f"({counters['updates']} updates, {len(replay)} steps in replay)")
@@ -275,7 +264,7 @@ class Trainer:
                     for k, v in record.items():
                         if k != "env_steps":
                             tb.add_scalar(k, v, counters["env_steps"])
-                    progress.status(record)
+                    progress.update(status=_status_text(record))
                     train_sums.clear()
                     train_count = 0
                     last_log = (now, counters["env_steps"], counters["updates"])
@@ -398,6 +387,12 @@ def read_checkpoint_counters(run_dir: str | Path) -> dict[str, int] | None:
     return dict(torch.load(path, map_location="cpu", weights_only=False)["counters"])
 
 
+def _status_text(record: dict) -> str:
+    text = f"fps {record['fps']:.0f} ups {record['updates_per_s']:.2f}"
+    loss = record.get("train/wm/loss")
+    return text + (f" wm_loss {loss:.3g}" if loss is not None else "")
+
+
 class _NullWriter:
     def add_scalar(self, *args, **kwargs) -> None:
         pass
@@ -412,41 +407,3 @@ def _tensorboard(path: Path):
     except ImportError:
         return _NullWriter()
     return SummaryWriter(str(path))
-
-
-class _Progress:
-    """A rich progress bar over env steps (silent when disabled)."""
-
-    def __init__(self, total: int, done: int, enabled: bool, label: str):
-        self.enabled = enabled
-        if not enabled:
-            return
-        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                                   TimeElapsedColumn, TimeRemainingColumn)
-
-        self._bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                             TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[status]}"))
-        self._task = self._bar.add_task(label, total=total, completed=done, status="")
-        self._bar.start()
-
-    def advance(self, n: int) -> None:
-        if self.enabled:
-            self._bar.advance(self._task, n)
-
-    def status(self, record: dict) -> None:
-        if self.enabled:
-            text = f"fps {record['fps']:.0f} ups {record['updates_per_s']:.2f}"
-            loss = record.get("train/wm/loss")
-            if loss is not None:
-                text += f" wm_loss {loss:.3g}"
-            self._bar.update(self._task, status=text)
-
-    def print(self, text: str) -> None:
-        if self.enabled:
-            self._bar.console.print(text)
-        else:
-            print(text, flush=True)
-
-    def close(self) -> None:
-        if self.enabled:
-            self._bar.stop()

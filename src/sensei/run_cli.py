@@ -4,11 +4,7 @@ from __future__ import annotations
 
 import yaml
 
-from pathlib import Path
-
-from sensei.config import (BEHAVIORS, add_config_arguments, all_keys, config_from_args, load_config,
-                           read_config, to_dict)
-from sensei.errors import SenseiError
+from sensei.config import BEHAVIORS, add_config_arguments, config_from_args, keys_help, to_dict
 
 
 def register(sub) -> None:
@@ -48,70 +44,49 @@ def register(sub) -> None:
     finetune.set_defaults(func=_finetune)
 
     config = sub.add_parser("config", help="print the resolved config, or every valid key")
-    config.add_argument("--keys", action="store_true", help="list every valid dotted key")
+    config.add_argument("--keys", action="store_true", help="list every valid dotted key with its default and help")
     add_config_arguments(config)
     config.set_defaults(func=_config)
 
 
 def _train(args) -> int:
-    from sensei.run import Trainer
+    from sensei.phases import train
 
-    extra = {"behavior.name": args.behavior} if args.behavior else {}
-    cfg = config_from_args(args, extra)
-    counters = Trainer(cfg, args.run_dir, kind="train").run()
-    print(f"done: {counters['env_steps']} env steps, {counters['updates']} updates -> {args.run_dir}")
+    result = train(config_from_args(args), args.run_dir, behavior=args.behavior)
+    print(f"done: {result.env_steps} env steps, {result.updates} updates -> {result.run_dir}")
     return 0
 
 
 def _explore(args) -> int:
-    from sensei.run import Trainer
+    from sensei.phases import explore
 
-    motif = Path(args.motif)
-    if not (motif / "metadata.json").exists():
-        raise SenseiError(f"{motif} is not a reward model folder (no metadata.json); run `sensei distill` first")
-    cfg = config_from_args(args, {"behavior.name": args.behavior, "motif.checkpoint": str(motif.resolve())})
-    counters = Trainer(cfg, args.run_dir, kind="explore").run()
-    print(f"explored {counters['env_steps']} steps ({counters['episodes']} episodes) -> {args.run_dir}")
+    result = explore(config_from_args(args), args.run_dir, motif=args.motif, behavior=args.behavior)
+    print(f"explored {result.env_steps} steps ({result.episodes} episodes) -> {result.run_dir}")
     return 0
 
 
 def _collect(args) -> int:
-    from sensei.run import Trainer
+    from sensei.phases import collect
 
-    cfg = config_from_args(args, {"behavior.name": "p2e", "run.initial_dataset": True})
-    counters = Trainer(cfg, args.run_dir, kind="collect").run()
-    print(f"collected {counters['env_steps']} steps ({counters['episodes']} episodes) -> {args.run_dir}")
+    result = collect(config_from_args(args), args.run_dir)
+    print(f"collected {result.env_steps} steps ({result.episodes} episodes) -> {result.run_dir}")
     return 0
 
 
 def _config(args) -> int:
     if args.keys:
-        print("\n".join(all_keys()))
+        for key, default, text in keys_help():
+            shown = yaml.safe_dump(default, default_flow_style=True).strip().removesuffix("...").strip()
+            print(f"{key} = {shown}" + (f"    # {text}" if text else ""))
     else:
         print(yaml.safe_dump(to_dict(config_from_args(args)), sort_keys=False), end="")
     return 0
 
 
-def finetune_config(source_cfg, task: str, steps: int, scratch: bool, overrides: list[str]):
-    """The config of a downstream run: the explored run's env and model, a fresh DreamerV3 task behaviour."""
-    changes = {"behavior.name": "dreamer", "behavior.task_policy": False, "behavior.chi": 1.0,
-               "run.task": task, "run.steps": steps, "run.initial_dataset": False, "motif.checkpoint": None}
-    if not scratch:
-        changes["run.prefill"] = 0  # the reused replay and world model replace random prefill
-    return load_config("default", [f"{k}={v if v is not None else 'null'}" for k, v in changes.items()] + overrides,
-                       base=source_cfg)
-
-
 def _finetune(args) -> int:
-    from sensei.run import Trainer
+    from sensei.phases import finetune
 
-    source = Path(args.run_dir)
-    if not (source / "config.yaml").exists():
-        raise SenseiError(f"{source} is not a run folder (no config.yaml); pass the folder of an explore/train run")
-    cfg = finetune_config(read_config(source / "config.yaml"), args.task, args.steps, args.scratch, args.overrides)
-    out = Path(args.out) if args.out else source / f"finetune-{args.task}{'-scratch' if args.scratch else ''}"
-    trainer = (Trainer(cfg, out, kind="finetune-scratch") if args.scratch else
-               Trainer(cfg, out, kind="finetune", init_from=source.resolve(), replay_sources=(source.resolve(),)))
-    counters = trainer.run()
-    print(f"finetuned {args.task} for {counters['env_steps']} steps -> {out}")
+    result = finetune(args.run_dir, args.steps, task=args.task, scratch=args.scratch, out=args.out,
+                      overrides=args.overrides)
+    print(f"finetuned {args.task} for {result.env_steps} steps -> {result.run_dir}")
     return 0

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from sensei.config import add_config_arguments, config_from_args
 from sensei.errors import SenseiError
 
 
@@ -13,9 +14,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "distill", help="train the semantic reward R_psi (VLM-Motif) on a label store",
         description="Train R_psi on annotated pairs; resumable (re-run the same command). "
-                    "Settings: epochs, batch_size, lr, weight_decay, channels_max, pool, use_vector, "
-                    "val_fraction, seed, device, grid_batch_size, grid_lr, grid_weight_decay, grid_channels_max "
-                    "(with --grid the grid_* lists replace batch_size, lr, weight_decay and channels_max).")
+                    "Settings are the distill.* config keys (`sensei config --keys`), e.g. --set distill.lr=3e-5 "
+                    "--set distill.grid_lr=[1e-4,1e-5]; with --grid the grid_* lists replace batch_size, lr, "
+                    "weight_decay and channels_max.")
     p.add_argument("run_dir", type=Path, help="run folder whose replay the labelled pairs come from")
     p.add_argument("--labels", type=Path, action="append", metavar="DB",
                    help="label store (repeat to train on several, e.g. generation 1 + 2); "
@@ -24,9 +25,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--epochs", type=int, help="training epochs (default 50)")
     p.add_argument("--grid", action="store_true", help="grid search over batch size, lr, weight decay, width")
     p.add_argument("--workers", type=int, default=1, help="grid trials run in parallel (default 1: sequential)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="a training setting, e.g. --set lr=3e-5 or --set motif.grid_lr=[1e-4,1e-5]")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_config_arguments(p, env=False, steps=False, seed=False)
     p.set_defaults(func=_distill)
 
     p = subparsers.add_parser("relabel", help="write r_sem of a reward model into every step of a replay",
@@ -52,12 +52,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _distill(args: argparse.Namespace) -> int:
-    from sensei.motif.distill import distill
-    from sensei.motif.train import DistillConfig, apply_overrides
+    from sensei.phases import distill
 
-    overrides = list(args.overrides) + ([f"epochs={args.epochs}"] if args.epochs is not None else [])
-    cfg = apply_overrides(DistillConfig(), overrides)
-    result = distill(args.run_dir, args.labels, args.out, cfg, grid=args.grid, workers=args.workers,
+    cfg = config_from_args(args, flags={"epochs": "distill.epochs"})
+    result = distill(args.run_dir, cfg, args.labels, args.out, grid=args.grid, workers=args.workers,
                      progress=not args.no_progress)
     print(f"R_psi: best epoch {result.best_epoch}, val loss {result.val_loss:.4f}, "
           f"val accuracy {result.val_accuracy:.3f} -> {args.out or args.run_dir / 'motif'}")

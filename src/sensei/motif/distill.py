@@ -8,7 +8,8 @@ from pathlib import Path
 from sensei.errors import SenseiError
 from sensei.motif.data import load_preferences
 from sensei.motif.grid import grid_search
-from sensei.motif.train import DistillConfig, TrainResult, train_reward_model
+from sensei.config import DistillConfig
+from sensei.motif.train import TrainResult, train_reward_model
 
 MOTIF_DIR = "motif"
 

@@ -22,7 +22,8 @@ import torch
 
 from sensei.motif.data import PreferenceData, load_split, make_split, save_split
 from sensei.motif.model import METADATA_FILE, WEIGHTS_FILE
-from sensei.motif.train import DistillConfig, TrainResult, train_reward_model
+from sensei.config import DistillConfig
+from sensei.motif.train import TrainResult, train_reward_model
 from sensei.utils import atomic_save, atomic_write_text
 
 RESULTS_CSV = "grid_results.csv"

@@ -19,7 +19,7 @@ from sensei.data.chunks import list_chunks, load_chunk, save_chunk
 from sensei.envs.base import resize
 from sensei.errors import SenseiError
 from sensei.motif.model import RewardModel
-from sensei.motif.train import progress_bar
+from sensei.progress import ProgressBar
 from sensei.utils import atomic_write_text
 
 MANIFEST_FILE = "relabel.json"
@@ -91,9 +91,7 @@ def relabel(run_dir: str | Path, model: RewardModel, normalize: bool = True, bat
         rest = []
     manifest.update({"model": key, "checkpoint": checkpoint, "normalize": normalize})
     from_frames = from_image = 0
-    bar = progress_bar(progress, len(todo), "relabel")
-    with bar:
-        task = bar.add_task("relabel", total=len(todo))
+    with ProgressBar(len(todo), "relabel", enabled=progress) as bar:
         for path in todo:
             chunk = load_chunk(path)
             frames, vectors, n_frames = chunk_inputs(chunk, model)
@@ -104,6 +102,6 @@ def relabel(run_dir: str | Path, model: RewardModel, normalize: bool = True, bat
             atomic_write_text(run_dir / MANIFEST_FILE, json.dumps(manifest, indent=1) + "\n")
             from_frames += n_frames
             from_image += len(frames) - n_frames
-            bar.advance(task)
+            bar.advance()
     return RelabelReport(total=len(paths), relabelled=len(todo), already_done=len(paths) - len(todo) - len(rest),
                          remaining=len(rest), from_frames=from_frames, from_image=from_image)

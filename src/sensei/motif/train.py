@@ -8,11 +8,9 @@ validation loss so far). Re-running on the same folder resumes after the last fi
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import datetime as dt
 import json
-import typing
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,71 +21,21 @@ import torch
 import torch.nn.functional as F
 
 from sensei import __version__
-from sensei.config import coerce, parse_override
-from sensei.errors import ConfigError, SenseiError
+from sensei.config import DistillConfig
+from sensei.errors import SenseiError
 from sensei.motif.data import (LABEL_A, LABEL_B, LABEL_TIE, PreferenceData, apply_split, load_split,
                                make_split, save_split)
 from sensei.motif.model import (Architecture, RewardNet, RewardStats, checkpoint_is_complete,
                                 raw_rewards, save_reward_model)
-from sensei.utils import atomic_save, atomic_write_text
+from sensei.progress import ProgressBar
+from sensei.utils import atomic_save, atomic_write_text, resolve_device
 
 STATE_FILE = "state.pt"
 METRICS_FILE = "metrics.jsonl"
 
 
-@dataclass
-class DistillConfig:
-    """Hyperparameters of R_psi training; defaults from the paper's table "MOTIF Training" (MiniHack)."""
-
-    epochs: int = 50
-    batch_size: int = 32
-    lr: float = 1e-4
-    weight_decay: float = 1e-5  # Adam's L2 weight decay
-    channels_max: int = 64  # the conv encoder's width (num_channels_max)
-    pool: int = 4
-    use_vector: bool = True  # use the observation 'vector' branch when the steps carry one
-    val_fraction: float = 0.1
-    seed: int = 0
-    eval_batch_size: int = 256
-    device: str = "cpu"  # cpu | cuda | cuda:N | auto
-    # The grid searched by `sensei distill --grid` (2 x 3 x 3 x 1 = the paper's 18 combinations).
-    grid_batch_size: tuple[int, ...] = (32, 64)
-    grid_lr: tuple[float, ...] = (1e-4, 3e-5, 1e-5)
-    grid_weight_decay: tuple[float, ...] = (0.0, 1e-5, 1e-4)
-    grid_channels_max: tuple[int, ...] = (64,)
-
-
 # Fields that change what a training folder computes; a resume refuses to mix them.
 _RESUME_KEYS = ("batch_size", "lr", "weight_decay", "channels_max", "pool", "use_vector", "val_fraction", "seed")
-
-
-def apply_overrides(cfg: DistillConfig, overrides: list[str]) -> DistillConfig:
-    """``key=value`` strings (``motif.`` prefix optional) applied to a copy of ``cfg``, validated."""
-    cfg = copy.deepcopy(cfg)
-    hints = typing.get_type_hints(DistillConfig)
-    for text in overrides:
-        key, value = parse_override(text)
-        name = key.removeprefix("motif.")
-        if name not in hints:
-            raise ConfigError(f"unknown distill setting {key!r} (known: {', '.join(hints)})")
-        if typing.get_origin(hints[name]) is tuple:
-            items = coerce(value, list, key)
-            if not isinstance(items, list) or not items:
-                raise ConfigError(f"{key}: expected a list like [1e-4, 1e-5], got {value!r}")
-            element = typing.get_args(hints[name])[0]
-            setattr(cfg, name, tuple(coerce(v, element, key) for v in items))
-        else:
-            setattr(cfg, name, coerce(value, hints[name], key))
-    if cfg.epochs < 1 or cfg.batch_size < 1:
-        raise ConfigError("epochs and batch_size must be >= 1")
-    return cfg
-
-
-def resolve_device(name: str) -> torch.device:
-    """``auto`` picks CUDA when available."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
 
 
 def preference_targets(labels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -255,12 +203,11 @@ def train_reward_model(data: PreferenceData, out_dir: str | Path, cfg: DistillCo
     atomic_write_text(out_dir / METRICS_FILE, "".join(json.dumps(r) + "\n" for r in history))
 
     n_batches = -(-len(train) // cfg.batch_size)
-    bar = progress_bar(progress, total=max(0, cfg.epochs - len(history)) * n_batches, name=out_dir.name)
-    with bar:
-        task = bar.add_task("distill", total=max(0, cfg.epochs - len(history)) * n_batches)
+    total = max(0, cfg.epochs - len(history)) * n_batches
+    with ProgressBar(total, f"distill {out_dir.name}", enabled=progress, fields={"epoch": ""}) as bar:
         for epoch in range(len(history), cfg.epochs):
             train_metrics = _train_epoch(net, optimizer, train, cfg, epoch, use_vector, device,
-                                         on_batch=lambda: bar.advance(task))
+                                         on_batch=bar.advance)
             val_metrics = evaluate(net, val, cfg.eval_batch_size, device)
             record = {"epoch": epoch, "train_loss": train_metrics["loss"], "train_accuracy": train_metrics["accuracy"],
                       "val_loss": val_metrics["loss"], "val_accuracy": val_metrics["accuracy"]}
@@ -275,8 +222,8 @@ def train_reward_model(data: PreferenceData, out_dir: str | Path, cfg: DistillCo
             atomic_save(state_path, lambda tmp: torch.save(state, tmp))
             with open(out_dir / METRICS_FILE, "a") as fh:
                 fh.write(json.dumps(record) + "\n")
-            bar.update(task, description=f"epoch {epoch + 1}/{cfg.epochs} val {val_metrics['loss']:.4f} "
-                                         f"acc {val_metrics['accuracy']:.3f}")
+            bar.update(epoch=f"epoch {epoch + 1}/{cfg.epochs} val {val_metrics['loss']:.4f} "
+                             f"acc {val_metrics['accuracy']:.3f}")
     return TrainResult(out_dir, best["epoch"], best["val_loss"], best["val"].get("accuracy", float("nan")),
                        len(history), history, cfg)
 
@@ -285,30 +232,3 @@ def _checkpoint_matches(out_dir: Path, epoch: int) -> bool:
     if not checkpoint_is_complete(out_dir):
         return False
     return json.loads((out_dir / "metadata.json").read_text()).get("epoch") == epoch
-
-
-class _NoBar:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc) -> None:
-        return None
-
-    def add_task(self, *args, **kwargs) -> int:
-        return 0
-
-    def advance(self, *args, **kwargs) -> None:
-        return None
-
-    def update(self, *args, **kwargs) -> None:
-        return None
-
-
-def progress_bar(enabled: bool, total: int, name: str):
-    """A rich progress bar, or a no-op stand-in when disabled."""
-    if not enabled or total == 0:
-        return _NoBar()
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-    return Progress(TextColumn(f"[bold]{name}[/] {{task.description}}"), BarColumn(), MofNCompleteColumn(),
-                    TimeRemainingColumn())

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sensei import paths
 from sensei.report.plots import Runs, interaction_totals, plot_curves, plot_interactions
 from sensei.utils import atomic_write_text, read_jsonl
 
@@ -29,7 +30,7 @@ def write_report(runs: Runs, out_dir: str | os.PathLike, title: str = "sensei re
               "|---|---|---|" + "---|" * len(names)]
     for method, dirs in runs.items():
         totals = [interaction_totals(d) for d in dirs]
-        episodes = [len(read_jsonl(Path(d) / "episodes.jsonl")) for d in dirs]
+        episodes = [len(read_jsonl(Path(d) / paths.EPISODES)) for d in dirs]
         cells = []
         for n in names:
             values = np.array([t.get(n, 0) for t in totals], float)

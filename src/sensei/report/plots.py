@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sensei import paths
+
 from sensei.utils import read_jsonl
 
 Runs = dict[str, list[Path]]
@@ -20,7 +22,7 @@ Runs = dict[str, list[Path]]
 def interaction_totals(run_dir: str | os.PathLike) -> dict[str, int]:
     """Summed interaction counts over every finished episode of a run."""
     totals: dict[str, int] = {}
-    for record in read_jsonl(Path(run_dir) / "episodes.jsonl"):
+    for record in read_jsonl(Path(run_dir) / paths.EPISODES):
         for key, value in record.items():
             if key.startswith("interactions/"):
                 name = key.split("/", 1)[1]
@@ -71,7 +73,7 @@ def plot_interactions(runs: Runs, out: str | os.PathLike, title: str = "Interact
 
 
 def _curve(run_dir: Path, grid: np.ndarray, key: str) -> np.ndarray:
-    records = read_jsonl(run_dir / "episodes.jsonl")
+    records = read_jsonl(run_dir / paths.EPISODES)
     if not records:
         return np.full(len(grid), np.nan)
     steps = np.array([r["env_steps"] for r in records], dtype=float)
@@ -92,7 +94,7 @@ def plot_curves(runs: Runs, out: str | os.PathLike, key: str = "return", bins: i
     """Episode ``key`` against env steps, mean over seeds with a band of one std."""
     plt = _pyplot()
     max_step = max((r["env_steps"] for dirs in runs.values() for d in dirs
-                    for r in read_jsonl(Path(d) / "episodes.jsonl")), default=1)
+                    for r in read_jsonl(Path(d) / paths.EPISODES)), default=1)
     grid = np.linspace(max_step / bins, max_step, bins)
     fig, ax = plt.subplots(figsize=(6, 4))
     styles = ("-", "--", ":", "-.")  # lines that coincide (e.g. all at 0) stay visible

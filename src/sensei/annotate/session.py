@@ -1,0 +1,167 @@
+"""One annotation call from settings (:class:`sensei.config.AnnotateConfig`): run, dry-run or report a job.
+
+The CLI (``sensei annotate``), the Python API (``sensei.annotate``) and the pipeline all come here.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from sensei import paths
+from sensei.annotate.annotators import Annotator, OracleAnnotator
+from sensei.annotate.job import JobProgress, JobSettings, env_id_of, estimate, open_job, plan_pairs, run_job
+from sensei.annotate.pricing import load_prices
+from sensei.annotate.prompts import PromptTemplate, default_prompt, load_prompt
+from sensei.annotate.store import LabelStore, job_path
+from sensei.config import AnnotateConfig
+from sensei.errors import ConfigError, SenseiError
+from sensei.progress import ProgressBar
+
+
+def job_settings(cfg: AnnotateConfig) -> JobSettings:
+    """The job's pair-sampling and scheduling settings from the config section."""
+    views = tuple(cfg.views)
+    return JobSettings(job=cfg.job or cfg.annotator, num_pairs=cfg.pairs, seed=cfg.seed, views=views,
+                       train_view=cfg.train_view or views[0], contrastive=cfg.contrastive,
+                       contrastive_threshold=cfg.contrastive_threshold, same_episode=cfg.same_episode,
+                       concurrency=cfg.concurrency, limit=cfg.limit)
+
+
+def _prompt(cfg: AnnotateConfig, env_id: str) -> PromptTemplate | None:
+    return load_prompt(cfg.prompt or default_prompt(env_id)) if cfg.annotator != "oracle" else None
+
+
+def _max_tokens(cfg: AnnotateConfig, prompt: PromptTemplate | None) -> int:
+    return cfg.max_tokens or max(16, 2 * (prompt.expected_completion_tokens if prompt else 0))
+
+
+def _check_run(run_dir: Path) -> None:
+    if not (run_dir / paths.REPLAY).exists():
+        raise SenseiError(f"{run_dir} has no {paths.REPLAY}/ folder: pass a run folder written by `sensei collect`")
+
+
+def make_annotator(cfg: AnnotateConfig, max_tokens: int) -> Annotator:
+    """The annotator the settings name (oracle, an OpenAI-compatible endpoint, or a local transformers VLM)."""
+    if cfg.annotator == "oracle":
+        return OracleAnnotator(margin=cfg.margin)
+    if cfg.annotator == "transformers":
+        from sensei.annotate.local import TransformersAnnotator
+
+        if not cfg.model_path:
+            raise ConfigError("--annotator transformers needs --model-path FOLDER (a saved transformers VLM)")
+        return TransformersAnnotator(cfg.model_path, device=cfg.device, max_new_tokens=max_tokens,
+                                     temperature=cfg.temperature)
+    from sensei.annotate.openai_annotator import OpenAIAnnotator
+
+    return OpenAIAnnotator(cfg.model, base_url=cfg.base_url, api_key_env=cfg.api_key_env,
+                           temperature=cfg.temperature, detail=cfg.detail, max_tokens=max_tokens,
+                           timeout=cfg.timeout, retries=cfg.retries, rate_limit=cfg.rate_limit,
+                           max_connections=cfg.concurrency, prices=load_prices(cfg.prices))
+
+
+def run_annotation(run_dir: Path, cfg: AnnotateConfig, env_id: str | None = None, log=print):
+    """Label the job's pending pairs (creating or extending the job first); returns an AnnotateResult."""
+    from sensei.phases import AnnotateResult
+
+    _check_run(run_dir)
+    settings = job_settings(cfg)
+    env_id = env_id or env_id_of(run_dir)
+    prompt = _prompt(cfg, env_id)
+    annotator = make_annotator(cfg, _max_tokens(cfg, prompt))
+    store, added = open_job(run_dir, settings, annotator, prompt, env_id)
+    try:
+        counts = store.counts()
+        total = sum(counts.values())
+        log(f"job {settings.job}: {total} pairs ({added} new, {counts['pending']} to label) -> {store.path}")
+        if total < cfg.pairs:
+            log(f"note: the replay holds only {total} distinct pairs for these settings")
+        result = _run_with_progress(run_dir, store, annotator, prompt, settings, counts, cfg.progress)
+        counts = store.counts()
+    finally:
+        store.close()
+    log(f"done {counts['done']}, invalid {counts['invalid']}, pending {counts['pending']}; "
+        f"{result.sent} requests sent, {result.failed} failed; spent ${result.spent:.4f}")
+    if counts["pending"]:
+        log("re-run the same command to label the pending pairs")
+    return AnnotateResult(Path(store.path), counts["done"], counts["invalid"], counts["pending"],
+                          result.sent, result.failed, result.spent)
+
+
+def _run_with_progress(run_dir: Path, store: LabelStore, annotator: Annotator, prompt: PromptTemplate | None,
+                       settings: JobSettings, counts: dict[str, int], progress: bool) -> JobProgress:
+    start, closed_before = time.monotonic(), counts["done"] + counts["invalid"]
+    with ProgressBar(sum(counts.values()), "annotate", done=closed_before, enabled=progress and counts["pending"] > 0,
+                     fields={"rate": "0.0 pairs/s", "spent": f"${store.spent():.4f}"}) as bar:
+
+        def on_progress(p: JobProgress) -> None:
+            rate = (p.closed - closed_before) / max(time.monotonic() - start, 1e-9)
+            bar.update(completed=p.closed, rate=f"{rate:.1f} pairs/s", spent=f"${p.spent:.4f}")
+
+        return run_job(run_dir, store, annotator, prompt, settings, on_progress if bar.enabled else None)
+
+
+def dry_run(run_dir: Path, cfg: AnnotateConfig, env_id: str | None = None, log=print) -> None:
+    """Print the pairs, requests, tokens and cost the job would take; sends nothing."""
+    _check_run(run_dir)
+    settings = job_settings(cfg)
+    prompt = _prompt(cfg, env_id or env_id_of(run_dir))
+    max_tokens = _max_tokens(cfg, prompt)
+    path = job_path(run_dir, settings.job)
+    pending_refs: list[str] = []
+    context_done = False
+    stored: set[tuple[str, str]] = set()
+    if path.exists():
+        store = LabelStore(path)
+        try:
+            pending_refs = [p.ref_a for p in store.pending()]
+            stored = store.pair_keys()
+            context_done = "context" in store.meta()
+        finally:
+            store.close()
+    new = [p for p in plan_pairs(run_dir, settings) if (p.ref_a, p.ref_b) not in stored
+           and (p.ref_b, p.ref_a) not in stored] if len(stored) < settings.num_pairs else []
+    pairs = len(pending_refs) + len(new)
+    sample_ref = (pending_refs + [p.ref_a for p in new] or [None])[0]
+    model = cfg.model if cfg.annotator == "openai" else cfg.annotator
+    prices = load_prices(cfg.prices)
+    est = estimate(run_dir, pairs, settings, model, prompt, prices, cfg.detail, max_tokens, sample_ref, context_done)
+    log(f"job {settings.job}: {est.pairs} pairs to label, {est.requests} requests ({len(settings.views)} view(s) each)")
+    if prompt is None:
+        log("oracle annotator: no tokens, no cost")
+        return
+    log(f"estimated tokens: {est.prompt_tokens:,} prompt + {est.completion_tokens:,} completion "
+        f"(prompt {prompt.name}, image detail {cfg.detail})")
+    if est.priced:
+        price_in, price_out = prices.lookup(model)
+        log(f"estimated cost: ${est.cost:.4f} ({model} at ${price_in}/${price_out} per 1M tokens in/out)")
+    else:
+        log(f"estimated cost: unknown (no price for {model!r}; add one with --prices FILE)")
+
+
+def print_report(run_dir: Path, job: str, log=print) -> None:
+    """Print a job's labels, position bias, view agreement, requests and cost."""
+    path = job_path(run_dir, job)
+    if not path.exists():
+        found = sorted(p.parent.name for p in (run_dir / paths.ANNOTATIONS).glob(f"*/{paths.LABELS}"))
+        raise SenseiError(f"no annotation job {job!r} in {run_dir} (jobs: {', '.join(found) or 'none'}); "
+                          "pass --job NAME")
+    store = LabelStore(path)
+    try:
+        report = store.report()
+    finally:
+        store.close()
+    meta = report.pop("meta")
+    log(f"job {job}: annotator {meta.get('annotator')}, model {meta.get('model')}, prompt {meta.get('prompt')} "
+        f"({meta.get('prompt_version')}), views {meta.get('views')}")
+    log(f"pairs: {json.dumps(report['pairs'])}; canonical labels of done pairs: {json.dumps(report['labels'])}")
+    if report["first_share"] is not None:
+        log(f"position bias: first image {report['first_share']:.1%}, second image {report['second_share']:.1%} "
+            f"of the 0/1 answers as presented {json.dumps(report['answers_as_presented'])}")
+    if report["view_agreement"] is not None:
+        log(f"view agreement: {report['view_agreement']:.1%} ({report['disagreeing_pairs']} pairs dropped)")
+    context_cost = float(meta.get("context_cost", 0))
+    log(f"requests: {report['requests']} ({report['retries']} retries, {report['unparseable']} unparseable, "
+        f"{report['failed']} failed); tokens {report['prompt_tokens']:,} prompt + "
+        f"{report['completion_tokens']:,} completion; cost ${report['cost'] + context_cost:.4f}")
