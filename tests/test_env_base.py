@@ -63,3 +63,23 @@ def test_subprocess_vector_env_matches_in_process(tmp_path):
     finally:
         serial.close()
         parallel.close()
+
+
+def test_public_api_lists_families(crafter_missing, monkeypatch):
+    from sensei.envs import ContractEnv, env_factory as factory, list_envs, make_env as make
+
+    assert factory is env_factory and make is make_env
+    infos = {info.family: info for info in list_envs()}
+    assert set(infos) == set(base.FAMILIES)
+    assert not infos["crafter"].available
+    assert infos["crafter"].missing == ("pip install 'sensei[crafter]' (no_such_package_for_sensei)",)
+    gym_family = infos["gym"]
+    assert gym_family.available and gym_family.missing == ()
+    if infos["minigrid"].available:
+        assert "minigrid:DoorKey-5x5" in infos["minigrid"].ids
+        assert isinstance(make(infos["minigrid"].ids[0]), ContractEnv)
+    # A family whose module defers its heavy imports still lists its ids when the extra is absent.
+    family = dataclasses.replace(base.FAMILIES["minihack"], requires=("no_such_package_for_sensei",))
+    monkeypatch.setitem(base.FAMILIES, "minihack", family)
+    minihack = {info.family: info for info in list_envs()}["minihack"]
+    assert minihack.ids == ("minihack:KeyRoom-S15", "minihack:KeyChest") and not minihack.available

@@ -6,11 +6,13 @@ import pytest
 pytest.importorskip("minihack")
 pytest.importorskip("nle")
 
-from sensei.envs import minihack as mh  # noqa: E402
+from sensei.envs import minihack  # noqa: E402
+from sensei.envs.minihack import env as mh  # noqa: E402
+from sensei.envs.minihack import levels, nethack  # noqa: E402
 from sensei.envs.base import check_contract, make_env, resize  # noqa: E402
 from sensei.errors import EnvError  # noqa: E402
 
-MOVES = ((0, -1), (1, 0), (0, 1), (-1, 0), (1, -1), (1, 1), (-1, 1), (-1, -1))
+MOVES = levels.MOVES
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +33,7 @@ def _env(request, name):
     return request.getfixturevalue({"KeyChest": "keychest", "KeyRoom-S15": "keyroom"}[name])
 
 
-@pytest.mark.parametrize("name", mh.NAMES)
+@pytest.mark.parametrize("name", minihack.NAMES)
 def test_contract_frames_and_image(request, name):
     env = _env(request, name)
     obs, info = env.reset(seed=3)
@@ -53,14 +55,14 @@ def test_contract_frames_and_image(request, name):
             break
 
 
-@pytest.mark.parametrize("name", mh.NAMES)
+@pytest.mark.parametrize("name", minihack.NAMES)
 def test_tourist_and_stairs_drawn_as_floor(request, name):
     env = _env(request, name)
     env.reset(seed=5)
-    tiles = mh.tile_table()
+    tiles = nethack.tile_table()
     frame = env.render()
-    centre = frame[2 * mh.TILE_PX:3 * mh.TILE_PX, 2 * mh.TILE_PX:3 * mh.TILE_PX]
-    np.testing.assert_array_equal(centre, tiles[mh.TOURIST_GLYPH])
+    centre = frame[2 * nethack.TILE_PX:3 * nethack.TILE_PX, 2 * nethack.TILE_PX:3 * nethack.TILE_PX]
+    np.testing.assert_array_equal(centre, tiles[nethack.TOURIST_GLYPH])
     start = env.level.start
     for action, (dx, dy) in enumerate(MOVES[:4]):
         free = not env.level.walls[start[1] + dy, start[0] + dx]
@@ -69,20 +71,20 @@ def test_tourist_and_stairs_drawn_as_floor(request, name):
     env.step(action)
     assert env.agent_pos() != start
     # NetHack still draws the entrance staircase there; the frame shows floor.
-    assert env._glyph_at(start) == mh.UPSTAIR_GLYPH
+    assert env._glyph_at(start) == nethack.UPSTAIR_GLYPH
     view = env.view_glyphs
-    assert mh.UPSTAIR_GLYPH not in view
-    assert view[mh.VIEW_RADIUS - dy, mh.VIEW_RADIUS - dx] == mh.FLOOR_GLYPH
-    np.testing.assert_array_equal(mh.render_view(view), env.render())
+    assert nethack.UPSTAIR_GLYPH not in view
+    assert view[mh.VIEW_RADIUS - dy, mh.VIEW_RADIUS - dx] == nethack.FLOOR_GLYPH
+    np.testing.assert_array_equal(nethack.render_view(view), env.render())
 
 
 def test_unknown_name_suggests_closest():
     with pytest.raises(EnvError, match="KeyChest"):
-        mh.make("KeyChst")
+        minihack.make("KeyChst")
     with pytest.raises(EnvError, match="KeyRoom-S15"):
         make_env("minihack:KeyRoom-S51")
     with pytest.raises(EnvError, match="colour"):
-        mh.make("KeyChest", colour=1)
+        minihack.make("KeyChest", colour=1)
 
 
 def test_same_seed_same_episode(keychest):
@@ -100,44 +102,9 @@ def test_same_seed_same_episode(keychest):
     assert len(layouts) > 1
 
 
-def test_keychest_layout_is_key_corridor():
-    for seed in range(20):
-        level = mh.keychest_level(np.random.default_rng(seed))
-        assert level.walls.shape == (10, 10)
-        key_col, chest_col = level.key[0] // 3, level.target[0] // 3
-        assert {key_col, chest_col} == {0, 2}
-        assert level.start[0] // 3 == 1 and level.start[1] // 3 == 1
-        # The chest's room has exactly one door, onto the corridor.
-        cx, cy = level.target
-        room_x, room_y = (cx // 3) * 3, (cy // 3) * 3
-        room_doors = [d for d in level.doors
-                      if room_x <= d[0] <= room_x + 3 and room_y <= d[1] <= room_y + 3]
-        assert len(room_doors) == 1 and room_doors[0][0] in (3, 6)
-        # Every room is reachable from the start.
-        dist = mh.bfs_distances(level, level.start, diagonal=False)
-        floor = ~level.walls
-        assert (dist[floor] < mh.UNREACHABLE).all()
-
-
-def test_keyroom_layout():
-    for seed in range(20):
-        level = mh.keyroom_level(np.random.default_rng(seed))
-        assert level.walls.shape == (17, 17)
-        dist = mh.bfs_distances(level, level.start, diagonal=True)
-        for pos in (level.key, level.target, level.exit):
-            assert dist[pos[1], pos[0]] < mh.UNREACHABLE
-        assert len({level.start, level.key, level.exit}) == 3
-        # The exit is behind the door: closing the door cuts it off.
-        walled = mh.Level(level.des, level.walls.copy(), (), level.start, level.key,
-                          level.target, level.exit)
-        walled.walls[level.target[1], level.target[0]] = True
-        cut_off = mh.bfs_distances(walled, level.start, diagonal=True)
-        assert cut_off[level.exit[1], level.exit[0]] == mh.UNREACHABLE
-
-
 def _step_towards(env, goal):
     """The move (action index) one step along a shortest path to ``goal``."""
-    dist = mh.bfs_distances(env.level, goal, env.diagonal)
+    dist = levels.bfs_distances(env.level, goal, env.diagonal)
     x, y = env.agent_pos()
     for action, (dx, dy) in enumerate(MOVES[:env.num_moves]):
         nx, ny = x + dx, y + dy
@@ -150,7 +117,7 @@ def _step_towards(env, goal):
 
 def _nearest_wall_side(level, pos):
     """The floor cell next to a wall closest to ``pos`` (path length, doors avoided)."""
-    dist = mh.bfs_distances(level, pos, diagonal=False)
+    dist = levels.bfs_distances(level, pos, diagonal=False)
     height, width = level.walls.shape
     candidates = [(dist[y, x], (x, y)) for y in range(1, height - 1) for x in range(1, width - 1)
                   if not level.walls[y, x] and (x, y) not in level.doors
@@ -229,7 +196,7 @@ def test_oracle_features_follow_the_agent(keychest):
     _, info = keychest.reset(seed=4)
     oracle = info["oracle"]
     assert (oracle["agent_x"], oracle["agent_y"]) == keychest.level.start
-    dist = mh.bfs_distances(keychest.level, keychest.level.key, diagonal=False)
+    dist = levels.bfs_distances(keychest.level, keychest.level.key, diagonal=False)
     assert oracle["dist_to_key"] == dist[keychest.level.start[1], keychest.level.start[0]] > 0
     while not keychest.has_key:
         _, _, _, _, info = keychest.step(keychest_policy(keychest, info))
@@ -239,7 +206,7 @@ def test_oracle_features_follow_the_agent(keychest):
 
 
 def test_truncates_at_max_steps_for_idle_policy():
-    env = mh.make("KeyChest", max_steps=5)
+    env = minihack.make("KeyChest", max_steps=5)
     env.reset(seed=0)
     open_action = mh.KEYCHEST_ACTIONS.index("OPEN")  # without the key: does nothing
     results = [env.step(open_action) for _ in range(5)]
@@ -249,7 +216,7 @@ def test_truncates_at_max_steps_for_idle_policy():
     assert all(r[1] == mh.STILL_PENALTY for r in results)
 
 
-@pytest.mark.parametrize("name", mh.NAMES)
+@pytest.mark.parametrize("name", minihack.NAMES)
 def test_bumping_into_a_wall_costs(request, name):
     env = _env(request, name)
     env.reset(seed=7)

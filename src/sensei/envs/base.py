@@ -3,7 +3,7 @@
 Contract (checked by ``check_contract`` and the tests):
 
 * An env is a ``gymnasium.Env`` subclassing :class:`ContractEnv`, built by
-  ``make_env("family:name")``. Ids: ``minigrid:<Name>`` (without ``MiniGrid-`` and
+  ``make_env("family:name")``; :func:`list_envs` tells which families work here. Ids: ``minigrid:<Name>`` (without ``MiniGrid-`` and
   ``-v0``), ``minihack:KeyRoom-S15``, ``minihack:KeyChest``, ``crafter:reward``,
   ``gym:<any registered gymnasium id with rgb_array rendering>``.
 * ``observation_space`` is a ``Dict`` with ``image``: uint8 ``(64, 64, 3)`` for the agent
@@ -53,7 +53,9 @@ class EnvFamily:
     """One family of envs: where its code lives and which pip extra it needs."""
 
     name: str
-    module: str  # module with ``make(name, **kwargs)`` and ``NAMES`` (the listed ids)
+    # Module with ``make(name, **kwargs)`` and ``NAMES`` (the listed ids); it may define
+    # ``missing_setup() -> list[str]``, what else a user must provide (e.g. a ROM).
+    module: str
     requires: tuple[str, ...]  # importable packages the family needs
     extra: str  # the pip extra that installs them
     description: str
@@ -95,6 +97,42 @@ def missing_requirements(family: str) -> list[str]:
         except ImportError:
             missing.append(pkg)
     return missing
+
+
+@dataclass(frozen=True)
+class FamilyInfo:
+    """One env family as :func:`list_envs` reports it (what ``sensei envs`` shows)."""
+
+    family: str
+    description: str
+    extra: str  # the pip extra that installs it ("" when it needs none)
+    ids: tuple[str, ...]  # its listed ids, ``family:name`` (empty if its module cannot be imported)
+    missing: tuple[str, ...]  # what to install or provide before its envs can be built
+
+    @property
+    def available(self) -> bool:
+        """Whether its envs can be built here."""
+        return not self.missing
+
+
+def list_envs() -> list[FamilyInfo]:
+    """Every env family with its listed ids and what is missing here (packages, a ROM, ...)."""
+    infos = []
+    for family, spec in FAMILIES.items():
+        packages = missing_requirements(family)
+        missing = [f"pip install 'sensei[{spec.extra}]' ({', '.join(packages)})"] if packages else []
+        try:
+            module = importlib.import_module(spec.module)
+        except ImportError as err:  # the family's packages are absent or broken
+            module = None
+            if not missing:
+                missing.append(f"{family} does not import: {err}")
+        if module is not None and not missing and hasattr(module, "missing_setup"):
+            missing.extend(module.missing_setup())
+        names = getattr(module, "NAMES", ())
+        infos.append(FamilyInfo(family, spec.description, spec.extra,
+                                tuple(f"{family}:{name}" for name in names), tuple(missing)))
+    return infos
 
 
 def family_module(family: str):

@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 from rich.markup import escape
 
-from sensei.envs.base import FAMILIES, check_contract, family_module, make_env
+from sensei.envs.base import check_contract, list_envs, make_env
 from sensei.errors import EnvError, SenseiError
 
 # How many evenly spaced steps ``env-check --out`` saves, besides each interaction's first step.
@@ -23,7 +23,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     envs = subparsers.add_parser("envs", help="list the environment ids of every family",
                                  description="List the environment ids of every family with "
                                              "their observation and action spaces.")
-    envs.set_defaults(func=list_envs)
+    envs.set_defaults(func=show_envs)
 
     check = subparsers.add_parser(
         "env-check", help="step an env randomly: contract, interactions, steps/s",
@@ -46,28 +46,23 @@ def describe_space(space: gym.Space) -> str:
     return type(space).__name__
 
 
-def list_envs(args: argparse.Namespace) -> int:
+def show_envs(args: argparse.Namespace) -> int:
     """Print a table per env family, building each listed env once to read its spaces."""
     from rich.console import Console
     from rich.table import Table
 
     console = Console()
     console.print("Every env gives a 64x64x3 uint8 'image'; try one with `sensei env-check ID`.")
-    for family, spec in FAMILIES.items():
-        title = f"[bold]{family}[/bold]: {spec.description}"
-        try:
-            module = family_module(family)
-        except EnvError:
-            console.print(f"{title}\n  missing: pip install 'sensei[{spec.extra}]'", markup=False)
-            continue
-        except ImportError as err:
-            console.print(f"{title}\n  unavailable: {err}", markup=False)
+    for info in list_envs():
+        title = f"[bold]{info.family}[/bold]: {info.description}"
+        if not info.available:
+            ids = f"\n  ids: {', '.join(info.ids)}" if info.ids else ""
+            console.print(f"{title}{ids}\n  missing: {'; '.join(info.missing)}", markup=False)
             continue
         table = Table(title=title, title_justify="left")
         for column in ("id", "vector", "actions", "frames"):
             table.add_column(column)
-        for name in module.NAMES:
-            env_id = f"{family}:{name}"
+        for env_id in info.ids:
             try:
                 env = make_env(env_id)
             except SenseiError as err:
