@@ -308,6 +308,8 @@ class Trainer:
         }
         if "vector" in obs:
             step["vector"] = obs["vector"]
+        if "state" in info:  # a simulator state the env can re-render frames from
+            step["state"] = np.asarray(info["state"])
         if r_sem is not None:
             step["r_sem"] = np.float32(r_sem)
             ep.r_sem += r_sem

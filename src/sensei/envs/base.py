@@ -3,9 +3,10 @@
 Contract (checked by ``check_contract`` and the tests):
 
 * An env is a ``gymnasium.Env`` subclassing :class:`ContractEnv`, built by
-  ``make_env("family:name")``; :func:`list_envs` tells which families work here. Ids: ``minigrid:<Name>`` (without ``MiniGrid-`` and
-  ``-v0``), ``minihack:KeyRoom-S15``, ``minihack:KeyChest``, ``crafter:reward``,
-  ``gym:<any registered gymnasium id with rgb_array rendering>``.
+  ``make_env("family:name")``; :func:`list_envs` tells which families work here. Ids:
+  ``minigrid:<Name>`` (without ``MiniGrid-`` and ``-v0``), ``minihack:KeyRoom-S15``,
+  ``minihack:KeyChest``, ``crafter:reward``, ``robodesk:<task>`` / ``robodesk:desk``,
+  ``pokemon:red``, ``gym:<any registered gymnasium id with rgb_array rendering>``.
 * ``observation_space`` is a ``Dict`` with ``image``: uint8 ``(64, 64, 3)`` for the agent
   and optionally ``vector``: float32 ``(D,)`` (e.g. the paper's "picked up an item" flag).
 * The reward returned by ``step`` is the task reward. ``info`` always holds
@@ -15,7 +16,9 @@ Contract (checked by ``check_contract`` and the tests):
     interesting; each family documents its rule);
   - ``frames``: ``{name: uint8 HxWx3}``, the high-resolution annotation frame(s), keys
     exactly ``env.frame_names`` (e.g. ``{"main": 80x80}``);
-  - ``task_rewards``: ``{task: float}`` (may be empty) when an env defines several tasks.
+  - ``task_rewards``: ``{task: float}`` (may be empty) when an env defines several tasks;
+  - optionally ``state``: float64 ``(S,)``, the simulator state a family can re-render its
+    frames from (e.g. Robodesk's physics state), stored in the replay as ``state``.
   ``reset`` returns an ``info`` with the same keys (interactions all False).
 """
 
@@ -23,6 +26,7 @@ from __future__ import annotations
 
 import difflib
 import importlib
+import importlib.util
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -68,6 +72,8 @@ FAMILIES: dict[str, EnvFamily] = {
                           "MiniHack KeyRoom-S15 and the paper's KeyChest"),
     "crafter": EnvFamily("crafter", "sensei.envs.crafter", ("crafter",), "crafter",
                          "Crafter, achievements as interactions"),
+    "robodesk": EnvFamily("robodesk", "sensei.envs.robodesk", ("robodesk", "dm_control", "mujoco"),
+                          "robodesk", "Robodesk desk and arm: two side cameras, sparse tasks, the paper's oracle"),
     "gym": EnvFamily("gym", "sensei.envs.gym_generic", (), "",
                      "any registered gymnasium env with rgb_array rendering"),
 }
@@ -89,14 +95,9 @@ def split_id(env_id: str) -> tuple[str, str]:
 
 
 def missing_requirements(family: str) -> list[str]:
-    """Packages of ``family`` that do not import here."""
-    missing = []
-    for pkg in FAMILIES[family].requires:
-        try:
-            importlib.import_module(pkg)
-        except ImportError:
-            missing.append(pkg)
-    return missing
+    """Packages of ``family`` that are not installed here (found without importing them: a
+    family may have to configure a package, e.g. its GL backend, before it is imported)."""
+    return [pkg for pkg in FAMILIES[family].requires if importlib.util.find_spec(pkg) is None]
 
 
 @dataclass(frozen=True)
