@@ -74,6 +74,8 @@ FAMILIES: dict[str, EnvFamily] = {
                          "Crafter, achievements as interactions"),
     "robodesk": EnvFamily("robodesk", "sensei.envs.robodesk", ("robodesk", "dm_control", "mujoco"),
                           "robodesk", "Robodesk desk and arm: two side cameras, sparse tasks, the paper's oracle"),
+    "pokemon": EnvFamily("pokemon", "sensei.envs.pokemon", ("pyboy",), "pokemon",
+                         "Pokemon Red on PyBoy (your own ROM), RAM metrics and PokeGym-style rewards"),
     "gym": EnvFamily("gym", "sensei.envs.gym_generic", (), "",
                      "any registered gymnasium env with rgb_array rendering"),
 }
