@@ -207,10 +207,16 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
 }
 
-# Robodesk's four variants (paper table, left to right): GPT-4 annotations of Plan2Explore data
-# with two cameras, GPT-4 with the right camera only, the oracle on Plan2Explore data, the
-# oracle on CEE-US data. The Robodesk and Pokemon env families are not implemented yet; these
-# presets carry the paper's exploration hyperparameters for when they are.
+# CPU-sized versions of the MiniHack presets and a MiniGrid one with the same SENSEI weights.
+PRESETS["keyroom-tiny"] = {**PRESETS["keyroom"], **PRESETS["tiny"], "run.steps": 50_000}
+PRESETS["keychest-tiny"] = {**PRESETS["keychest"], **PRESETS["tiny"], "run.steps": 50_000}
+PRESETS["minigrid-tiny"] = {**PRESETS["keychest"], **PRESETS["tiny"], "env.id": "minigrid:DoorKey-5x5",
+                            "env.max_steps": 100, "run.steps": 20_000}
+
+# The paper's heavy envs (hyperparameter table). Robodesk's four variants, left to right: GPT-4
+# annotations of Plan2Explore data with two cameras, GPT-4 with the right camera only, the oracle
+# on Plan2Explore data, the oracle on CEE-US data; size M, 1M steps, 250 agent steps at action
+# repeat 2 (the env's defaults). Only the two-camera variant renders the left camera.
 for _name, (_quantile, _alpha_explore) in {
     "robodesk-gpt4-2cam": (0.75, 0.1), "robodesk-gpt4-right": (0.85, 0.1),
     "robodesk-oracle-p2x": (0.75, 0.05), "robodesk-oracle-ceeus": (0.80, 0.01),
@@ -221,6 +227,11 @@ for _name, (_quantile, _alpha_explore) in {
         "behavior.alpha_explore": _alpha_explore, "behavior.beta_explore": 1.0,
         "behavior.alpha_go": 1.0, "behavior.beta_go": 0.0, "run.steps": 1_000_000,
     }
+    if _name != "robodesk-gpt4-2cam":
+        PRESETS[_name]["env.kwargs.views"] = ["right"]
+# Pokemon Red: task-based exploration (chi = 1), size L, 750K steps; episode lengths follow the
+# env's 1k/2k/4k/8k schedule, so no env.max_steps. The ROM comes from SENSEI_POKEMON_ROM or
+# env.kwargs.rom.
 PRESETS["pokemon"] = {
     "env.id": "pokemon:red", "agent.size": "L", "agent.train_ratio": 512, "behavior.name": "sensei",
     "behavior.quantile": 0.6, "behavior.chi": 1.0, "behavior.alpha_explore": 0.025,
@@ -228,11 +239,6 @@ PRESETS["pokemon"] = {
     "behavior.beta": 0.5,  # the Plan2Explore baseline there: r + 0.5 r_dis (paper)
     "run.steps": 750_000,
 }
-# CPU-sized versions of the MiniHack presets and a MiniGrid one with the same SENSEI weights.
-PRESETS["keyroom-tiny"] = {**PRESETS["keyroom"], **PRESETS["tiny"], "run.steps": 50_000}
-PRESETS["keychest-tiny"] = {**PRESETS["keychest"], **PRESETS["tiny"], "run.steps": 50_000}
-PRESETS["minigrid-tiny"] = {**PRESETS["keychest"], **PRESETS["tiny"], "env.id": "minigrid:DoorKey-5x5",
-                            "env.max_steps": 100, "run.steps": 20_000}
 
 
 def _unwrap_optional(tp: Any) -> tuple[Any, bool]:
