@@ -164,3 +164,16 @@ def test_start_state_script(rom, tmp_path):
         assert _frames(env) > 100  # the recorded state is ~200 frames after power-on
     finally:
         env.close()
+
+
+def test_env_check_and_envs_with_a_rom(rom, monkeypatch, capsys):
+    from sensei.cli import main
+
+    monkeypatch.setenv(pk.ROM_ENV, str(rom))
+    monkeypatch.setenv("COLUMNS", "200")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["env-check", "pokemon:red", "--steps", "5"]) == 0
+    out = capsys.readouterr().out
+    assert "steps/s" in out and "battle_started" in out
+    assert {i.family: i for i in list_envs()}["pokemon"].available

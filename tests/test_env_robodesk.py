@@ -135,3 +135,12 @@ def test_bad_names_and_options():
         make_env("robodesk:open_drawr")
     with pytest.raises(EnvError, match="unknown Robodesk camera 'top'"):
         rd.make("desk", views=("top",))
+
+
+def test_env_check_runs_robodesk(capsys, monkeypatch):
+    from sensei.cli import main
+
+    monkeypatch.setenv("COLUMNS", "200")
+    assert main(["env-check", "robodesk:push_green", "--steps", "3"]) == 0
+    out = capsys.readouterr().out
+    assert "steps/s" in out and "green_button" in out
