@@ -3,9 +3,10 @@
 Contract (checked by ``check_contract`` and the tests):
 
 * An env is a ``gymnasium.Env`` subclassing :class:`ContractEnv`, built by
-  ``make_env("family:name")``. Ids: ``minigrid:<Name>`` (without ``MiniGrid-`` and
-  ``-v0``), ``minihack:KeyRoom-S15``, ``minihack:KeyChest``, ``crafter:reward``,
-  ``gym:<any registered gymnasium id with rgb_array rendering>``.
+  ``make_env("family:name")``; :func:`list_envs` tells which families work here. Ids:
+  ``minigrid:<Name>`` (without ``MiniGrid-`` and ``-v0``), ``minihack:KeyRoom-S15``,
+  ``minihack:KeyChest``, ``crafter:reward``, ``robodesk:<task>`` / ``robodesk:desk``,
+  ``pokemon:red``, ``gym:<any registered gymnasium id with rgb_array rendering>``.
 * ``observation_space`` is a ``Dict`` with ``image``: uint8 ``(64, 64, 3)`` for the agent
   and optionally ``vector``: float32 ``(D,)`` (e.g. the paper's "picked up an item" flag).
 * The reward returned by ``step`` is the task reward. ``info`` always holds
@@ -15,7 +16,9 @@ Contract (checked by ``check_contract`` and the tests):
     interesting; each family documents its rule);
   - ``frames``: ``{name: uint8 HxWx3}``, the high-resolution annotation frame(s), keys
     exactly ``env.frame_names`` (e.g. ``{"main": 80x80}``);
-  - ``task_rewards``: ``{task: float}`` (may be empty) when an env defines several tasks.
+  - ``task_rewards``: ``{task: float}`` (may be empty) when an env defines several tasks;
+  - optionally ``state``: float64 ``(S,)``, the simulator state a family can re-render its
+    frames from (e.g. Robodesk's physics state), stored in the replay as ``state``.
   ``reset`` returns an ``info`` with the same keys (interactions all False).
 """
 
@@ -23,6 +26,7 @@ from __future__ import annotations
 
 import difflib
 import importlib
+import importlib.util
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -53,7 +57,9 @@ class EnvFamily:
     """One family of envs: where its code lives and which pip extra it needs."""
 
     name: str
-    module: str  # module with ``make(name, **kwargs)`` and ``NAMES`` (the listed ids)
+    # Module with ``make(name, **kwargs)`` and ``NAMES`` (the listed ids); it may define
+    # ``missing_setup() -> list[str]``, what else a user must provide (e.g. a ROM).
+    module: str
     requires: tuple[str, ...]  # importable packages the family needs
     extra: str  # the pip extra that installs them
     description: str
@@ -66,6 +72,10 @@ FAMILIES: dict[str, EnvFamily] = {
                           "MiniHack KeyRoom-S15 and the paper's KeyChest"),
     "crafter": EnvFamily("crafter", "sensei.envs.crafter", ("crafter",), "crafter",
                          "Crafter, achievements as interactions"),
+    "robodesk": EnvFamily("robodesk", "sensei.envs.robodesk", ("robodesk", "dm_control", "mujoco"),
+                          "robodesk", "Robodesk desk and arm: two side cameras, sparse tasks, the paper's oracle"),
+    "pokemon": EnvFamily("pokemon", "sensei.envs.pokemon", ("pyboy",), "pokemon",
+                         "Pokemon Red on PyBoy (your own ROM), RAM metrics and PokeGym-style rewards"),
     "gym": EnvFamily("gym", "sensei.envs.gym_generic", (), "",
                      "any registered gymnasium env with rgb_array rendering"),
 }
@@ -87,14 +97,45 @@ def split_id(env_id: str) -> tuple[str, str]:
 
 
 def missing_requirements(family: str) -> list[str]:
-    """Packages of ``family`` that do not import here."""
-    missing = []
-    for pkg in FAMILIES[family].requires:
+    """Packages of ``family`` that are not installed here (found without importing them: a
+    family may have to configure a package, e.g. its GL backend, before it is imported)."""
+    return [pkg for pkg in FAMILIES[family].requires if importlib.util.find_spec(pkg) is None]
+
+
+@dataclass(frozen=True)
+class FamilyInfo:
+    """One env family as :func:`list_envs` reports it (what ``sensei envs`` shows)."""
+
+    family: str
+    description: str
+    extra: str  # the pip extra that installs it ("" when it needs none)
+    ids: tuple[str, ...]  # its listed ids, ``family:name`` (empty if its module cannot be imported)
+    missing: tuple[str, ...]  # what to install or provide before its envs can be built
+
+    @property
+    def available(self) -> bool:
+        """Whether its envs can be built here."""
+        return not self.missing
+
+
+def list_envs() -> list[FamilyInfo]:
+    """Every env family with its listed ids and what is missing here (packages, a ROM, ...)."""
+    infos = []
+    for family, spec in FAMILIES.items():
+        packages = missing_requirements(family)
+        missing = [f"pip install 'sensei[{spec.extra}]' ({', '.join(packages)})"] if packages else []
         try:
-            importlib.import_module(pkg)
-        except ImportError:
-            missing.append(pkg)
-    return missing
+            module = importlib.import_module(spec.module)
+        except ImportError as err:  # the family's packages are absent or broken
+            module = None
+            if not missing:
+                missing.append(f"{family} does not import: {err}")
+        if module is not None and not missing and hasattr(module, "missing_setup"):
+            missing.extend(module.missing_setup())
+        names = getattr(module, "NAMES", ())
+        infos.append(FamilyInfo(family, spec.description, spec.extra,
+                                tuple(f"{family}:{name}" for name in names), tuple(missing)))
+    return infos
 
 
 def family_module(family: str):
