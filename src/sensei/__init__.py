@@ -23,17 +23,10 @@ __version__ = "0.1.0"
 
 from sensei.agent import Agent
 from sensei.config import Config, load_config, read_config, save_config
-from sensei.envs.base import make_env
+from sensei.envs import list_envs, make_env
 from sensei.errors import ConfigError, EnvError, SenseiError
 from sensei.phases import (AnnotateResult, ReannotateResult, RunResult, annotate, collect, demo, distill, explore,
                            finetune, pipeline, reannotate, train)
-
-
-def list_envs() -> list[str]:
-    """The environment families (``family:`` prefixes) :func:`make_env` knows."""
-    from sensei.envs.base import FAMILIES
-
-    return sorted(FAMILIES)
 
 
 __all__ = ["Agent", "AnnotateResult", "Config", "ConfigError", "EnvError", "ReannotateResult", "RunResult",

@@ -13,9 +13,10 @@ class EnvError(SenseiError):
     """An unknown environment id or a missing optional dependency."""
 
 
-def did_you_mean(name: str, choices, cutoff: float = 0.6) -> str:
-    """``"; did you mean 'x'?"`` for the closest of ``choices`` to ``name``, or ``""`` when none is close."""
+def did_you_mean(name: str, choices, cutoff: float = 0.6, prefix: str = "") -> str:
+    """``"; did you mean 'x'?"`` for the closest of ``choices`` to ``name`` (shown as ``prefix + x``),
+    or ``""`` when none is close."""
     import difflib
 
     close = difflib.get_close_matches(str(name), [str(c) for c in choices], n=1, cutoff=cutoff)
-    return f"; did you mean {close[0]!r}?" if close else ""
+    return f"; did you mean {prefix + close[0]!r}?" if close else ""

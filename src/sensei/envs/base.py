@@ -24,7 +24,6 @@ Contract (checked by ``check_contract`` and the tests):
 
 from __future__ import annotations
 
-import difflib
 import importlib
 import importlib.util
 from dataclasses import dataclass
@@ -33,7 +32,7 @@ from typing import Any, Callable
 import gymnasium as gym
 import numpy as np
 
-from sensei.errors import EnvError
+from sensei.errors import EnvError, did_you_mean
 
 AGENT_RES = 64
 
@@ -90,9 +89,8 @@ def split_id(env_id: str) -> tuple[str, str]:
         )
     family, name = env_id.split(":", 1)
     if family not in FAMILIES:
-        close = difflib.get_close_matches(family, list(FAMILIES), n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
-        raise EnvError(f"unknown env family {family!r} in {env_id!r} (known: {', '.join(FAMILIES)}){hint}")
+        raise EnvError(f"unknown env family {family!r} in {env_id!r} (known: {', '.join(FAMILIES)})"
+                       f"{did_you_mean(family, FAMILIES)}")
     return family, name
 
 

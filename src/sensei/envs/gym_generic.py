@@ -16,7 +16,6 @@ Ids are ``gym:<gymnasium id>``, e.g. ``gym:CartPole-v1``; ``gym:<module>:<id>`` 
 
 from __future__ import annotations
 
-import difflib
 import importlib
 import os
 import warnings
@@ -26,7 +25,7 @@ import gymnasium as gym
 import numpy as np
 
 from sensei.envs.base import AGENT_RES, ContractEnv, contract_info, resize
-from sensei.errors import EnvError
+from sensei.errors import EnvError, did_you_mean
 
 # pygame (classic-control rendering) otherwise opens an audio device it never uses, and
 # prints ALSA errors on machines without one.
@@ -65,9 +64,7 @@ def _registered_id(name: str) -> str:
         except ImportError as err:
             raise EnvError(f"gym:{name}: cannot import {module!r} ({err})") from err
     if env_id not in gym.registry:
-        close = difflib.get_close_matches(env_id, list(gym.registry), n=1)
-        hint = f"; did you mean 'gym:{close[0]}'?" if close else ""
-        raise EnvError(f"no gymnasium env registered as {env_id!r}{hint}")
+        raise EnvError(f"no gymnasium env registered as {env_id!r}{did_you_mean(env_id, gym.registry, prefix='gym:')}")
     return env_id
 
 

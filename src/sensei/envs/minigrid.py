@@ -59,7 +59,6 @@ Oracle of interestingness
 
 from __future__ import annotations
 
-import difflib
 from typing import Any
 
 import gymnasium as gym
@@ -69,7 +68,7 @@ from minigrid.core.world_object import Box, Door, Key, WorldObj
 from minigrid.minigrid_env import MiniGridEnv
 
 from sensei.envs.base import AGENT_RES, ContractEnv, contract_info, resize
-from sensei.errors import EnvError
+from sensei.errors import EnvError, did_you_mean
 
 NAMES: tuple[str, ...] = (
     "Empty-5x5",
@@ -121,9 +120,8 @@ def gym_id(name: str) -> str:
     for candidate in (f"{_PREFIX}{name}{_SUFFIX}", f"{_PREFIX}{name}"):
         if candidate in gym.registry:
             return candidate
-    close = difflib.get_close_matches(name, registered_names(), n=1, cutoff=0.0)
-    hint = f"; did you mean 'minigrid:{close[0]}'?" if close else ""
-    raise EnvError(f"unknown MiniGrid task {name!r} (no gymnasium id {_PREFIX}{name}{_SUFFIX}){hint}")
+    raise EnvError(f"unknown MiniGrid task {name!r} (no gymnasium id {_PREFIX}{name}{_SUFFIX})"
+                   f"{did_you_mean(name, registered_names(), 0.0, 'minigrid:')}")
 
 
 def make(name: str, max_steps: int | None = None, tile_size: int = 16,

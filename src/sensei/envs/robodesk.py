@@ -58,7 +58,6 @@ Oracle of interestingness (paper, Suppl. "Oracle for Interestingness")
 
 from __future__ import annotations
 
-import difflib
 import os
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -71,7 +70,7 @@ import numpy as np  # noqa: E402
 import robodesk  # noqa: E402
 
 from sensei.envs.base import AGENT_RES, ContractEnv, contract_info, resize  # noqa: E402
-from sensei.errors import EnvError  # noqa: E402
+from sensei.errors import EnvError, did_you_mean  # noqa: E402
 
 PACKAGE_TASKS: tuple[str, ...] = (
     "open_slide", "open_drawer", "push_green", "stack", "upright_block_off_table",
@@ -125,8 +124,7 @@ CAMERAS: dict[str, Camera] = {
 def make(name: str, max_steps: int | None = None, **kwargs: Any) -> RobodeskEnv:
     """Build ``robodesk:<name>``; ``kwargs`` go to :class:`RobodeskEnv` (``views``, ``quality``, ...)."""
     if name not in NAMES:
-        close = difflib.get_close_matches(name, NAMES, n=1, cutoff=0.0)
-        raise EnvError(f"unknown Robodesk task {name!r}; did you mean 'robodesk:{close[0]}'? "
+        raise EnvError(f"unknown Robodesk task {name!r}{did_you_mean(name, NAMES, 0.0, 'robodesk:')} "
                        f"(known: {', '.join(NAMES)})")
     return RobodeskEnv(task=None if name == "desk" else name,
                        max_steps=250 if max_steps is None else max_steps, **kwargs)

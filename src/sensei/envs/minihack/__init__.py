@@ -83,10 +83,9 @@ Oracle of interestingness
 
 from __future__ import annotations
 
-import difflib
 from typing import TYPE_CHECKING, Any
 
-from sensei.errors import EnvError
+from sensei.errors import EnvError, did_you_mean
 
 if TYPE_CHECKING:
     from sensei.envs.minihack.env import MiniHackKeyEnv
@@ -99,9 +98,8 @@ def make(name: str, max_steps: int | None = None, **kwargs: Any) -> MiniHackKeyE
     from sensei.envs.minihack.env import ENVS
 
     if name not in ENVS:
-        close = difflib.get_close_matches(name, NAMES, n=1, cutoff=0.0)
-        raise EnvError(f"unknown MiniHack task {name!r} (known: {', '.join(NAMES)}); "
-                       f"did you mean 'minihack:{close[0]}'?")
+        raise EnvError(f"unknown MiniHack task {name!r} (known: {', '.join(NAMES)})"
+                       f"{did_you_mean(name, NAMES, 0.0, 'minihack:')}")
     if kwargs:
         raise EnvError(f"minihack:{name} takes no option {', '.join(map(repr, kwargs))} "
                        f"(it accepts max_steps)")
