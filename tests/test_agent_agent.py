@@ -10,6 +10,7 @@ import torch
 from sensei.agent import Agent
 from sensei.config import load_config
 from sensei.errors import SenseiError
+from sensei.run import ActionCodec
 
 B, T, A = 2, 8, 4
 OBS_SPACE = gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (64, 64, 3), np.uint8),
@@ -70,8 +71,23 @@ def test_continuous_actions_train_and_stay_in_bounds():
     state = agent.initial_state(64)
     actions, state = agent.act(obs(64), np.ones(64, bool), state)
     assert actions.shape == (64, 3) and actions.dtype == np.float32
-    assert (actions >= BOX.low).all() and (actions <= BOX.high).all()
+    assert (actions >= -1.0).all() and (actions <= 1.0).all()  # the policy's normalised actions
+    env_actions = np.stack([ActionCodec(BOX).to_env(a) for a in actions])
+    assert (env_actions >= BOX.low).all() and (env_actions <= BOX.high).all()
     assert actions.std(0).min() > 0  # sampled, not constant
+
+
+def test_action_codec_is_the_one_conversion_to_env_units():
+    codec = ActionCodec(BOX)
+    np.testing.assert_allclose(codec.to_env(np.array([-1.0, 0.0, 1.0], np.float32)), [-2.0, 2.5, 1.0])
+    np.testing.assert_allclose(codec.to_env(np.array([3.0, -3.0, 0.5], np.float32)), [2.0, 0.0, 0.5])  # clipped
+    rng = np.random.default_rng(0)
+    random = codec.random(rng, 100)
+    assert random.min() >= -1.0 and random.max() <= 1.0 and random.min() < -0.5  # normalised, like the policy's
+    unbounded = ActionCodec(gym.spaces.Box(-np.inf, np.inf, (2,), np.float32))
+    np.testing.assert_allclose(unbounded.to_env(np.array([0.3, -2.0], np.float32)), [0.3, -1.0], rtol=1e-6)
+    discrete = ActionCodec(gym.spaces.Discrete(4))
+    assert discrete.to_env(np.eye(4, dtype=np.float32)[2]) == 2
 
 
 def test_world_model_loss_decreases_on_a_fixed_batch():
@@ -148,6 +164,24 @@ def test_checkpoint_round_trip_gives_identical_actions_and_updates():
     torch.manual_seed(8)
     after_restored = restored.train_step(batch)
     assert after_original == after_restored  # optimizer moments and normalisers came back too
+
+
+def test_save_then_load_gives_the_same_agent(tmp_path):
+    agent = make_agent("p2e", BOX)
+    batch = make_batch(3, discrete=False)
+    agent.train_step(batch)
+    agent.save(tmp_path / "agent.pt")
+    assert [p.name for p in tmp_path.iterdir()] == ["agent.pt"]  # written atomically, no leftovers
+    restored = Agent.load(tmp_path / "agent.pt", device="cpu")
+    assert restored.train_steps == 1 and restored.act_space == BOX and restored.cfg.behavior.name == "p2e"
+    assert set(restored.optimizers) == set(agent.optimizers) == {"world_model", "ensemble", "expl_ac.actor",
+                                                                "expl_ac.critic"}
+    for a in (agent, restored):
+        torch.manual_seed(3)
+        a.last = a.train_step(batch)
+    assert agent.last == restored.last
+    with pytest.raises(SenseiError, match="Agent.save"):
+        Agent.load(tmp_path / "missing.pt")
 
 
 def test_checkpoint_from_another_config_is_refused():

@@ -2,9 +2,12 @@
 
 import torch
 
-from sensei.agent.behaviors import (ExplorationReward, QuantileEMA, reward_head_gradient, reward_sources,
-                                    sensei_switch, static_weights, uses_disagreement)
-from sensei.config import BehaviorConfig
+import pytest
+
+from sensei.agent.behaviors import (BEHAVIOR_TABLE, BehaviorSpec, ExplorationReward, QuantileEMA, behavior_spec,
+                                    reward_head_gradient, reward_sources, source_weights, switch_weights)
+from sensei.config import BehaviorConfig, load_config
+from sensei.errors import ConfigError
 
 
 def test_quantile_ema_first_batch_initialises_then_averages():
@@ -18,12 +21,13 @@ def test_quantile_ema_first_batch_initialises_then_averages():
 def test_switch_picks_explore_weights_at_or_above_threshold():
     cfg = BehaviorConfig(name="sensei", chi=0.0, alpha_explore=0.3, beta_explore=1.0, alpha_go=1.0, beta_go=0.1)
     s = torch.tensor([[0.1, 0.5], [0.9, 0.2]])
-    weights = sensei_switch(s, torch.tensor(0.5), cfg)
     explore = torch.tensor([[False, True], [True, False]])
+    weights = switch_weights(s >= 0.5, source_weights(cfg, "explore"), source_weights(cfg, "go"))
     assert torch.equal(weights["r_sem"], torch.where(explore, 0.3, 1.0))
     assert torch.equal(weights["r_dis"], torch.where(explore, 1.0, 0.1))
     assert "reward" not in weights  # chi == 0: task-free
-    with_task = sensei_switch(s, 0.5, BehaviorConfig(name="sensei", chi=1.0))
+    task_cfg = BehaviorConfig(name="sensei", chi=1.0)
+    with_task = switch_weights(s >= 0.5, source_weights(task_cfg, "explore"), source_weights(task_cfg, "go"))
     assert with_task["reward"] == 1.0
 
 
@@ -63,12 +67,12 @@ def test_sources_and_weights_per_behaviour():
     assert reward_sources(BehaviorConfig(name="random")) == ()
     assert reward_sources(BehaviorConfig(name="dreamer")) == ("reward",)
     assert reward_sources(BehaviorConfig(name="p2e")) == ("r_dis",)
-    assert static_weights(BehaviorConfig(name="p2e", chi=0.5, beta=2.0)) == {"reward": 0.5, "r_dis": 2.0}
+    assert source_weights(BehaviorConfig(name="p2e", chi=0.5, beta=2.0)) == {"reward": 0.5, "r_dis": 2.0}
     assert reward_sources(BehaviorConfig(name="sensei", chi=1.0)) == ("reward", "r_sem", "r_dis")
     # motif is SENSEI with beta = 0: no disagreement source, no ensemble, alpha_explore on r_sem.
     motif = BehaviorConfig(name="motif", alpha_explore=0.7)
-    assert reward_sources(motif) == ("r_sem",) and not uses_disagreement(motif)
-    assert static_weights(motif) == {"r_sem": 0.7}
+    assert reward_sources(motif) == ("r_sem",) and not behavior_spec("motif").needs_ensemble
+    assert source_weights(motif) == {"r_sem": 0.7}
     assert reward_head_gradient(BehaviorConfig(name="dreamer"))
     assert not reward_head_gradient(BehaviorConfig(name="sensei", chi=0.0))
     assert reward_head_gradient(BehaviorConfig(name="sensei", chi=1.0))
@@ -82,3 +86,35 @@ def test_fixed_has_no_switch():
     for scale in (1.0, 100.0):
         weights, metrics = explorer.weights({"r_sem": scale * rewards["r_sem"], "r_dis": rewards["r_dis"]}, returns)
         assert weights == {"reward": 1.0, "r_sem": 0.2, "r_dis": 0.8} and metrics == {}
+
+
+def test_table_answers_what_each_behaviour_needs():
+    needs = {name: (spec.needs_motif, spec.needs_ensemble, spec.switch) for name, spec in BEHAVIOR_TABLE.items()}
+    assert needs == {"random": (False, False, False), "dreamer": (False, False, False),
+                     "p2e": (False, True, False), "motif": (True, False, False),
+                     "fixed": (True, True, False), "sensei": (True, True, True)}
+    # A source weighted 0 everywhere is left out; a behaviour with none left acts at random.
+    assert reward_sources(BehaviorConfig(name="fixed", beta_explore=0.0)) == ("r_sem",)
+    assert reward_sources(BehaviorConfig(name="p2e", beta=0.0)) == ()
+    assert reward_sources(BehaviorConfig(name="sensei", beta_go=0.0)) == ("r_sem", "r_dis")
+
+
+def test_unknown_behaviour_names_the_closest_one():
+    with pytest.raises(ConfigError, match="did you mean 'sensei'"):
+        load_config("debug", ["behavior.name=sensie"])
+    with pytest.raises(ConfigError, match="p2e"):
+        behavior_spec("plan2explore")
+
+
+def test_a_new_behaviour_is_one_table_entry(monkeypatch):
+    import gymnasium as gym
+    import numpy as np
+
+    from sensei.agent import Agent
+
+    monkeypatch.setitem(BEHAVIOR_TABLE, "curious", BehaviorSpec({"r_dis": 2.0, "reward": 0.5}))
+    cfg = load_config("debug", ["behavior.name=curious", "agent.horizon=3", "agent.device=cpu"])
+    obs_space = gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)})
+    agent = Agent(obs_space, gym.spaces.Discrete(3), cfg)
+    assert agent.ensemble is not None and agent.expl_ac.sources == ("r_dis", "reward")
+    assert agent.world_model.head_grads["reward"]  # the policy maximises r: its head shapes the representation

@@ -54,6 +54,11 @@ def _actor_critic(discrete=True):
     return ActorCritic(feat_dim=6, action_dim=3, discrete=discrete, sources=("r_sem", "r_dis"), cfg=cfg), cfg
 
 
+def _update(ac, traj, returns, weights):
+    opts = ac.optimizers()  # the agent owns these; a test makes fresh ones
+    return ac.update(traj, returns, weights, opts["actor"], opts["critic"])
+
+
 def _traj(H=4, N=5, A=3, discrete=True):
     torch.manual_seed(2)
     action = torch.nn.functional.one_hot(torch.randint(A, (H, N)), A).float() if discrete else torch.rand(H, N, A)
@@ -68,7 +73,7 @@ def test_actor_advantage_is_weighted_sum_of_normalised_advantages():
                "r_dis": (0.1 * torch.randn(4, 5), torch.randn(5, 5))}
     weights = {"r_sem": (torch.rand(4, 5) > 0.5).float(), "r_dis": 0.3}
     reference = copy.deepcopy(ac)
-    metrics = ac.update(traj, returns, weights)
+    metrics = _update(ac, traj, returns, weights)
 
     expected_adv = 0.0
     for name, (ret, value) in returns.items():
@@ -89,7 +94,7 @@ def test_update_moves_critics_and_slow_critics():
     before = [p.clone() for p in ac.slow_critics.parameters()]
     critic_before = [p.clone() for p in ac.critics.parameters()]
     returns = ac.returns(traj, {"r_sem": torch.ones(4, 5), "r_dis": torch.ones(4, 5)})
-    ac.update(traj, returns, {"r_sem": 1.0, "r_dis": 1.0})
+    _update(ac, traj, returns, {"r_sem": 1.0, "r_dis": 1.0})
     assert any(not torch.equal(a, b) for a, b in zip(critic_before, ac.critics.parameters()))
     # The slow copy moved towards the critic by slow_critic_fraction.
     for old, slow, new in zip(before, ac.slow_critics.parameters(), ac.critics.parameters()):
@@ -106,5 +111,5 @@ def test_backprop_actor_gets_gradient_through_returns():
     returns = ac.returns(traj, {"r_sem": reward, "r_dis": torch.zeros_like(reward)})
     assert returns["r_sem"][0].requires_grad
     before = [p.clone() for p in ac.actor.parameters()]
-    ac.update(traj, returns, {"r_sem": 1.0, "r_dis": 1.0})
+    _update(ac, traj, returns, {"r_sem": 1.0, "r_dis": 1.0})
     assert any(not torch.equal(a, b) for a, b in zip(before, ac.actor.parameters()))

@@ -92,14 +92,11 @@ SIZES: dict[str, dict[str, int]] = {
     "L": dict(deter=2048, units=768, layers=4, cnn_depth=64, ensemble_units=768),
 }
 
-BEHAVIORS = ("random", "dreamer", "p2e", "sensei", "motif", "fixed")
-
-
 @dataclass
 class BehaviorConfig:
     """What the acting policy maximises. Symbols as in the paper's eq. r_expl (full form)."""
 
-    name: Literal["random", "dreamer", "p2e", "sensei", "motif", "fixed"] = "p2e"
+    name: str = "p2e"  # a behaviour of sensei.agent.behaviors.BEHAVIOR_TABLE (dreamer, p2e, sensei, ...)
     chi: float = 0.0  # weight of the task reward r in the exploration reward
     beta: float = 1.0  # p2e: weight of r_dis  (r_expl = chi * r + beta * r_dis)
     alpha_explore: float = 0.3
@@ -340,7 +337,10 @@ def resolve_sizes(cfg: Config) -> Config:
 
 def validate(cfg: Config) -> Config:
     """Cross-field checks that a single field's type cannot express."""
+    from sensei.agent.behaviors import behavior_spec  # the behaviour table lives with the agent
+
     a, b = cfg.agent, cfg.behavior
+    behavior_spec(b.name)
     if cfg.env.num_envs < 1:
         raise ConfigError("env.num_envs must be >= 1")
     if not 0.0 < b.quantile < 1.0:

@@ -27,6 +27,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from sensei.agent.behaviors import behavior_spec, reward_sources
 from sensei.config import Config, read_config, save_config, to_dict
 from sensei.data import chunks
 from sensei.data.replay import Replay
@@ -83,28 +84,36 @@ def prepare_run_dir(run_dir: str | Path, cfg: Config, kind: str = "train",
 
 
 class ActionCodec:
-    """Env actions <-> the float vectors the agent and the replay use (one-hot for Discrete)."""
+    """The one conversion from the policy's normalised actions (what the replay stores) to env units.
+
+    Policy actions are one-hot vectors for Discrete spaces and [-1, 1] vectors for Box spaces,
+    mapped linearly onto [low, high] (dimensions without finite bounds stay in [-1, 1]).
+    """
 
     def __init__(self, space: gym.Space):
         if isinstance(space, gym.spaces.Discrete):
             self.discrete, self.dim = True, int(space.n)
         elif isinstance(space, gym.spaces.Box):
             self.discrete, self.dim = False, int(np.prod(space.shape))
-            self.low, self.high, self.shape = space.low.flatten(), space.high.flatten(), space.shape
+            low, high = space.low.flatten().astype(np.float64), space.high.flatten().astype(np.float64)
+            bounded = np.isfinite(low) & np.isfinite(high)
+            self.low, self.high = np.where(bounded, low, -1.0), np.where(bounded, high, 1.0)
+            self.shape, self.dtype = space.shape, space.dtype
         else:
             raise SenseiError(f"action space {space} is not supported (Discrete or Box only)")
 
     def random(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        """``n`` uniformly random actions as agent vectors."""
+        """``n`` uniformly random policy actions (N, A) float32."""
         if self.discrete:
             return np.eye(self.dim, dtype=np.float32)[rng.integers(0, self.dim, n)]
-        return rng.uniform(self.low, self.high, (n, self.dim)).astype(np.float32)
+        return rng.uniform(-1.0, 1.0, (n, self.dim)).astype(np.float32)
 
     def to_env(self, vec: np.ndarray):
-        """One agent vector -> the env's action."""
+        """One policy action (A,) -> the env's action."""
         if self.discrete:
             return int(np.argmax(vec))
-        return np.clip(vec, self.low, self.high).reshape(self.shape).astype(np.float32)
+        unit = (np.clip(vec, -1.0, 1.0) + 1.0) / 2.0
+        return (self.low + unit * (self.high - self.low)).reshape(self.shape).astype(self.dtype)
 
 
 class _Episode:
@@ -126,7 +135,7 @@ class Trainer:
                  init_from: str | Path | None = None, replay_sources: tuple = ()):
         """``init_from``: a run folder whose world model initialises this run's (finetuning);
         ``replay_sources``: run folders whose replay is sampled too. Both are kept in run.json."""
-        if scorer is None and not cfg.motif.checkpoint and cfg.behavior.name in ("sensei", "motif", "fixed"):
+        if scorer is None and not cfg.motif.checkpoint and behavior_spec(cfg.behavior.name).needs_motif:
             raise ConfigError(f"behavior {cfg.behavior.name!r} needs a semantic reward model: "
                               "motif.checkpoint=FOLDER (written by `sensei distill`)")
         self.info = prepare_run_dir(run_dir, cfg, kind, init_from, replay_sources)
@@ -215,7 +224,7 @@ class Trainer:
                            f"({counters['updates']} updates, {len(replay)} steps in replay)")
         try:
             while counters["env_steps"] < cfg.run.steps:
-                random_phase = counters["env_steps"] < cfg.run.prefill or cfg.behavior.name == "random"
+                random_phase = counters["env_steps"] < cfg.run.prefill or not reward_sources(cfg.behavior)
                 if random_phase:
                     actions = codec.random(rng, envs.num)
                 else:

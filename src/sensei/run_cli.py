@@ -6,8 +6,8 @@ import yaml
 
 from pathlib import Path
 
-from sensei.config import (BEHAVIORS, add_config_arguments, all_keys, config_from_args, load_config,
-                           read_config, to_dict)
+from sensei.agent.behaviors import BEHAVIORS
+from sensei.config import add_config_arguments, all_keys, config_from_args, load_config, read_config, to_dict
 from sensei.errors import SenseiError
 
 

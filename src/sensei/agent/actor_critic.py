@@ -17,6 +17,7 @@ from torch import Tensor, nn
 from sensei.agent.distributions import (TwoHot, bounded_normal, categorical_entropy, mode_onehot, sample_onehot,
                                         unimix_logits, unimix_probs)
 from sensei.agent.nets import MLP, lerp_params_
+from sensei.agent.optim import Optimizer
 from sensei.config import AgentConfig
 
 
@@ -127,8 +128,12 @@ class ActorCritic(nn.Module):
                                                                  cfg.retnorm_decay) for name in sources})
         self.twohot = TwoHot(cfg.bins)
         self.register_buffer("updates", torch.zeros((), dtype=torch.long))
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr, eps=cfg.ac_eps)
-        self.critic_opt = torch.optim.Adam(self.critics.parameters(), lr=cfg.critic_lr, eps=cfg.ac_eps)
+
+    def optimizers(self) -> dict[str, Optimizer]:
+        """New optimisers of the actor and the critics (DreamerV3's actor/critic settings), for their owner."""
+        cfg = self.cfg
+        return {"actor": Optimizer(self.actor.parameters(), cfg.actor_lr, cfg.ac_eps, cfg.ac_grad_clip),
+                "critic": Optimizer(self.critics.parameters(), cfg.critic_lr, cfg.ac_eps, cfg.ac_grad_clip)}
 
     def returns(self, traj: dict[str, Tensor], rewards: dict[str, Tensor]) -> dict[str, tuple[Tensor, Tensor]]:
         """Per source: (lambda-return (H, N), critic value (H+1, N)).
@@ -154,8 +159,8 @@ class ActorCritic(nn.Module):
         return advs
 
     def update(self, traj: dict[str, Tensor], returns: dict[str, tuple[Tensor, Tensor]],
-               weights: dict[str, float | Tensor]) -> dict[str, Tensor]:
-        """One actor step and one critic step; returns metrics as 0-d tensors."""
+               weights: dict[str, float | Tensor], actor_opt: Optimizer, critic_opt: Optimizer) -> dict[str, Tensor]:
+        """One actor step and one critic step with the owner's optimisers; returns metrics as 0-d tensors."""
         cfg = self.cfg
         advs = self.advantages(returns)
         adv = combine_advantages(advs, weights)  # (H, N)
@@ -167,10 +172,7 @@ class ActorCritic(nn.Module):
             log_prob, entropy = self.actor.log_prob_entropy(traj["feat"][:-1].detach(), traj["action"].detach())
             actor_loss = -(weight * (log_prob * adv.detach() + cfg.entropy * entropy)).mean()
         metrics: dict[str, Tensor] = {"actor_loss": actor_loss.detach(), "entropy": entropy.detach().mean()}
-        self.actor_opt.zero_grad(set_to_none=True)
-        actor_loss.backward()
-        metrics["actor_grad_norm"] = nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.ac_grad_clip)
-        self.actor_opt.step()
+        metrics["actor_grad_norm"] = actor_opt.step(actor_loss)
 
         feat = traj["feat"][:-1].detach()
         critic_loss = 0.0
@@ -184,20 +186,8 @@ class ActorCritic(nn.Module):
             metrics[f"critic_loss/{name}"] = loss.detach()
             metrics[f"return/{name}"] = ret.detach().mean()
             metrics[f"return_scale/{name}"] = self.normalizers[name].scale()
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        metrics["critic_grad_norm"] = nn.utils.clip_grad_norm_(self.critics.parameters(), cfg.ac_grad_clip)
-        self.critic_opt.step()
+        metrics["critic_grad_norm"] = critic_opt.step(critic_loss)
         self.updates += 1
         if int(self.updates) % cfg.slow_critic_every == 0:
             lerp_params_(self.slow_critics, self.critics, cfg.slow_critic_fraction)
         return metrics
-
-    def optimizer_states(self) -> dict:
-        """State of the actor and critic optimizers."""
-        return {"actor": self.actor_opt.state_dict(), "critic": self.critic_opt.state_dict()}
-
-    def load_optimizer_states(self, state: dict) -> None:
-        """Inverse of :meth:`optimizer_states`."""
-        self.actor_opt.load_state_dict(state["actor"])
-        self.critic_opt.load_state_dict(state["critic"])

@@ -1,90 +1,182 @@
-"""What the exploration policy maximises: reward sources and their weights per behaviour.
+"""Behaviours as data: what the acting policy maximises, one entry of :data:`BEHAVIOR_TABLE` each.
 
-Every behaviour is a set of reward sources (``reward`` the task reward r, ``r_sem`` the
-world model's semantic-reward head, ``r_dis`` the ensemble disagreement), each with its own
-critic and return normaliser, and a weight per source (a scalar, or per imagined step for
-SENSEI's Go-Explore switch). Config fields used (``cfg.behavior``):
+A behaviour is a dict of reward scales, as in danijar's dreamerv3: source -> weight, where a
+source is a reward the world model can score on an imagined trajectory (:data:`REWARD_FNS`:
+``reward`` the task reward r, ``r_sem`` the semantic-reward head, ``r_dis`` the ensemble
+disagreement) and a weight is a constant or the name of a :class:`~sensei.config.BehaviorConfig`
+field (``chi``, ``beta``, ``alpha_explore``, ...). A behaviour with ``go`` weights switches
+between its ``explore`` and ``go`` weights per imagined step (SENSEI's Go-Explore switch,
+:func:`switch_weights`). Sources whose weight is 0 everywhere are left out (``chi = 0``: task-free
+exploration), and a behaviour left with no source acts uniformly at random.
 
-* ``random``: no actor; uniform random actions.
-* ``dreamer``: reward (weight 1).
-* ``p2e``: chi * r + beta * r_dis (``chi``, ``beta``).
-* ``motif``: chi * r + alpha_explore * r_sem (``chi``, ``alpha_explore``): SENSEI with beta = 0.
-* ``fixed``: chi * r + alpha_explore * r_sem + beta_explore * r_dis, no switch.
-* ``sensei``: the paper's eq. r_expl (full form), see :func:`sensei_switch`.
+Adding a behaviour is one entry; everything else (the world model's heads, whether there is an
+ensemble, the critics, whether an R_psi is needed, the CLI's choices) is read from the table.
 
-The ``reward`` source is present only when chi > 0 (or for dreamer).
-
-Value normalisation: each source's returns are normalised by its own percentile scale,
-computed on the unweighted returns, and the weights multiply the normalised advantages.
-For SENSEI the paper says the normalisation of the exploration policy uses alpha_explore and
-beta_explore "of the high percentile region"; we read this as: the per-source scales do not
-depend on the go/explore state, so in the explore region the actor sees exactly the
-DreamerV3 multi-critic objective with critic scales (chi, alpha_explore, beta_explore), and
-in the go region the same normalised advantages re-weighted by (chi, alpha_go, beta_go).
+Value normalisation: each source has its own critic and return normaliser, computed on the
+unweighted returns, and the weights multiply the normalised advantages. For SENSEI the paper
+says the normalisation of the exploration policy uses alpha_explore and beta_explore "of the
+high percentile region"; we read this as: the per-source scales do not depend on the
+go/explore state, so in the explore region the actor sees exactly the DreamerV3 multi-critic
+objective with critic scales (chi, alpha_explore, beta_explore), and in the go region the same
+normalised advantages re-weighted by (chi, alpha_go, beta_go).
 """
 
 from __future__ import annotations
 
+import difflib
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Callable, Mapping, Union
+
 import torch
 from torch import Tensor, nn
 
+from sensei.agent.nets import LatentFeat
 from sensei.config import BehaviorConfig
+from sensei.errors import ConfigError
 
-TASK_FREE_BEHAVIORS = ("random", "p2e", "sensei", "motif", "fixed")
-SEMANTIC_BEHAVIORS = ("sensei", "motif", "fixed")
+if TYPE_CHECKING:
+    from sensei.agent.ensemble import Ensemble
+    from sensei.agent.world_model import WorldModel
+
+Weight = Union[float, str]  # a constant, or the name of a BehaviorConfig field
+
+
+@dataclass(frozen=True)
+class BehaviorSpec:
+    """One behaviour: its reward sources with their weights, and the switch's go weights if it has one."""
+
+    explore: Mapping[str, Weight]  # source -> weight (the only weights of a behaviour without a switch)
+    go: Mapping[str, Weight] | None = None  # the go weights of the Go-Explore switch; None: no switch
+    doc: str = ""
+
+    @property
+    def sources(self) -> tuple[str, ...]:
+        """Every source the behaviour can use (before dropping zero weights)."""
+        return tuple(self.explore)
+
+    @property
+    def needs_motif(self) -> bool:
+        """Needs a distilled R_psi (``motif.checkpoint``): the replay stores r_sem, the world model predicts it."""
+        return "r_sem" in self.explore
+
+    @property
+    def needs_ensemble(self) -> bool:
+        """Uses the Plan2Explore ensemble's disagreement r_dis."""
+        return "r_dis" in self.explore
+
+    @property
+    def switch(self) -> bool:
+        """Switches between go and explore weights (SENSEI)."""
+        return self.go is not None
+
+
+_TASK_FREE = {"reward": "chi"}  # the task reward enters every exploration behaviour as chi * r
+BEHAVIOR_TABLE: dict[str, BehaviorSpec] = {
+    "random": BehaviorSpec({}, doc="uniform random actions, no actor"),
+    "dreamer": BehaviorSpec({"reward": 1.0}, doc="DreamerV3 on the task reward"),
+    "p2e": BehaviorSpec({**_TASK_FREE, "r_dis": "beta"}, doc="Plan2Explore: chi r + beta r_dis"),
+    "motif": BehaviorSpec({**_TASK_FREE, "r_sem": "alpha_explore"},
+                          doc="pure Motif, SENSEI with beta = 0: chi r + alpha_explore r_sem"),
+    "fixed": BehaviorSpec({**_TASK_FREE, "r_sem": "alpha_explore", "r_dis": "beta_explore"},
+                          doc="fixed weights, no switch: chi r + alpha_explore r_sem + beta_explore r_dis"),
+    "sensei": BehaviorSpec({**_TASK_FREE, "r_sem": "alpha_explore", "r_dis": "beta_explore"},
+                           go={**_TASK_FREE, "r_sem": "alpha_go", "r_dis": "beta_go"},
+                           doc="SENSEI, the paper's eq. r_expl (full form) with the Go-Explore switch"),
+}
+BEHAVIORS = tuple(BEHAVIOR_TABLE)
+
+
+def behavior_spec(name: str) -> BehaviorSpec:
+    """The table entry of ``name``; an unknown name is a :class:`ConfigError` naming the closest one."""
+    if name not in BEHAVIOR_TABLE:
+        close = difflib.get_close_matches(str(name), BEHAVIORS, n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise ConfigError(f"behavior.name: {name!r} is not one of {', '.join(BEHAVIORS)}{hint}")
+    return BEHAVIOR_TABLE[name]
+
+
+def _resolve(weights: Mapping[str, Weight], cfg: BehaviorConfig) -> dict[str, float]:
+    return {name: float(getattr(cfg, w) if isinstance(w, str) else w) for name, w in weights.items()}
 
 
 def reward_sources(cfg: BehaviorConfig) -> tuple[str, ...]:
-    """The reward sources (one critic each) of the exploration policy of ``cfg.name``."""
-    if cfg.name == "random":
-        return ()
-    if cfg.name == "dreamer":
-        return ("reward",)
-    sources = ("reward",) if cfg.chi > 0 else ()
-    if cfg.name in SEMANTIC_BEHAVIORS:
-        sources += ("r_sem",)
-    if cfg.name in ("p2e", "sensei", "fixed"):
-        sources += ("r_dis",)
-    return sources
+    """The sources (one critic each) of the exploration policy: the table's, less those weighted 0 everywhere."""
+    spec = behavior_spec(cfg.name)
+    explore = _resolve(spec.explore, cfg)
+    go = _resolve(spec.go, cfg) if spec.go is not None else {}
+    return tuple(name for name in spec.sources if explore[name] != 0.0 or go.get(name, 0.0) != 0.0)
 
 
-def uses_semantic_reward(cfg: BehaviorConfig) -> bool:
-    """Whether the world model needs an ``r_sem`` head (and the replay an ``r_sem`` key)."""
-    return cfg.name in SEMANTIC_BEHAVIORS
-
-
-def uses_disagreement(cfg: BehaviorConfig) -> bool:
-    """Whether the behaviour needs the Plan2Explore ensemble."""
-    return "r_dis" in reward_sources(cfg)
-
-
-def reward_head_gradient(cfg: BehaviorConfig) -> bool:
-    """Whether the task-reward head shapes the representation: not during task-free exploration (chi == 0)."""
-    return cfg.name == "dreamer" or cfg.chi > 0
-
-
-def static_weights(cfg: BehaviorConfig) -> dict[str, float]:
-    """Scalar weights of the sources for every behaviour without a switch."""
-    if cfg.name == "dreamer":
-        return {"reward": 1.0}
-    weights = {"reward": cfg.chi, "r_sem": cfg.alpha_explore}
-    weights["r_dis"] = cfg.beta if cfg.name == "p2e" else cfg.beta_explore
+def source_weights(cfg: BehaviorConfig, mode: str = "explore") -> dict[str, float]:
+    """{source: weight} of :func:`reward_sources` in ``mode`` (``explore``, or ``go`` for a switch)."""
+    spec = behavior_spec(cfg.name)
+    table = spec.go if mode == "go" and spec.go is not None else spec.explore
+    weights = _resolve(table, cfg)
     return {name: weights[name] for name in reward_sources(cfg)}
 
 
-def sensei_switch(s: Tensor, threshold: Tensor | float, cfg: BehaviorConfig) -> dict[str, Tensor | float]:
+def reward_head_gradient(cfg: BehaviorConfig) -> bool:
+    """Whether the task-reward head shapes the representation: only when the policy maximises r."""
+    return "reward" in reward_sources(cfg)
+
+
+# -- reward sources -------------------------------------------------------------------------------
+RewardFn = Callable[["WorldModel", "Ensemble | None", dict], Tensor]
+
+
+def head_reward(name: str) -> RewardFn:
+    """The source read from the world model's scalar head ``name`` at s_{t+1}: (H, N)."""
+
+    def reward(world_model: "WorldModel", ensemble: "Ensemble | None", traj: dict) -> Tensor:
+        return world_model.predict(name, traj["feat"][1:])
+
+    reward.__doc__ = f"Head {name!r} at s_1..s_H of an imagined trajectory."
+    return reward
+
+
+def disagreement_reward(world_model: "WorldModel", ensemble: "Ensemble | None", traj: dict) -> Tensor:
+    """r_dis of (h_t, z_t, a_t) for t = 0..H-1: (H, N).
+
+    Computed without gradient except for a dynamics-backprop actor, where it reaches the action
+    through h_t and a_t.
+    """
+    feat, action = traj["feat"][:-1], traj["action"]
+    if isinstance(feat, LatentFeat):  # z_t already as class indices
+        deter, stoch_index = feat.deter, feat.index  # (H, N, deter), (H, N, S)
+    else:
+        deter = feat[..., :world_model.cfg.deter]
+        stoch_index = ensemble.stoch_index(feat[..., world_model.cfg.deter:])
+    with torch.set_grad_enabled(torch.is_grad_enabled() and action.requires_grad):
+        dense = torch.cat([deter, action.to(deter.dtype)], -1).flatten(0, 1)
+        r_dis = ensemble.disagreement(dense, stoch_index.flatten(0, 1))
+    return r_dis.view(action.shape[:2])
+
+
+REWARD_FNS: dict[str, RewardFn] = {
+    "reward": head_reward("reward"),
+    "r_sem": head_reward("r_sem"),
+    "r_dis": disagreement_reward,
+}
+
+
+def imagined_rewards(sources: tuple[str, ...], world_model: "WorldModel", ensemble: "Ensemble | None",
+                     traj: dict) -> dict[str, Tensor]:
+    """{source: (H, N)} rewards of the imagined transitions s_t -> s_{t+1} (trajectory layout of actor_critic)."""
+    return {name: REWARD_FNS[name](world_model, ensemble, traj) for name in sources}
+
+
+# -- the Go-Explore switch ------------------------------------------------------------------------
+def switch_weights(explore: Tensor, explore_weights: dict[str, float], go_weights: dict[str, float]
+                   ) -> dict[str, Tensor | float]:
     """Per-step weights of the paper's eq. r_expl (full form, Suppl. "Reward weighting").
 
-    r_expl = chi r + (alpha_explore r_sem + beta_explore r_dis  if s >= Q_k  else  alpha_go r_sem + beta_go r_dis),
-    with ``s`` (H, N) the switch signal and ``threshold`` Q_k. Returns {source: weight}.
+    r_expl = chi r + (alpha_explore r_sem + beta_explore r_dis  where ``explore``  else  alpha_go r_sem + beta_go r_dis);
+    ``explore`` (H, N) bool. A source weighted alike in both states keeps a scalar weight.
     """
-    explore = s >= threshold
-    weights: dict[str, Tensor | float] = {
-        "r_sem": torch.where(explore, cfg.alpha_explore, cfg.alpha_go).to(s.dtype),
-        "r_dis": torch.where(explore, cfg.beta_explore, cfg.beta_go).to(s.dtype),
-    }
-    if cfg.chi > 0:
-        weights["reward"] = cfg.chi
+    weights: dict[str, Tensor | float] = {}
+    for name, w_explore in explore_weights.items():
+        w_go = go_weights[name]
+        weights[name] = w_explore if w_explore == w_go else torch.where(explore, w_explore, w_go).float()
     return weights
 
 
@@ -110,13 +202,14 @@ class QuantileEMA(nn.Module):
 
 
 class ExplorationReward(nn.Module):
-    """The source weights of the exploration policy for the configured behaviour."""
+    """The source weights of the exploration policy for the configured behaviour (and the switch's state)."""
 
     def __init__(self, cfg: BehaviorConfig):
         super().__init__()
         self.cfg = cfg
+        self.spec = behavior_spec(cfg.name)
         self.sources = reward_sources(cfg)
-        self.quantile = QuantileEMA(cfg.quantile, cfg.quantile_ema) if cfg.name == "sensei" else None
+        self.quantile = QuantileEMA(cfg.quantile, cfg.quantile_ema) if self.spec.switch else None
 
     def weights(self, rewards: dict[str, Tensor], returns: dict[str, tuple[Tensor, Tensor]]
                 ) -> tuple[dict[str, Tensor | float], dict[str, Tensor]]:
@@ -128,10 +221,11 @@ class ExplorationReward(nn.Module):
         interesting the next state is, the second how interesting the future reachable from s_t
         is, which is smoother and switches to "explore" already on the way to an interesting state.
         """
+        explore_weights = source_weights(self.cfg, "explore")
         if self.quantile is None:
-            return static_weights(self.cfg), {}
+            return explore_weights, {}
         s = rewards["r_sem"] if self.cfg.switch_on == "reward" else returns["r_sem"][0]
         threshold = self.quantile.update(s)
-        weights = sensei_switch(s.detach(), threshold, self.cfg)
-        explore_fraction = (s >= threshold).float().mean()
-        return weights, {"sensei/quantile": threshold.clone(), "sensei/explore_fraction": explore_fraction}
+        explore = s.detach() >= threshold
+        weights = switch_weights(explore, explore_weights, source_weights(self.cfg, "go"))
+        return weights, {"sensei/quantile": threshold.clone(), "sensei/explore_fraction": explore.float().mean()}

@@ -14,7 +14,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from sensei.agent.distributions import TwoHot, categorical_kl, sample_onehot, symlog, unimix_probs
-from sensei.agent.nets import MLP, ConvDecoder, ConvEncoder, LayerNormGRUCell
+from sensei.agent.nets import MLP, ConvDecoder, ConvEncoder, LatentFeat, LayerNormGRUCell
 from sensei.config import AgentConfig
 
 
@@ -138,6 +138,41 @@ class WorldModel(nn.Module):
     def continuation(self, feat: Tensor) -> Tensor:
         """Probability that the episode continues after the state ``feat`` (...,)."""
         return torch.sigmoid(self.cont_head(feat).squeeze(-1).float())
+
+    def imagine(self, actor: nn.Module, start: dict[str, Tensor], backprop: bool) -> dict[str, Tensor | LatentFeat]:
+        """Roll the prior forward ``cfg.horizon`` steps under ``actor`` (trajectory layout of actor_critic).
+
+        ``start`` holds ``deter`` (N, deter), ``stoch`` (N, S*K) and ``cont`` (N,) of the start
+        states; ``actor.sample(feat, with_entropy)`` picks the actions. Without gradients
+        (``backprop`` False: REINFORCE actors) the features are :class:`LatentFeat`, which every
+        head reads as cheaply as dense ones; a dynamics-backprop actor gets dense features.
+        """
+        horizon, classes = self.cfg.horizon, self.cfg.classes
+        deter, stoch = start["deter"], start["stoch"]
+
+        def features(deter: Tensor, stoch: Tensor) -> Tensor | LatentFeat:
+            return self.feat(deter, stoch) if backprop else LatentFeat.from_dense(deter, stoch, classes)
+
+        feats = [features(deter, stoch)]
+        actions, entropies = [], []
+        for _ in range(horizon):
+            # The actor sees stop-gradient states; dynamics gradients reach it through its action.
+            action, entropy = actor.sample(feats[-1].detach(), with_entropy=backprop)
+            deter = self.rssm.dynamics(deter, stoch, action.to(stoch.dtype))
+            stoch = self.rssm.sample(self.rssm.prior(deter))
+            feats.append(features(deter, stoch))
+            actions.append(action)
+            entropies.append(entropy)
+        if backprop:
+            feat = torch.stack(feats)  # (H+1, N, F)
+        else:
+            feat = LatentFeat(torch.stack([f.deter for f in feats]), torch.stack([f.index for f in feats]), classes)
+        cont = self.continuation(feat[1:])  # (H, N)
+        reach = torch.cat([start["cont"].unsqueeze(0), self.cfg.discount * cont[:-1].detach()])
+        traj = {"feat": feat, "action": torch.stack(actions), "cont": cont, "weight": torch.cumprod(reach, 0)}
+        if backprop:
+            traj["entropy"] = torch.stack(entropies)
+        return traj
 
     def loss(self, data: dict[str, Tensor]) -> tuple[Tensor, dict[str, Tensor], dict[str, Tensor]]:
         """World-model loss on a (B, T) batch: (total, parts {name: scalar}, posterior states).
