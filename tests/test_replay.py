@@ -2,8 +2,9 @@ import numpy as np
 import pytest
 
 from sensei.config import ReplayConfig
-from sensei.data import chunks
+from sensei.data import chunks, reader
 from sensei.data.replay import Replay
+from sensei.errors import SenseiError
 
 
 def _step(t, episode, first=False, last=False, frame_value=0):
@@ -73,3 +74,75 @@ def test_capacity_evicts_oldest(tmp_path):
     assert len(replay) == 30
     batch = replay.sample(64, 5)
     assert batch["reward"].min() >= 20
+
+
+def _two_streams(run_dir, frame_every=3):
+    """Stream a: episodes 1 (steps 0..13) and 2 (0..8); stream b: episode 3 (0..11). Chunks of 5."""
+    replay = Replay(run_dir, ReplayConfig(chunk=5, frame_every=frame_every))
+    for stream, episodes in (("a", ((1, 14), (2, 9))), ("b", ((3, 12),))):
+        for episode, length in episodes:
+            for t in range(length):
+                replay.add(stream, _step(t, episode, first=t == 0, last=t == length - 1,
+                                         frame_value=10 * episode + t))
+    replay.flush()
+
+
+def test_frame_rows_follow_the_mask():
+    assert chunks.frame_rows(np.array([1, 0, 0, 1, 1, 0], bool)).tolist() == [0, -1, -1, 1, 2, -1]
+    assert chunks.frame_rows(np.zeros(3, bool)).tolist() == [-1, -1, -1]
+
+
+def test_read_steps_across_chunks_with_frame_every(tmp_path):
+    _two_streams(tmp_path, frame_every=3)
+    names = reader.chunk_names(tmp_path)
+    assert len(names) == 5 + 3  # stream a: 23 steps, stream b: 12, chunks of 5
+    # Stream a's second chunk holds steps 5..9 of episode 1: frames kept at steps 6 and 9.
+    second = names[1]
+    refs = [f"{second}#1", f"{second}#4", f"{names[4]}#0"]  # episode 1 step 6, step 9; episode 2 step 6
+    steps = reader.read_steps(tmp_path, refs, keys=("oracle_score", "step", "episode"), views=("main",))
+    assert set(steps) == set(refs)
+    assert [int(steps[r].values["step"]) for r in refs] == [6, 9, 6]
+    assert [int(steps[r].frames["main"][0, 0, 0]) for r in refs] == [16, 19, 26]
+    assert steps[refs[0]].oracle_score == pytest.approx(0.6) and steps[refs[0]].vector is None
+    assert set(steps[refs[0]].values) == {"oracle_score", "step", "episode"}
+    with pytest.raises(reader.StepReadError, match="not kept"):
+        reader.read_steps(tmp_path, [f"{second}#0"], views=("main",))  # step 5
+    with pytest.raises(reader.StepReadError, match="no annotation frame 'left'"):
+        reader.read_steps(tmp_path, refs[:1], views=("left",))
+    found = reader.try_read_steps(tmp_path, [refs[0], f"{second}#99", "nonsense", "replay/x/000000.npz#0"],
+                                  views=("main",))
+    assert isinstance(found[refs[0]], reader.StepData)
+    assert "out of range" in found[f"{second}#99"] and "bad step reference" in found["nonsense"]
+    assert "missing" in found["replay/x/000000.npz#0"]
+
+
+def test_chunks_and_episodes_are_read_whole(tmp_path):
+    _two_streams(tmp_path, frame_every=2)
+    block = reader.read_chunk(tmp_path, reader.chunk_names(tmp_path)[0], keys=("reward", "interaction/"),
+                              views=("main",))
+    assert len(block) == 5 and set(block.values) == {"reward", "interaction/key"}
+    assert block.kept("main").tolist() == [True, False, True, False, True]
+    assert int(block.frames["main"][2][0, 0, 0]) == 12 and block.frames["main"][1] is None
+
+    assert reader.episode_ids(tmp_path) == [1, 2, 3]
+    episodes = list(reader.iter_episodes(tmp_path, keys=("reward",), views=("main",)))
+    assert [e.episode_id for e in episodes] == [1, 2, 3]
+    assert [len(e) for e in episodes] == [14, 9, 12]
+    first = episodes[0]  # spans three chunks
+    assert first.values["step"].tolist() == list(range(14)) and first.values["reward"].tolist() == list(range(14))
+    assert first.kept("main").tolist() == [t % 2 == 0 for t in range(14)]
+    assert [int(f[0, 0, 0]) for f in first.frames["main"] if f is not None] == [10 + t for t in range(0, 14, 2)]
+    assert set(first.values) == {"reward", "episode", "step"}
+    again = reader.load_episode(tmp_path, 2, keys=("reward",), views=("main",))
+    assert again.refs == episodes[1].refs and again.values["step"].tolist() == list(range(9))
+    with pytest.raises(SenseiError, match="episode 7 is not in"):
+        reader.load_episode(tmp_path, 7)
+
+
+def test_add_step_key_rewrites_one_chunk(tmp_path):
+    _two_streams(tmp_path)
+    name = reader.chunk_names(tmp_path)[0]
+    reader.add_step_key(tmp_path, name, "r_sem", np.arange(5, dtype=np.float32))
+    assert reader.read_chunk(tmp_path, name, keys=("r_sem",)).values["r_sem"].tolist() == [0, 1, 2, 3, 4]
+    with pytest.raises(ValueError, match="3 values for the 5 steps"):
+        reader.add_step_key(tmp_path, name, "r_sem", np.zeros(3))

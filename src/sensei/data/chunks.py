@@ -22,6 +22,7 @@ boundaries inside a stream are marked by ``is_first``. Keys of a chunk (T = step
 
 Once written a chunk never changes, except that ``sensei relabel`` may rewrite one
 atomically to add ``r_sem``. So ``(chunk path, index)`` is a stable reference to a step.
+Read chunks through :mod:`sensei.data.reader`; only it and this module know the layout.
 """
 
 from __future__ import annotations
@@ -31,13 +32,10 @@ import os
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
-
 import numpy as np
 
+from sensei.paths import REPLAY_DIR
 from sensei.utils import atomic_write_bytes
-
-REPLAY_DIR = "replay"
 
 
 def new_stream_id(index: int) -> str:
@@ -61,6 +59,11 @@ def load_chunk(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """Read one chunk fully into memory."""
     with np.load(path, allow_pickle=False) as npz:
         return {key: npz[key] for key in npz.files}
+
+
+def chunk_path(run_dir: str | os.PathLike, stream: str, seq: int) -> Path:
+    """Where chunk ``seq`` of ``stream`` is written."""
+    return Path(run_dir) / REPLAY_DIR / stream / f"{seq:06d}.npz"
 
 
 def list_chunks(run_dir: str | os.PathLike) -> list[Path]:
@@ -95,16 +98,18 @@ class StepRef:
         return cls(chunk, int(index))
 
 
+def frame_rows(frame_mask: np.ndarray) -> np.ndarray:
+    """(T,) int64: the row of ``frames/<name>`` holding each step's frame, -1 where none was kept.
+
+    Row k of ``frames/<name>`` belongs to the k-th step whose ``frame_mask`` is set.
+    """
+    mask = np.asarray(frame_mask, bool)
+    return np.where(mask, np.cumsum(mask) - 1, -1).astype(np.int64)
+
+
 def frame_at(chunk: dict[str, np.ndarray], index: int, name: str = "main") -> np.ndarray | None:
     """The annotation frame ``name`` of step ``index`` of a loaded chunk, or None if not kept."""
-    mask = chunk["frame_mask"]
-    if not mask[index] or f"frames/{name}" not in chunk:
+    row = int(frame_rows(chunk["frame_mask"])[index])
+    if row < 0 or f"frames/{name}" not in chunk:
         return None
-    return chunk[f"frames/{name}"][int(mask[:index].sum())]
-
-
-def iter_chunks(run_dir: str | os.PathLike) -> Iterator[tuple[str, dict[str, np.ndarray]]]:
-    """Yield ``(relative chunk path, chunk)`` for every chunk of a run."""
-    run_dir = Path(run_dir)
-    for path in list_chunks(run_dir):
-        yield str(path.relative_to(run_dir)), load_chunk(path)
+    return chunk[f"frames/{name}"][row]

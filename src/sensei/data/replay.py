@@ -118,8 +118,7 @@ class Replay:
     def _write(self, stream: str) -> None:
         steps = self._pending[stream]
         seq = self._next_seq.get(stream, 0)
-        path = self.run_dir / chunks.REPLAY_DIR / stream / f"{seq:06d}.npz"
-        chunks.save_chunk(path, _collate(steps))
+        chunks.save_chunk(chunks.chunk_path(self.run_dir, stream, seq), _collate(steps))
         self._next_seq[stream] = seq + 1
         self._pending[stream] = []
 

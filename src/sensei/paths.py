@@ -1,0 +1,70 @@
+"""The names of the files and folders in a run folder, and of a pipeline's folders: one place.
+
+A run folder (``sensei collect`` / ``explore`` / ``finetune`` / ``train``)::
+
+    config.yaml                        CONFIG_FILE: the resolved config
+    run.json                           RUN_INFO_FILE: what kind of run this is
+    replay/<stream>/<seq>.npz          REPLAY_DIR: the steps (layout in sensei.data.chunks)
+    checkpoints/latest.pt              CHECKPOINT_FILE: agent, optimisers, counters, RNG
+    metrics.jsonl                      METRICS_FILE: one record per log interval
+    episodes.jsonl                     EPISODES_FILE: one record per finished episode
+    tb/                                TB_DIR: TensorBoard events
+    annotations/<job>/labels.sqlite    ANNOTATIONS_DIR, LABELS_FILE: one label store per job
+    motif/                             MOTIF_DIR: the reward model R_psi (``sensei distill``)
+    motif-gen2/                        MOTIF_GEN2_DIR: generation 2's R_psi (``sensei reannotate``)
+    relabel.json                       RELABEL_MANIFEST_FILE: chunks scored by which R_psi
+    reannotate.json                    REANNOTATE_STATE_FILE: generation 2's finished stages
+    plots/                             PLOTS_DIR: ``sensei plot-reward`` output
+    finetune-<task>[-scratch]/         finetune_dir_name(): ``sensei finetune``'s default output
+
+A reward-model folder holds MOTIF_WEIGHTS_FILE and MOTIF_METADATA_FILE. A pipeline folder
+(``sensei pipeline``) holds PIPELINE_STATE_FILE and the run folders COLLECT_DIR, MOTIF_DIR,
+EXPLORE_DIR/<method>-s<seed>, FINETUNE_DIR/<method>-s<seed> and REPORT_DIR/REPORT_FILE.
+
+Every name is relative; join it to the folder (``run_dir / CONFIG_FILE``).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+CONFIG_FILE = "config.yaml"
+RUN_INFO_FILE = "run.json"
+REPLAY_DIR = "replay"
+CHECKPOINT_FILE = "checkpoints/latest.pt"
+METRICS_FILE = "metrics.jsonl"
+EPISODES_FILE = "episodes.jsonl"
+TB_DIR = "tb"
+ANNOTATIONS_DIR = "annotations"
+LABELS_FILE = "labels.sqlite"
+MOTIF_DIR = "motif"
+MOTIF_GEN2_DIR = "motif-gen2"
+RELABEL_MANIFEST_FILE = "relabel.json"
+REANNOTATE_STATE_FILE = "reannotate.json"
+PLOTS_DIR = "plots"
+
+MOTIF_WEIGHTS_FILE = "model.safetensors"
+MOTIF_METADATA_FILE = "metadata.json"
+
+PIPELINE_STATE_FILE = "pipeline.json"
+COLLECT_DIR = "collect"
+EXPLORE_DIR = "explore"
+FINETUNE_DIR = "finetune"
+REPORT_DIR = "report"
+REPORT_FILE = "report.md"
+
+
+def label_store_path(run_dir: str | os.PathLike, job: str) -> Path:
+    """Where annotation job ``job`` of a run keeps its labels."""
+    return Path(run_dir) / ANNOTATIONS_DIR / job / LABELS_FILE
+
+
+def label_store_paths(run_dir: str | os.PathLike) -> list[Path]:
+    """Every label store of a run folder, sorted by job name."""
+    return sorted((Path(run_dir) / ANNOTATIONS_DIR).glob(f"*/{LABELS_FILE}"))
+
+
+def finetune_dir_name(task: str, scratch: bool = False) -> str:
+    """The default folder name, inside the explored run, of a finetune run on ``task``."""
+    return f"finetune-{task}{'-scratch' if scratch else ''}"
