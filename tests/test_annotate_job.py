@@ -7,8 +7,8 @@ import pytest
 
 from fake_vlm_server import make_run
 from sensei.annotate.annotators import Annotator, Answer, Query
-from sensei.annotate.job import JobSettings, estimate, open_job, run_job
-from sensei.annotate.pricing import image_tokens, load_prices
+from sensei.annotate.job import JobSettings, open_job, run_job
+from sensei.annotate.pricing import estimate, image_tokens, load_prices
 from sensei.annotate.prompts import load_prompt
 from sensei.annotate.store import job_path
 from sensei.cli import main
@@ -173,15 +173,14 @@ def test_dry_run_estimates_and_sends_nothing(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "25 pairs to label, 25 requests" in out and "estimated cost: $" in out
     assert not job_path(tmp_path, "openai").exists()
-    one = estimate(tmp_path, 25, JobSettings(), "my-vlm", load_prompt("robodesk"), load_prices(str(prices)),
-                   "low", 16, None, False)
-    two = estimate(tmp_path, 25, JobSettings(views=("main", "left")), "my-vlm", load_prompt("robodesk"),
-                   load_prices(str(prices)), "low", 16, None, False)
+    one = estimate(25, {"main": "my-vlm"}, load_prompt("robodesk"), load_prices(str(prices)), "low", 16,
+                   frame_size=(16, 16))
+    two = estimate(25, {"main": "my-vlm", "left": "my-vlm"}, load_prompt("robodesk"), load_prices(str(prices)),
+                   "low", 16, frame_size=(16, 16))
     assert two.requests == 2 * one.requests and two.cost == pytest.approx(2 * one.cost)
     assert one.cost == pytest.approx((one.prompt_tokens * 1000 + one.completion_tokens * 2000) / 1e6)
     assert f"${one.cost:.4f}" in out
-    multi = estimate(tmp_path, 25, JobSettings(), "my-vlm", load_prompt("general"), load_prices(str(prices)),
-                     "low", 16, None, False)
+    multi = estimate(25, {"main": "my-vlm"}, load_prompt("general"), load_prices(str(prices)), "low", 16)
     assert multi.prompt_tokens > one.prompt_tokens  # the context rides along with every pair
     assert main(["annotate", str(tmp_path), "--pairs", "25", "--dry-run", "--model", "unpriced"]) == 0
     assert "unknown" in capsys.readouterr().out

@@ -8,12 +8,22 @@ import time
 from pathlib import Path
 
 from sensei.annotate.annotators import Annotator, OracleAnnotator
-from sensei.annotate.job import (JobProgress, JobSettings, env_id_of, estimate, open_job, plan_pairs,
-                                 run_job)
-from sensei.annotate.pricing import load_prices
+from sensei.annotate.job import (
+    Annotators,
+    JobProgress,
+    JobSettings,
+    env_id_of,
+    open_job,
+    parse_models,
+    plan_pairs,
+    run_job,
+)
+from sensei.annotate.pricing import estimate, load_prices
 from sensei.annotate.prompts import PromptTemplate, default_prompt, load_prompt
 from sensei.annotate.store import LabelStore, job_path
+from sensei.data.reader import read_steps
 from sensei.errors import ConfigError, SenseiError
+from sensei.paths import REPLAY_DIR, label_store_paths
 
 
 def register(subparsers) -> None:
@@ -48,7 +58,9 @@ def register(subparsers) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     remote = p.add_argument_group("openai (any OpenAI-compatible endpoint)")
     remote.add_argument("--base-url", help="e.g. http://localhost:8000/v1 for vLLM (default: OpenAI)")
-    remote.add_argument("--model", default="gpt-4o", help="model id (default gpt-4o)")
+    remote.add_argument("--model", default="gpt-4o",
+                        help="model id for every view (default gpt-4o), or one per view: "
+                             "VIEW=MODEL,... e.g. right=gpt-4-turbo,left=gpt-4o")
     remote.add_argument("--api-key-env", default="OPENAI_API_KEY",
                         help="environment variable holding the API key (never stored)")
     remote.add_argument("--temperature", type=float, default=0.2)
@@ -72,8 +84,8 @@ def run(args: argparse.Namespace) -> int:
     job = args.job or args.annotator
     if args.report:
         return _print_report(run_dir, job)
-    if not (run_dir / "replay").exists():
-        raise SenseiError(f"{run_dir} has no replay/ folder: pass a run folder written by `sensei collect`")
+    if not (run_dir / REPLAY_DIR).exists():
+        raise SenseiError(f"{run_dir} has no {REPLAY_DIR}/ folder: pass a run folder written by `sensei collect`")
     views = tuple(v.strip() for v in args.views.split(",") if v.strip())
     if not views:
         raise ConfigError("--views needs at least one frame name, e.g. main")
@@ -86,9 +98,10 @@ def run(args: argparse.Namespace) -> int:
     env_id = args.env or env_id_of(run_dir)
     prompt = load_prompt(args.prompt or default_prompt(env_id)) if args.annotator != "oracle" else None
     max_tokens = args.max_tokens or max(16, 2 * (prompt.expected_completion_tokens if prompt else 0))
+    models = _models(args, views)
     if args.dry_run:
-        return _dry_run(run_dir, settings, args, prompt, max_tokens)
-    annotator = _make_annotator(args, max_tokens)
+        return _dry_run(run_dir, settings, args, models, prompt, max_tokens)
+    annotator = _make_annotators(args, models, max_tokens)
     store, added = open_job(run_dir, settings, annotator, prompt, env_id)
     try:
         counts = store.counts()
@@ -107,7 +120,17 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _make_annotator(args: argparse.Namespace, max_tokens: int) -> Annotator:
+def _models(args: argparse.Namespace, views: tuple[str, ...]) -> dict[str, str]:
+    """The model of each view (the annotator's name for the oracle and local annotators)."""
+    if args.annotator == "openai":
+        return parse_models(args.model, views)
+    if "=" in args.model:
+        raise ConfigError(f"one model per view (--model {args.model}) needs --annotator openai")
+    return {view: args.annotator for view in views}
+
+
+def _make_annotators(args: argparse.Namespace, models: dict[str, str], max_tokens: int) -> Annotators:
+    """One annotator, or one per view when the views have different models."""
     if args.annotator == "oracle":
         return OracleAnnotator(margin=args.margin)
     if args.annotator == "transformers":
@@ -119,10 +142,16 @@ def _make_annotator(args: argparse.Namespace, max_tokens: int) -> Annotator:
                                      temperature=args.temperature)
     from sensei.annotate.openai_annotator import OpenAIAnnotator
 
-    return OpenAIAnnotator(args.model, base_url=args.base_url, api_key_env=args.api_key_env,
-                           temperature=args.temperature, detail=args.detail, max_tokens=max_tokens,
-                           timeout=args.timeout, retries=args.retries, rate_limit=args.rate_limit,
-                           max_connections=args.concurrency, prices=load_prices(args.prices))
+    prices = load_prices(args.prices)
+    by_model: dict[str, Annotator] = {}
+    for model in dict.fromkeys(models.values()):
+        by_model[model] = OpenAIAnnotator(
+            model, base_url=args.base_url, api_key_env=args.api_key_env, temperature=args.temperature,
+            detail=args.detail, max_tokens=max_tokens, timeout=args.timeout, retries=args.retries,
+            rate_limit=args.rate_limit, max_connections=args.concurrency, prices=prices)
+    if len(by_model) == 1:
+        return next(iter(by_model.values()))
+    return {view: by_model[model] for view, model in models.items()}
 
 
 def _run_with_progress(run_dir: Path, store: LabelStore, annotator: Annotator, prompt: PromptTemplate | None,
@@ -146,8 +175,8 @@ def _run_with_progress(run_dir: Path, store: LabelStore, annotator: Annotator, p
         return run_job(run_dir, store, annotator, prompt, settings, on_progress)
 
 
-def _dry_run(run_dir: Path, settings: JobSettings, args: argparse.Namespace, prompt: PromptTemplate | None,
-             max_tokens: int) -> int:
+def _dry_run(run_dir: Path, settings: JobSettings, args: argparse.Namespace, models: dict[str, str],
+             prompt: PromptTemplate | None, max_tokens: int) -> int:
     path = job_path(run_dir, settings.job)
     pending_refs: list[str] = []
     context_done = False
@@ -164,11 +193,14 @@ def _dry_run(run_dir: Path, settings: JobSettings, args: argparse.Namespace, pro
            and (p.ref_b, p.ref_a) not in stored] if len(stored) < settings.num_pairs else []
     pairs = len(pending_refs) + len(new)
     sample_ref = (pending_refs + [p.ref_a for p in new] or [None])[0]
-    model = args.model if args.annotator == "openai" else args.annotator
     uses_prompt = args.annotator != "oracle"
     prices = load_prices(args.prices)
-    est = estimate(run_dir, pairs, settings, model, prompt if uses_prompt else None, prices, args.detail,
-                   max_tokens, sample_ref, context_done)
+    frame_size = (224, 224)
+    if sample_ref is not None:
+        view = settings.views[0]
+        frame_size = read_steps(run_dir, [sample_ref], keys=(), views=(view,))[sample_ref].frames[view].shape[:2]
+    est = estimate(pairs, models, prompt if uses_prompt else None, prices, args.detail, max_tokens,
+                   frame_size, context_done)
     print(f"job {settings.job}: {est.pairs} pairs to label, {est.requests} requests "
           f"({len(settings.views)} view(s) each)")
     if not uses_prompt:
@@ -176,18 +208,21 @@ def _dry_run(run_dir: Path, settings: JobSettings, args: argparse.Namespace, pro
         return 0
     print(f"estimated tokens: {est.prompt_tokens:,} prompt + {est.completion_tokens:,} completion "
           f"(prompt {prompt.name}, image detail {args.detail})")
-    if est.priced:
-        price_in, price_out = prices.lookup(model)
-        print(f"estimated cost: ${est.cost:.4f} ({model} at ${price_in}/${price_out} per 1M tokens in/out)")
-    else:
-        print(f"estimated cost: unknown (no price for {model!r}; add one with --prices FILE)")
+    unpriced = [m for m in est.cost_by_model if not prices.known(m)]
+    if unpriced:
+        print(f"estimated cost: unknown (no price for {', '.join(map(repr, unpriced))}; add one with --prices FILE)")
+        return 0
+    several = len(est.cost_by_model) > 1
+    rates = ", ".join(f"{m}{f' ${cost:.4f}' if several else ''} at ${prices.lookup(m)[0]}/${prices.lookup(m)[1]}"
+                      for m, cost in est.cost_by_model.items())
+    print(f"estimated cost: ${est.cost:.4f} ({rates} per 1M tokens in/out)")
     return 0
 
 
 def _print_report(run_dir: Path, job: str) -> int:
     path = job_path(run_dir, job)
     if not path.exists():
-        found = sorted(p.parent.name for p in (run_dir / "annotations").glob("*/labels.sqlite"))
+        found = [p.parent.name for p in label_store_paths(run_dir)]
         raise SenseiError(f"no annotation job {job!r} in {run_dir} (jobs: {', '.join(found) or 'none'}); "
                           "pass --job NAME")
     store = LabelStore(path)
@@ -208,4 +243,7 @@ def _print_report(run_dir: Path, job: str) -> int:
     print(f"requests: {report['requests']} ({report['retries']} retries, {report['unparseable']} unparseable, "
           f"{report['failed']} failed); tokens {report['prompt_tokens']:,} prompt + "
           f"{report['completion_tokens']:,} completion; cost ${report['cost'] + context_cost:.4f}")
+    if len(report["by_model"]) > 1:
+        print("cost by model: " + ", ".join(f"{model} ${row['cost']:.4f} ({row['requests']} requests)"
+                                            for model, row in report["by_model"].items()))
     return 0

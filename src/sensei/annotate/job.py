@@ -5,31 +5,40 @@ extends the job), a pair is closed in the same transaction as its last request, 
 pair's already answered views are never asked again. A kill loses only the requests in flight.
 
 With several views (paper, Robodesk: right and left camera) each pair is asked once per view,
-in the same presentation order, and kept only when every view gives the same answer.
+in the same presentation order, and kept only when every view gives the same answer. Each view
+may have its own annotator (the paper's Robodesk labels: GPT-4 Turbo on one camera, GPT-4o on
+the other); the label store records the model of every view in meta ``models``.
+
+Prompts are built in :mod:`sensei.annotate.prompts`, costs estimated in :mod:`sensei.annotate.pricing`,
+and the steps of the pairs read with :mod:`sensei.data.reader`.
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
-import math
 import os
-from collections import OrderedDict
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Mapping, Union
 
 import numpy as np
 import yaml
 
 from sensei.annotate.annotators import Annotator, Query
-from sensei.annotate.pairs import PairRef, chunk_path, index_steps, sample_pairs
+from sensei.annotate.pairs import PairRef, index_steps, sample_pairs
 from sensei.annotate.parse import canonical_label
-from sensei.annotate.pricing import TOKENS_PER_MESSAGE, PriceTable, image_tokens, text_tokens
 from sensei.annotate.prompts import PromptTemplate, pick_context
 from sensei.annotate.store import LabelStore, PendingPair, job_path
+from sensei.data.reader import ReplayReader, StepData
 from sensei.errors import ConfigError, SenseiError
+from sensei.paths import CONFIG_FILE
+
+#: One annotator for every view, or one per view (view -> annotator).
+Annotators = Union[Annotator, Mapping[str, Annotator]]
+#: The per-step values a query reads besides the frames.
+QUERY_KEYS = ("oracle_score", "vector")
 
 # Meta entries that must match when a job is resumed (otherwise labels would be mixed).
 FIXED_META = ("annotator", "model", "prompt", "prompt_version", "views", "train_view",
@@ -63,45 +72,64 @@ class JobProgress:
     failed: int = 0
 
 
-@dataclass
-class Estimate:
-    """The dry-run forecast of a job's remaining work."""
+def parse_models(text: str, views: tuple[str, ...]) -> dict[str, str]:
+    """``--model``: one model id for every view, or ``VIEW=MODEL,...`` naming each view once."""
+    if "=" not in text:
+        return {view: text.strip() for view in views}
+    models: dict[str, str] = {}
+    for item in (part.strip() for part in text.split(",") if part.strip()):
+        view, sep, model = (s.strip() for s in item.partition("="))
+        if not sep or not view or not model or view in models:
+            raise ConfigError(f"--model {text!r}: write one model id, or VIEW=MODEL pairs naming each view "
+                              f"once, e.g. {','.join(f'{v}=gpt-4o' for v in views)}")
+        models[view] = model
+    return _check_views(models, views, "--model")
 
-    pairs: int
-    requests: int
-    prompt_tokens: int
-    completion_tokens: int
-    cost: float
-    priced: bool
+
+def view_annotators(annotator: Annotators, views: tuple[str, ...]) -> dict[str, Annotator]:
+    """The annotator of each view: the one given for all, or a mapping that names each view."""
+    if isinstance(annotator, Annotator):
+        return {view: annotator for view in views}
+    return _check_views(dict(annotator), views, "the annotators")
 
 
-@dataclass
-class StepData:
-    """What a query needs of one step."""
+def _check_views(per_view: dict, views: tuple[str, ...], what: str) -> dict:
+    missing = [v for v in views if v not in per_view]
+    extra = [v for v in per_view if v not in views]
+    if missing or extra:
+        problems = ([f"no entry for {missing}"] if missing else []) + ([f"{extra} not in --views"] if extra else [])
+        raise ConfigError(f"{what} must name each of the views {list(views)} once: {'; '.join(problems)}")
+    return {view: per_view[view] for view in views}
 
-    frames: dict[str, np.ndarray]
-    oracle_score: float
-    vector: np.ndarray | None
+
+def per_view_text(values: Mapping[str, str]) -> str:
+    """One value when every view shares it, else ``VIEW=VALUE,...`` (a valid ``--model`` argument)."""
+    distinct = set(values.values())
+    return distinct.pop() if len(distinct) == 1 else ",".join(f"{k}={v}" for k, v in values.items())
 
 
 def env_id_of(run_dir: str | os.PathLike) -> str:
     """The env id recorded in the run's config.yaml, or '' if the run has none."""
-    path = Path(run_dir) / "config.yaml"
+    path = Path(run_dir) / CONFIG_FILE
     if not path.exists():
         return ""
     data = yaml.safe_load(path.read_text()) or {}
     return str((data.get("env") or {}).get("id", ""))
 
 
-def job_meta(run_dir: str | os.PathLike, settings: JobSettings, annotator: Annotator,
+def job_meta(run_dir: str | os.PathLike, settings: JobSettings, annotator: Annotators,
              prompt: PromptTemplate | None, env_id: str) -> dict[str, object]:
-    """The meta entries a job is created with."""
+    """The meta entries a job is created with (``model``: one id, or ``VIEW=MODEL,...`` per view)."""
+    per_view = view_annotators(annotator, settings.views)
+    uses_prompt = prompt is not None and any(a.uses_prompt for a in per_view.values())
+    models = {view: a.model for view, a in per_view.items()}
     return {
         "run_dir": str(Path(run_dir).resolve()),
-        "annotator": annotator.name,
-        "model": annotator.model,
-        "prompt": prompt.name if prompt and annotator.uses_prompt else "none",
-        "prompt_version": prompt.version if prompt and annotator.uses_prompt else "none",
+        "annotator": per_view_text({view: a.name for view, a in per_view.items()}),
+        "model": per_view_text(models),
+        "models": models,
+        "prompt": prompt.name if uses_prompt else "none",
+        "prompt_version": prompt.version if uses_prompt else "none",
         "views": list(settings.views),
         "train_view": settings.train_view,
         "env": env_id,
@@ -122,7 +150,7 @@ def plan_pairs(run_dir: str | os.PathLike, settings: JobSettings) -> list[PairRe
                         threshold=settings.contrastive_threshold, same_episode=settings.same_episode)
 
 
-def open_job(run_dir: str | os.PathLike, settings: JobSettings, annotator: Annotator,
+def open_job(run_dir: str | os.PathLike, settings: JobSettings, annotator: Annotators,
              prompt: PromptTemplate | None, env_id: str = "") -> tuple[LabelStore, int]:
     """Create or resume the job's label store; returns it and the number of pairs added now."""
     store = LabelStore(job_path(run_dir, settings.job))
@@ -147,68 +175,22 @@ def _meta_text(value: object) -> str:
     return value if isinstance(value, str) else json.dumps(value)
 
 
-class FrameSource:
-    """Loads the steps of pairs from replay chunks, keeping a few chunks decoded."""
-
-    def __init__(self, run_dir: str | os.PathLike, views: tuple[str, ...], cache_chunks: int = 32):
-        self.run_dir = Path(run_dir)
-        self.views = views
-        self.cache_chunks = cache_chunks
-        self._chunks: OrderedDict[Path, dict[str, np.ndarray]] = OrderedDict()
-
-    def step(self, ref: str) -> StepData:
-        """The frames (every view), oracle score and vector of the step ``ref`` names."""
-        path, index = chunk_path(self.run_dir, ref)
-        chunk = self._chunk(path)
-        mask = chunk["frame_mask"]
-        if not mask[index]:
-            raise SenseiError(f"{ref}: this step's annotation frames were not kept")
-        row = int(mask[:index].sum())
-        frames = {}
-        for view in self.views:
-            if f"frames/{view}" not in chunk:
-                raise SenseiError(f"{ref}: no annotation frame {view!r} (chunk has "
-                                  f"{sorted(k[7:] for k in chunk if k.startswith('frames/'))})")
-            frames[view] = chunk[f"frames/{view}"][row]
-        score = float(chunk["oracle_score"][index]) if "oracle_score" in chunk else math.nan
-        vector = chunk["vector"][index] if "vector" in chunk else None
-        return StepData(frames, score, vector)
-
-    def steps(self, refs: list[str]) -> dict[str, StepData]:
-        """Several steps, loading each chunk once (refs are grouped by chunk)."""
-        return {ref: self.step(ref) for ref in sorted(set(refs))}
-
-    def _chunk(self, path: Path) -> dict[str, np.ndarray]:
-        if path in self._chunks:
-            self._chunks.move_to_end(path)
-            return self._chunks[path]
-        if not path.exists():
-            raise SenseiError(f"replay chunk {path} is missing: was the run folder moved or pruned?")
-        # Only the keys a query needs: the 64x64 agent images are most of a chunk's bytes.
-        wanted = {"frame_mask", "oracle_score", "vector", *(f"frames/{v}" for v in self.views)}
-        with np.load(path, allow_pickle=False) as npz:
-            chunk = {key: npz[key] for key in npz.files if key in wanted}
-        self._chunks[path] = chunk
-        if len(self._chunks) > self.cache_chunks:
-            self._chunks.popitem(last=False)
-        return chunk
-
-
 class AnnotationJob:
-    """Labels the pending pairs of one job's store with one annotator."""
+    """Labels the pending pairs of one job's store with one annotator, or one per view."""
 
-    def __init__(self, run_dir: str | os.PathLike, store: LabelStore, annotator: Annotator,
+    def __init__(self, run_dir: str | os.PathLike, store: LabelStore, annotator: Annotators,
                  prompt: PromptTemplate | None, settings: JobSettings,
                  on_progress: Callable[[JobProgress], None] | None = None):
-        if annotator.uses_prompt and prompt is None:
-            raise ConfigError(f"the {annotator.name} annotator needs a prompt (--prompt)")
+        self.annotators = view_annotators(annotator, settings.views)
+        needs_prompt = [a.name for a in self.annotators.values() if a.uses_prompt]
+        if needs_prompt and prompt is None:
+            raise ConfigError(f"the {needs_prompt[0]} annotator needs a prompt (--prompt)")
         self.run_dir = Path(run_dir)
         self.store = store
-        self.annotator = annotator
-        self.prompt = prompt if annotator.uses_prompt else None
+        self.prompt = prompt if needs_prompt else None
         self.settings = settings
         self.views = settings.views
-        self.source = FrameSource(run_dir, self.views)
+        self.source = ReplayReader(run_dir, keys=QUERY_KEYS, views=self.views)
         self.on_progress = on_progress
         counts = store.counts()
         self.progress = JobProgress(total=sum(counts.values()), closed=counts["done"] + counts["invalid"],
@@ -254,7 +236,8 @@ class AnnotationJob:
             for task in tasks:
                 task.cancel()
             await asyncio.gather(*tasks, return_exceptions=True)
-            await self.annotator.aclose()
+            for annotator in {id(a): a for a in self.annotators.values()}.values():
+                await annotator.aclose()
         return self.progress
 
     async def _annotate_pair(self, pair: PendingPair, step_a: StepData, step_b: StepData,
@@ -271,7 +254,7 @@ class AnnotationJob:
             if self._limit_reached():
                 return
             self.progress.sent += 1
-            answer = await self.annotator.annotate(self._query(pair, view, first, second))
+            answer = await self.annotators[view].annotate(self._query(pair, view, first, second))
             self.progress.spent += answer.cost
             if answer.error is not None:  # retries spent: the pair stays pending for a re-run
                 self.store.record(pair.id, view, answer)
@@ -303,7 +286,10 @@ class AnnotationJob:
         return Query(pair.id, view, images, (first.oracle_score, second.oracle_score), conversation, answers)
 
     async def _ensure_context(self, first_pair: PendingPair) -> None:
-        """Generate the multi-turn context once per job (stored in meta), or reload it."""
+        """Generate the multi-turn context once per job (stored in meta), or reload it.
+
+        The first view's annotator answers it, from the first view's frame; every view's pairs share it.
+        """
         spec = self.prompt.context
         meta = self.store.meta()
         image_ref = meta.get("context_image", first_pair.ref_a)
@@ -313,7 +299,8 @@ class AnnotationJob:
             self.context_answers = json.loads(meta["context"])
             return
         messages = self.prompt.context_messages(self.context_image)
-        completions = await asyncio.gather(*(self.annotator.complete(messages) for _ in range(spec.samples)))
+        annotator = self.annotators[self.views[0]]
+        completions = await asyncio.gather(*(annotator.complete(messages) for _ in range(spec.samples)))
         cost = sum(c.cost for c in completions)
         self.context_answers = [c.text for c in completions]
         self.progress.spent += cost
@@ -341,35 +328,7 @@ def _item_flag(step: StepData, flag_index: int, ref: str) -> bool:
     return bool(step.vector[flag_index] > 0.5)
 
 
-def estimate(run_dir: str | os.PathLike, pairs: int, settings: JobSettings, annotator_model: str,
-             prompt: PromptTemplate | None, prices: PriceTable, detail: str, max_tokens: int,
-             sample_ref: str | None, context_done: bool) -> Estimate:
-    """Forecast tokens and cost of labelling ``pairs`` pairs (one request per view each)."""
-    requests = pairs * len(settings.views)
-    if prompt is None or requests == 0:
-        return Estimate(pairs, requests, 0, 0, 0.0, priced=False)
-    height, width = 224, 224
-    if sample_ref is not None:
-        frame = FrameSource(run_dir, settings.views[:1]).step(sample_ref).frames[settings.views[0]]
-        height, width = frame.shape[:2]
-    per_image = image_tokens(height, width, detail)
-    prompt_tokens = TOKENS_PER_MESSAGE + text_tokens(prompt.pair) + 2 * per_image
-    completion = min(prompt.expected_completion_tokens, max_tokens)
-    context_prompt = context_completion = 0
-    if prompt.context is not None:
-        question = TOKENS_PER_MESSAGE + text_tokens(prompt.context.question) + (per_image if prompt.context.image else 0)
-        # Every pair carries the question and one generated answer in its context.
-        prompt_tokens += question + TOKENS_PER_MESSAGE + prompt.context.expected_completion_tokens
-        if not context_done:
-            context_prompt = prompt.context.samples * question
-            context_completion = prompt.context.samples * prompt.context.expected_completion_tokens
-    total_prompt = requests * prompt_tokens + context_prompt
-    total_completion = requests * completion + context_completion
-    return Estimate(pairs, requests, total_prompt, total_completion,
-                    prices.cost(annotator_model, total_prompt, total_completion), prices.known(annotator_model))
-
-
-def run_job(run_dir: str | os.PathLike, store: LabelStore, annotator: Annotator, prompt: PromptTemplate | None,
+def run_job(run_dir: str | os.PathLike, store: LabelStore, annotator: Annotators, prompt: PromptTemplate | None,
             settings: JobSettings, on_progress: Callable[[JobProgress], None] | None = None) -> JobProgress:
     """Synchronous wrapper: label the pending pairs of ``store``."""
     job = AnnotationJob(run_dir, store, annotator, prompt, settings, on_progress)

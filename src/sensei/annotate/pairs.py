@@ -18,11 +18,10 @@ from __future__ import annotations
 import hashlib
 import os
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from sensei.data.chunks import StepRef, iter_chunks
+from sensei.data.reader import iter_chunks
 from sensei.errors import SenseiError
 
 
@@ -56,18 +55,14 @@ class StepIndex:
 def index_steps(run_dir: str | os.PathLike, views: tuple[str, ...] = ("main",)) -> StepIndex:
     """Scan the run's replay for steps that have all ``views`` as annotation frames."""
     refs, episodes, steps, scores, hashes = [], [], [], [], []
-    for rel, chunk in iter_chunks(run_dir):
-        if "frame_mask" not in chunk or not all(f"frames/{v}" in chunk for v in views):
-            continue
-        mask = chunk["frame_mask"].astype(bool)
-        # Row k of frames/<view> belongs to the k-th masked step.
-        first_view = chunk[f"frames/{views[0]}"]
-        for row, index in enumerate(np.flatnonzero(mask)):
-            refs.append(str(StepRef(rel, int(index))))
-            episodes.append(int(chunk["episode"][index]))
-            steps.append(int(chunk["step"][index]))
-            scores.append(float(chunk["oracle_score"][index]) if "oracle_score" in chunk else np.nan)
-            hashes.append(hashlib.blake2b(first_view[row].tobytes(), digest_size=12).digest())
+    for block in iter_chunks(run_dir, keys=("episode", "step", "oracle_score"), views=views):
+        score = block.values.get("oracle_score")
+        for t in np.flatnonzero(np.logical_and.reduce([block.kept(v) for v in views])):
+            refs.append(block.refs[t])
+            episodes.append(int(block.values["episode"][t]))
+            steps.append(int(block.values["step"][t]))
+            scores.append(float(score[t]) if score is not None else np.nan)
+            hashes.append(hashlib.blake2b(block.frames[views[0]][t].tobytes(), digest_size=12).digest())
     return StepIndex(refs, np.asarray(episodes, np.int64), np.asarray(steps, np.int64),
                      np.asarray(scores, np.float32), hashes)
 
@@ -116,8 +111,3 @@ def sample_pairs(index: StepIndex, num_pairs: int, seed: int = 0, *, contrastive
                              int(index.episodes[j]), int(index.steps[j]), swapped))
     return pairs
 
-
-def chunk_path(run_dir: str | os.PathLike, ref: str) -> tuple[Path, int]:
-    """The chunk file and index a StepRef string points to."""
-    step = StepRef.parse(ref)
-    return Path(run_dir) / step.chunk, step.index

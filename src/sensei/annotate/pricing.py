@@ -1,4 +1,4 @@
-"""Token prices and token estimates for cost accounting and ``--dry-run``.
+"""Token prices, token estimates and the ``--dry-run`` forecast of a job's cost.
 
 Prices are USD per 1M tokens (input, output). The built-in table is a snapshot of OpenAI's list
 prices and will age: pass ``--prices FILE`` (YAML or JSON ``{model: {input: x, output: y}}``)
@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Mapping
 
 import yaml
 
+from sensei.annotate.prompts import PromptTemplate
 from sensei.errors import ConfigError
 
 DEFAULT_PRICES: dict[str, tuple[float, float]] = {
@@ -90,3 +92,48 @@ def image_tokens(height: int, width: int, detail: str) -> int:
 def text_tokens(text: str) -> int:
     """A rough token count of ``text`` (characters / 4), for estimates only."""
     return max(1, math.ceil(len(text) / CHARS_PER_TOKEN))
+
+
+@dataclass
+class Estimate:
+    """The dry-run forecast of a job's remaining work."""
+
+    pairs: int
+    requests: int
+    prompt_tokens: int
+    completion_tokens: int
+    cost: float
+    priced: bool  # every model has a price (else the unpriced ones count as 0)
+    cost_by_model: dict[str, float] = field(default_factory=dict)
+
+
+def estimate(pairs: int, models: Mapping[str, str], prompt: PromptTemplate | None, prices: PriceTable,
+             detail: str, max_tokens: int, frame_size: tuple[int, int] = (224, 224),
+             context_done: bool = False) -> Estimate:
+    """Forecast tokens and cost of labelling ``pairs`` pairs: one request per view, each view's model.
+
+    ``models`` maps each view to its model id, in view order; the first view's model also answers
+    a multi-turn prompt's context question, unless ``context_done``.
+    """
+    requests = pairs * len(models)
+    if prompt is None or requests == 0:
+        return Estimate(pairs, requests, 0, 0, 0.0, priced=False)
+    per_image = image_tokens(*frame_size, detail)
+    prompt_tokens = TOKENS_PER_MESSAGE + text_tokens(prompt.pair) + 2 * per_image
+    completion = min(prompt.expected_completion_tokens, max_tokens)
+    context_prompt = context_completion = 0
+    if prompt.context is not None:
+        question = TOKENS_PER_MESSAGE + text_tokens(prompt.context.question) + (per_image if prompt.context.image else 0)
+        # Every pair carries the question and one generated answer in its context.
+        prompt_tokens += question + TOKENS_PER_MESSAGE + prompt.context.expected_completion_tokens
+        if not context_done:
+            context_prompt = prompt.context.samples * question
+            context_completion = prompt.context.samples * prompt.context.expected_completion_tokens
+    by_model: dict[str, float] = {}
+    for number, model in enumerate(models.values()):
+        view_prompt = pairs * prompt_tokens + (context_prompt if number == 0 else 0)
+        view_completion = pairs * completion + (context_completion if number == 0 else 0)
+        by_model[model] = by_model.get(model, 0.0) + prices.cost(model, view_prompt, view_completion)
+    return Estimate(pairs, requests, requests * prompt_tokens + context_prompt,
+                    requests * completion + context_completion, sum(by_model.values()),
+                    all(prices.known(m) for m in by_model), by_model)

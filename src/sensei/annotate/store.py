@@ -5,10 +5,10 @@ Path: ``RUN_DIR/annotations/<job>/labels.sqlite``. The tables ``meta``, ``pairs`
 :data:`SCHEMA`. Every answered request is committed on arrival, together with its pair's
 final label when it is the pair's last view, so a crash loses at most the requests in flight.
 
-Distillation reads meta ``run_dir`` and ``train_view`` and
-``SELECT id, ref_a, ref_b, label FROM pairs WHERE status = 'done' AND label IN (0, 1, 2)``;
-labels are canonical (0 = a more interesting, 1 = b, 2 = both/equal, 3 = no clue/unparseable).
-A pair ends ``invalid`` (label 3) when a reply was unparseable or two views disagreed.
+Distillation opens the store read-only and reads meta ``run_dir`` and ``train_view`` and
+the done pairs (:meth:`LabelStore.done_pairs`); labels are canonical (0 = a more interesting,
+1 = b, 2 = both/equal, 3 = no clue/unparseable). A pair ends ``invalid`` (label 3) when a reply
+was unparseable or two views disagreed. Meta ``models`` (JSON) is the model of each view.
 """
 
 from __future__ import annotations
@@ -24,9 +24,8 @@ from typing import Iterable, Iterator
 
 from sensei.annotate.annotators import Answer
 from sensei.annotate.pairs import PairRef
-
-ANNOTATIONS_DIR = "annotations"
-LABELS_FILE = "labels.sqlite"
+from sensei.errors import SenseiError
+from sensei.paths import label_store_path as job_path  # noqa: F401 (re-exported)
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -52,11 +51,6 @@ CREATE INDEX IF NOT EXISTS requests_pair ON requests(pair_id);
 UNPARSEABLE = "unparseable"
 
 
-def job_path(run_dir: str | os.PathLike, job: str) -> Path:
-    """Where job ``job`` of a run keeps its labels."""
-    return Path(run_dir) / ANNOTATIONS_DIR / job / LABELS_FILE
-
-
 @dataclass(frozen=True)
 class PendingPair:
     """A pair still to be labelled."""
@@ -68,10 +62,13 @@ class PendingPair:
 
 
 class LabelStore:
-    """The SQLite label store of one annotation job."""
+    """The SQLite label store of one annotation job; ``readonly`` opens an existing one to read."""
 
-    def __init__(self, path: str | os.PathLike):
+    def __init__(self, path: str | os.PathLike, readonly: bool = False):
         self.path = Path(path)
+        if readonly:
+            self.db = _connect_readonly(self.path)
+            return
         self.path.parent.mkdir(parents=True, exist_ok=True)
         # Autocommit mode; multi-statement writes use explicit transactions (see _transaction).
         self.db = sqlite3.connect(self.path, isolation_level=None, timeout=30)
@@ -109,6 +106,14 @@ class LabelStore:
                 "INSERT OR IGNORE INTO pairs (ref_a, ref_b, episode_a, step_a, episode_b, step_b, swapped,"
                 " created, updated) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)", rows)
         return len(rows)
+
+    def done_pairs(self) -> list[tuple[int, str, str, object]]:
+        """(id, ref_a, ref_b, label) of the closed, labelled pairs in id order; labels as stored."""
+        try:
+            return self.db.execute(
+                "SELECT id, ref_a, ref_b, label FROM pairs WHERE status = 'done' ORDER BY id").fetchall()
+        except sqlite3.DatabaseError as err:
+            raise SenseiError(f"{self.path} is not a readable label store ({err})") from err
 
     def pending(self) -> list[PendingPair]:
         """Pairs without a final label, in id order."""
@@ -175,6 +180,7 @@ class LabelStore:
         meta = self.meta()
         views = json.loads(meta.get("views", '["main"]'))
         counts = self.counts()
+        by_model = self._cost_by_model(meta, views)
         multi_view_closed = counts["done"] + disagree
         unparseable_pairs = counts["invalid"] - disagree
         return {
@@ -188,8 +194,42 @@ class LabelStore:
             "unparseable_pairs": unparseable_pairs, "disagreeing_pairs": disagree if len(views) > 1 else 0,
             "view_agreement": (counts["done"] / multi_view_closed
                                if len(views) > 1 and multi_view_closed else None),
+            "by_model": by_model,
             "meta": meta,
         }
+
+    def models(self) -> dict[str, str]:
+        """The model of each view (meta ``models``; stores written before it: meta ``model`` for all)."""
+        meta = self.meta()
+        views = json.loads(meta.get("views", '["main"]'))
+        if "models" in meta:
+            return dict(json.loads(meta["models"]))
+        return {view: meta.get("model", "") for view in views}
+
+    def _cost_by_model(self, meta: dict[str, str], views: list[str]) -> dict[str, dict[str, float]]:
+        """Requests, tokens and USD per model; the context question is the first view's model's."""
+        models = self.models()
+        out: dict[str, dict[str, float]] = {}
+        for view, n, prompt_tokens, completion_tokens, cost in self.db.execute(
+                "SELECT view, COUNT(*), COALESCE(SUM(prompt_tokens), 0), COALESCE(SUM(completion_tokens), 0),"
+                " COALESCE(SUM(cost), 0) FROM requests GROUP BY view"):
+            row = out.setdefault(models.get(view, view), {"requests": 0, "prompt_tokens": 0,
+                                                          "completion_tokens": 0, "cost": 0.0})
+            row["requests"] += n
+            row["prompt_tokens"] += prompt_tokens
+            row["completion_tokens"] += completion_tokens
+            row["cost"] += cost
+        if "context_cost" in meta and views:
+            first = models.get(views[0], views[0])
+            row = out.setdefault(first, {"requests": 0, "prompt_tokens": 0, "completion_tokens": 0, "cost": 0.0})
+            row["cost"] += float(meta["context_cost"])
+        return out
+
+    def __enter__(self) -> "LabelStore":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     @contextlib.contextmanager
     def _transaction(self) -> Iterator[None]:
@@ -201,3 +241,15 @@ class LabelStore:
             self.db.execute("ROLLBACK")
             raise
         self.db.execute("COMMIT")
+
+
+def _connect_readonly(path: Path) -> sqlite3.Connection:
+    """A read-only connection to an existing store; SenseiError naming the problem otherwise."""
+    if not path.exists():
+        raise SenseiError(f"label store {path} does not exist (written by `sensei annotate`)")
+    try:
+        db = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True, timeout=30)
+        db.execute("SELECT 1 FROM pairs LIMIT 1")
+    except sqlite3.DatabaseError as err:
+        raise SenseiError(f"{path} is not a readable label store ({err})") from err
+    return db

@@ -32,6 +32,7 @@ import os
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
+
 import numpy as np
 
 from sensei.paths import REPLAY_DIR
