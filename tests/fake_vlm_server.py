@@ -4,7 +4,7 @@ It answers ``POST /v1/chat/completions`` from the oracle: the tests write each s
 and oracle score into the top-left pixels of its frames (:func:`stamp`), and the server reads
 them back from the two PNG images of a request. Faults are injected deterministically per
 (first step, second step, view): a 429 or a 500 or a slow reply on the first attempt, or a
-malformed (unparseable) answer on every attempt. Every request received is logged.
+malformed (unparseable) answer on every attempt. Every request received is logged with its model.
 
 Run standalone (the benchmark does): ``python tests/fake_vlm_server.py --latency 1``; it prints
 its port on the first line of stdout.
@@ -126,7 +126,7 @@ class _Handler(BaseHTTPRequestHandler):
             time.sleep(state.latency)
         if fault in ("429", "500") and attempt == 1:
             status = int(fault)
-            self._log(key, status)
+            self._log(key, status, body)
             return self._send(status, {"error": {"message": f"injected {fault}"}}, {"Retry-After": "0"})
         if fault == "slow" and attempt == 1:
             time.sleep(state.faults.slow_s)
@@ -134,7 +134,7 @@ class _Handler(BaseHTTPRequestHandler):
         self._reply(body, text, key)
 
     def _reply(self, body: dict, text: str, key: tuple[int, int, int]) -> None:
-        self._log(key, 200)
+        self._log(key, 200, body)
         self._send(200, {
             "id": "chatcmpl-fake", "object": "chat.completion", "created": int(time.time()),
             "model": body.get("model", "fake"),
@@ -144,9 +144,10 @@ class _Handler(BaseHTTPRequestHandler):
                       "total_tokens": 101 + len(json.dumps(body)) // 1000},
         })
 
-    def _log(self, key: tuple[int, int, int], status: int) -> None:
+    def _log(self, key: tuple[int, int, int], status: int, body: dict) -> None:
         with self.server.state.lock:
-            self.server.state.log.append({"key": key, "status": status, "time": time.time()})
+            self.server.state.log.append({"key": key, "status": status, "time": time.time(),
+                                          "model": body.get("model")})
 
     def _send(self, status: int, payload: dict, headers: dict | None = None) -> None:
         data = json.dumps(payload).encode()

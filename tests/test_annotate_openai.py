@@ -1,5 +1,6 @@
 """End to end through the real openai SDK against a local OpenAI-compatible server with injected faults."""
 
+import json
 import os
 import signal
 import sqlite3
@@ -12,7 +13,8 @@ from pathlib import Path
 import pytest
 
 from fake_vlm_server import FakeVLMServer, Faults, ServerState, make_run
-from sensei.annotate.store import job_path
+from sensei.annotate.pricing import load_prices
+from sensei.annotate.store import LabelStore, job_path
 from sensei.cli import main
 
 SRC = Path(__file__).resolve().parents[1] / "src"
@@ -184,5 +186,58 @@ def test_kill_9_loses_no_label_and_resends_no_completed_pair(tmp_path):
         # Only the requests in flight at the kill were asked twice.
         all_keys = Counter(tuple(r["key"]) for r in srv.state.log)
         assert sum(n - 1 for n in all_keys.values()) <= 4
+    finally:
+        srv.stop()
+
+
+def test_two_views_with_one_model_each_are_recorded_and_costed_per_model(tmp_path, monkeypatch, capsys):
+    refs = make_run(tmp_path, episodes=4, views=("right", "left"))
+    monkeypatch.delenv("OPENAI_API_KEY", raising=False)
+    srv = FakeVLMServer(ServerState()).start()
+    try:
+        args = ["annotate", str(tmp_path), "--base-url", srv.base_url, "--prompt", "robodesk", "--pairs", "12",
+                "--views", "right,left", "--no-progress", "--job", "two"]
+        assert main([*args, "--model", "right=gpt-4-turbo", "--dry-run"]) == 2
+        assert "no entry for ['left']" in capsys.readouterr().err
+        assert main([*args, "--model", "right=gpt-4-turbo,left=gpt-4o", "--dry-run"]) == 0
+        dry = capsys.readouterr().out
+        assert "24 requests" in dry and "gpt-4-turbo $" in dry and "gpt-4o $" in dry
+        assert main([*args, "--model", "right=gpt-4-turbo,left=gpt-4o"]) == 0
+        # The server sees each camera's request from its own model (view 0 = right, 1 = left).
+        assert srv.state.log and all(r["model"] == ("gpt-4-turbo", "gpt-4o")[r["key"][2]] for r in srv.state.log)
+        assert {r["key"][2] for r in srv.state.log} == {0, 1}
+        store = LabelStore(job_path(tmp_path, "two"), readonly=True)
+        meta, report, done = store.meta(), store.report(), store.done_pairs()
+        store.close()
+        assert json.loads(meta["models"]) == {"right": "gpt-4-turbo", "left": "gpt-4o"}
+        assert meta["model"] == "right=gpt-4-turbo,left=gpt-4o"
+        assert len(done) == sum(p[4] == "done" for p in read_pairs(tmp_path, "two")[0]) > 0
+        prices = load_prices()
+        db = sqlite3.connect(job_path(tmp_path, "two"))
+        per_view = dict(db.execute("SELECT view, SUM(cost) FROM requests GROUP BY view").fetchall())
+        tokens = db.execute("SELECT view, prompt_tokens, completion_tokens, cost FROM requests").fetchall()
+        db.close()
+        for view, prompt_tokens, completion_tokens, cost in tokens:
+            model = {"right": "gpt-4-turbo", "left": "gpt-4o"}[view]
+            assert cost == pytest.approx(prices.cost(model, prompt_tokens, completion_tokens))
+        by_model = report["by_model"]
+        assert by_model["gpt-4-turbo"]["cost"] == pytest.approx(per_view["right"])
+        assert by_model["gpt-4o"]["cost"] == pytest.approx(per_view["left"])
+        assert by_model["gpt-4-turbo"]["cost"] > by_model["gpt-4o"]["cost"] > 0  # turbo is the pricier one
+        assert sum(row["requests"] for row in by_model.values()) == report["requests"]
+        for pair_id, ref_a, ref_b, label in done:  # both cameras agreed with the oracle
+            score_a, score_b = refs[ref_a][1], refs[ref_b][1]
+            assert label == (2 if score_a == score_b else 0 if score_a > score_b else 1)
+
+        capsys.readouterr()
+        assert main(["annotate", str(tmp_path), "--job", "two", "--report"]) == 0
+        out = capsys.readouterr().out
+        assert f"gpt-4-turbo ${by_model['gpt-4-turbo']['cost']:.4f}" in out and "cost by model" in out
+        assert main([*args, "--model", "gpt-4o"]) == 2  # resuming with other models is refused
+        assert "--job" in capsys.readouterr().err
+        assert main([*args, "--job", "one", "--model", "gpt-4o"]) == 0  # a plain model serves every view
+        store = LabelStore(job_path(tmp_path, "one"), readonly=True)
+        assert store.models() == {"right": "gpt-4o", "left": "gpt-4o"}
+        store.close()
     finally:
         srv.stop()
