@@ -7,11 +7,12 @@ import pytest
 from PIL import Image
 from test_motif_helpers import collect, oracle_pairs, write_label_store, write_synthetic_replay
 
+from sensei.data.reader import episode_ids
 from sensei.errors import SenseiError
 from sensei.motif import load_reward_model
 from sensei.motif.cli import register
 from sensei.motif.data import load_preferences
-from sensei.motif.plot import choose_steps, episode_ids, load_episode
+from sensei.motif.plot import choose_steps, load_episode
 from sensei.motif.relabel import relabel
 from sensei.motif.train import DistillConfig, train_reward_model
 

@@ -9,10 +9,11 @@ from test_motif_helpers import write_synthetic_replay
 
 import sensei.motif.relabel as relabel_module
 from sensei.data.chunks import list_chunks, load_chunk
+from sensei.data.reader import chunk_names, read_chunk
 from sensei.motif import RewardNet, load_reward_model, save_reward_model
 from sensei.motif.cli import register
 from sensei.motif.model import Architecture
-from sensei.motif.relabel import chunk_inputs, read_manifest, relabel
+from sensei.motif.relabel import model_inputs, read_manifest, relabel
 
 
 def _model(folder, seed, vector_dim=1):
@@ -31,26 +32,27 @@ def run_dir(tmp_path):
 def test_interrupted_relabel_resumes_and_does_every_chunk_exactly_once(run_dir, tmp_path, monkeypatch):
     model = _model(tmp_path / "m1", seed=0)
     saved = []
-    real_save = relabel_module.save_chunk
+    real_save = relabel_module.add_step_key
 
-    def failing_save(path, data):
+    def failing_save(run, name, key, values):
         if len(saved) == 2:
             raise KeyboardInterrupt  # a Ctrl-C after two chunks
-        saved.append(path)
-        real_save(path, data)
+        saved.append(name)
+        real_save(run, name, key, values)
 
-    monkeypatch.setattr(relabel_module, "save_chunk", failing_save)
+    monkeypatch.setattr(relabel_module, "add_step_key", failing_save)
     with pytest.raises(KeyboardInterrupt):
         relabel(run_dir, model, progress=False)
-    monkeypatch.setattr(relabel_module, "save_chunk", lambda p, d: (saved.append(p), real_save(p, d)))
+    monkeypatch.setattr(relabel_module, "add_step_key", lambda r, n, k, v: (saved.append(n), real_save(r, n, k, v)))
     report = relabel(run_dir, model, progress=False)
     assert (report.relabelled, report.already_done, report.remaining) == (2, 2, 0)
-    assert sorted(saved) == list_chunks(run_dir)  # each chunk written once
-    for path in list_chunks(run_dir):
-        chunk = load_chunk(path)
-        frames, vectors, _ = chunk_inputs(chunk, model)
-        np.testing.assert_allclose(chunk["r_sem"], model.score(frames, vectors), rtol=1e-5)
-        assert chunk["r_sem"].dtype == np.float32 and chunk["r_sem"].shape == chunk["reward"].shape
+    assert sorted(saved) == chunk_names(run_dir)  # each chunk written once
+    for name in chunk_names(run_dir):
+        chunk = read_chunk(run_dir, name, views=("main",))
+        frames, vectors, _ = model_inputs(chunk, model)
+        np.testing.assert_allclose(chunk.values["r_sem"], model.score(frames, vectors), rtol=1e-5)
+        assert chunk.values["r_sem"].dtype == np.float32
+        assert chunk.values["r_sem"].shape == chunk.values["reward"].shape
     assert relabel(run_dir, model, progress=False).relabelled == 0
 
 
@@ -71,7 +73,7 @@ def test_limit_stops_early_and_another_model_redoes_every_chunk(run_dir, tmp_pat
 def test_steps_without_a_kept_frame_are_scored_from_the_agent_image(run_dir, tmp_path):
     model = _model(tmp_path / "m1", seed=0)
     chunk = load_chunk(list_chunks(run_dir)[0])
-    frames, _, from_frames = chunk_inputs(chunk, model)
+    frames, _, from_frames = model_inputs(read_chunk(run_dir, chunk_names(run_dir)[0], views=("main",)), model)
     assert from_frames == 5 and frames.shape == (10, 24, 24, 3)
     np.testing.assert_array_equal(frames[0], chunk["frames/main"][0])
     report = relabel(run_dir, model, progress=False)

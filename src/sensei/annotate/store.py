@@ -250,6 +250,7 @@ def _connect_readonly(path: Path) -> sqlite3.Connection:
     try:
         db = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True, timeout=30)
         db.execute("SELECT 1 FROM pairs LIMIT 1")
+        db.execute("SELECT 1 FROM meta LIMIT 1")
     except sqlite3.DatabaseError as err:
         raise SenseiError(f"{path} is not a readable label store ({err})") from err
     return db

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from sensei.errors import SenseiError
+from sensei.paths import MOTIF_DIR, PLOTS_DIR
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -60,7 +61,7 @@ def _distill(args: argparse.Namespace) -> int:
     result = distill(args.run_dir, args.labels, args.out, cfg, grid=args.grid, workers=args.workers,
                      progress=not args.no_progress)
     print(f"R_psi: best epoch {result.best_epoch}, val loss {result.val_loss:.4f}, "
-          f"val accuracy {result.val_accuracy:.3f} -> {args.out or args.run_dir / 'motif'}")
+          f"val accuracy {result.val_accuracy:.3f} -> {args.out or args.run_dir / MOTIF_DIR}")
     return 0
 
 
@@ -78,8 +79,9 @@ def _relabel(args: argparse.Namespace) -> int:
 
 
 def _plot(args: argparse.Namespace) -> int:
+    from sensei.data.reader import episode_ids
     from sensei.motif.model import load_reward_model
-    from sensei.motif.plot import episode_ids, load_episode, plot_episode
+    from sensei.motif.plot import load_episode, plot_episode
 
     ids = episode_ids(args.run_dir)
     if not 0 <= args.episode < len(ids):
@@ -91,7 +93,7 @@ def _plot(args: argparse.Namespace) -> int:
         steps = [int(s) for s in args.steps.split(",")] if args.steps else None
     except ValueError:
         raise SenseiError(f"--steps {args.steps!r} must be comma-separated integers, e.g. 0,12,40")
-    out = args.out or args.run_dir / "plots" / f"r_sem_episode{args.episode}.png"
+    out = args.out or args.run_dir / PLOTS_DIR / f"r_sem_episode{args.episode}.png"
     plot_episode(episode, out, steps=steps, n_frames=args.frames,
                  title=f"Semantic reward r_sem, episode {args.episode} of {args.run_dir.name}")
     print(f"wrote {out}")

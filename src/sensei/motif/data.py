@@ -1,7 +1,8 @@
 """Preference data for R_psi: label stores (SQLite) joined with the frames of the replay.
 
-A label store is the SQLite file an annotation job writes (schema in ``sensei.annotate``'s
-label store; distillation reads only ``meta`` and ``pairs``). Labels there are canonical:
+A label store is the SQLite file an annotation job writes, read here through
+:class:`sensei.annotate.store.LabelStore` (only ``meta`` and the done pairs); the frames come
+from the replay through :mod:`sensei.data.reader`. Labels are canonical:
 0 = a more interesting, 1 = b, 2 = both/equal, 3 = no clue; ``swapped`` only records the
 presentation order, which the annotator has already undone. A row that cannot be used (a
 half-written label, a bad reference, a missing chunk or frame) is skipped with a
@@ -12,17 +13,17 @@ from __future__ import annotations
 
 import json
 import os
-import sqlite3
 import warnings
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from sensei.data.chunks import StepRef, frame_at
+from sensei.annotate.store import LabelStore
+from sensei.data.reader import try_read_steps
 from sensei.errors import SenseiError
+from sensei.paths import ANNOTATIONS_DIR, REPLAY_DIR
 from sensei.utils import atomic_write_text
 
 LABEL_A, LABEL_B, LABEL_TIE, LABEL_UNKNOWN = 0, 1, 2, 3
@@ -69,33 +70,17 @@ class PreferenceData:
         return np.unique(np.concatenate([self.index_a, self.index_b]))
 
 
-def read_meta(conn: sqlite3.Connection) -> dict[str, str]:
-    """The ``meta`` table as a dict."""
-    return {str(k): str(v) for k, v in conn.execute("SELECT key, value FROM meta")}
-
-
-def _connect_readonly(path: Path) -> sqlite3.Connection:
-    if not path.exists():
-        raise SenseiError(f"label store {path} does not exist (written by `sensei annotate`)")
-    try:
-        conn = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True, timeout=30)
-        conn.execute("SELECT 1 FROM pairs LIMIT 1")
-    except sqlite3.DatabaseError as err:
-        raise SenseiError(f"{path} is not a readable label store ({err})") from err
-    return conn
-
-
 def _resolve_run_dir(meta: dict[str, str], db_path: Path, fallback: Path | None) -> Path:
     """Where the refs are relative to: meta 'run_dir', else the run folder holding the store."""
     candidates = []
     if meta.get("run_dir"):
         candidates.append(Path(meta["run_dir"]))
-    if db_path.resolve().parent.parent.name == "annotations":
+    if db_path.resolve().parent.parent.name == ANNOTATIONS_DIR:
         candidates.append(db_path.resolve().parents[2])  # RUN_DIR/annotations/<job>/labels.sqlite
     if fallback is not None:
         candidates.append(Path(fallback))
     for run_dir in candidates:
-        if (run_dir / "replay").is_dir():
+        if (run_dir / REPLAY_DIR).is_dir():
             return run_dir
     raise SenseiError(f"{db_path}: cannot find the run folder its pairs refer to (tried "
                       f"{', '.join(map(str, candidates)) or 'nothing'}); pass the run folder as RUN_DIR")
@@ -111,37 +96,11 @@ def _parse_label(value: Any) -> int | None:
 def _load_steps(run_dir: Path, view: str, refs: set[str]) -> dict[str, tuple[np.ndarray, np.ndarray | None] | str]:
     """Frame and vector of each ref, or the reason it cannot be loaded; each chunk is read once."""
     out: dict[str, tuple[np.ndarray, np.ndarray | None] | str] = {}
-    by_chunk: dict[str, list[tuple[str, int]]] = {}
-    for text in refs:
-        try:
-            ref = StepRef.parse(str(text))
-        except (ValueError, AttributeError):
-            out[text] = f"bad step reference {text!r}"
-            continue
-        by_chunk.setdefault(ref.chunk, []).append((text, ref.index))
-    for chunk_path, wanted in sorted(by_chunk.items()):
-        try:
-            with np.load(run_dir / chunk_path, allow_pickle=False) as npz:
-                if "frame_mask" not in npz.files:
-                    raise KeyError("no frame_mask")
-                # Only the keys needed here, so the agent images are never decompressed.
-                chunk = {k: npz[k] for k in ("frame_mask", f"frames/{view}", "vector") if k in npz.files}
-        except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as err:
-            for text, _ in wanted:
-                out[text] = f"chunk {chunk_path} unreadable ({type(err).__name__}: {err})"
-            continue
-        steps = len(chunk["frame_mask"])
-        for text, index in wanted:
-            if not 0 <= index < steps:
-                out[text] = f"{text} is out of range (the chunk has {steps} steps)"
-                continue
-            frame = frame_at(chunk, index, view)
-            if frame is None:
-                out[text] = f"frame {view!r} of {text} was not kept"
-                continue
-            # Copies, so that the chunk's arrays are freed once the loop moves on.
-            vector = chunk["vector"][index].astype(np.float32) if "vector" in chunk else None
-            out[text] = (frame.copy(), vector)
+    for ref, step in try_read_steps(run_dir, refs, keys=("vector",), views=(view,)).items():
+        if isinstance(step, str):
+            out[ref] = step
+        else:
+            out[ref] = (step.frames[view], None if step.vector is None else step.vector.astype(np.float32))
     return out
 
 
@@ -157,15 +116,10 @@ def load_preferences(label_paths: list[str | os.PathLike], run_dir: str | os.Pat
     sources, skipped = [], []
     resized = 0
     for source_id, label_path in enumerate(map(Path, label_paths)):
-        conn = _connect_readonly(label_path)
-        try:
-            meta = read_meta(conn)
-            rows = conn.execute(
-                "SELECT id, ref_a, ref_b, label FROM pairs WHERE status = 'done' ORDER BY id").fetchall()
-        except sqlite3.DatabaseError as err:
-            raise SenseiError(f"{label_path} is not a readable label store ({err})") from err
-        finally:
-            conn.close()
+        with LabelStore(label_path, readonly=True) as store:
+            meta = store.meta()
+            rows = store.done_pairs()
+            models = store.models()
         store_run_dir = _resolve_run_dir(meta, label_path, Path(run_dir) if run_dir else None)
         store_view = meta.get("train_view") or "main"
         if view is None:
@@ -212,6 +166,7 @@ def load_preferences(label_paths: list[str | os.PathLike], run_dir: str | os.Pat
         skipped += store_skipped
         sources.append({"path": str(label_path.resolve()), "run_dir": str(store_run_dir.resolve()),
                         "view": view, "annotator": meta.get("annotator"), "model": meta.get("model"),
+                        "models": models,
                         "prompt": meta.get("prompt"), "prompt_version": meta.get("prompt_version"),
                         "env": meta.get("env"), "used": used, "ties": ties, "unknown_dropped": unknown,
                         "skipped": len(store_skipped)})

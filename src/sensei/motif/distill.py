@@ -9,13 +9,8 @@ from sensei.errors import SenseiError
 from sensei.motif.data import load_preferences
 from sensei.motif.grid import grid_search
 from sensei.motif.train import DistillConfig, TrainResult, train_reward_model
-
-MOTIF_DIR = "motif"
-
-
-def find_label_stores(run_dir: str | Path) -> list[Path]:
-    """The label stores of a run folder: ``RUN_DIR/annotations/<job>/labels.sqlite``."""
-    return sorted((Path(run_dir) / "annotations").glob("*/labels.sqlite"))
+from sensei.paths import ANNOTATIONS_DIR, MOTIF_DIR
+from sensei.paths import label_store_paths as find_label_stores
 
 
 def distill(run_dir: str | Path, label_paths: list[str | Path] | None = None, out_dir: str | Path | None = None,
@@ -28,7 +23,7 @@ def distill(run_dir: str | Path, label_paths: list[str | Path] | None = None, ou
         found = find_label_stores(run_dir)
         if len(found) != 1:
             listed = ", ".join(map(str, found)) or "none"
-            raise SenseiError(f"pass --labels: {run_dir}/annotations holds {len(found)} label stores ({listed})")
+            raise SenseiError(f"pass --labels: {run_dir / ANNOTATIONS_DIR} holds {len(found)} label stores ({listed})")
         label_paths = found
     out_dir = Path(out_dir) if out_dir is not None else run_dir / MOTIF_DIR
     with warnings.catch_warnings():

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-from sensei.data.chunks import list_chunks, load_chunk, streams
+from sensei.data import reader
 from sensei.errors import SenseiError
 from sensei.motif.model import RewardModel
-from sensei.motif.relabel import chunk_inputs
+from sensei.motif.relabel import MODEL_KEYS, model_inputs, model_view
 from sensei.utils import atomic_save
 
 
@@ -25,49 +25,24 @@ class Episode:
     interactions: dict[str, np.ndarray]  # name -> (T,) bool
 
 
-def episode_ids(run_dir: str | Path) -> list[int]:
-    """Run-unique episode ids in replay order (stream by stream, then time)."""
-    ids: list[int] = []
-    seen: set[int] = set()
-    for paths in streams(run_dir).values():
-        for path in paths:
-            with np.load(path) as npz:
-                for episode in npz["episode"].tolist():
-                    if episode not in seen:
-                        seen.add(episode)
-                        ids.append(episode)
-    return ids
-
-
 def load_episode(run_dir: str | Path, episode_id: int, model: RewardModel | None = None,
                  view: str = "main") -> Episode:
     """Gather one episode; r_sem comes from ``model`` when given, else from the relabelled replay."""
-    r_sem, frames, interactions = [], [], {}
-    for path in list_chunks(run_dir):
-        with np.load(path) as npz:
-            if episode_id not in npz["episode"]:
-                continue
-        chunk = load_chunk(path)
-        rows = np.flatnonzero(chunk["episode"] == episode_id)
-        rows = rows[np.argsort(chunk["step"][rows], kind="stable")]
-        if model is not None:
-            model_frames, vectors, _ = chunk_inputs(chunk, model)
-            r_sem.append(model.score(model_frames[rows], None if vectors is None else vectors[rows]))
-        elif "r_sem" in chunk:
-            r_sem.append(chunk["r_sem"][rows])
-        else:
-            raise SenseiError(f"{path} has no r_sem: run `sensei relabel {run_dir} --motif CKPT` first "
-                              "or pass --motif CKPT")
-        mask = chunk["frame_mask"] if f"frames/{view}" in chunk else np.zeros(len(chunk["episode"]), bool)
-        kept_position = np.cumsum(mask) - 1
-        frames += [chunk[f"frames/{view}"][kept_position[t]] if mask[t] else chunk["image"][t] for t in rows]
-        for key in chunk:
-            if key.startswith("interaction/"):
-                interactions.setdefault(key.split("/", 1)[1], []).append(chunk[key][rows])
-    if not frames:
-        raise SenseiError(f"episode {episode_id} is not in {run_dir}'s replay")
-    return Episode(episode_id, np.concatenate(r_sem).astype(np.float32), frames,
-                   {name: np.concatenate(parts) for name, parts in interactions.items()})
+    views = tuple(dict.fromkeys((view, model_view(model)) if model is not None else (view,)))
+    steps = reader.load_episode(run_dir, episode_id, keys=(*MODEL_KEYS, "r_sem", "interaction/"), views=views)
+    if model is not None:
+        frames, vectors, _ = model_inputs(steps, model)
+        r_sem = model.score(frames, vectors)
+    elif "r_sem" in steps.values:
+        r_sem = steps.values["r_sem"]
+    else:
+        raise SenseiError(f"episode {episode_id} of {run_dir} has no r_sem: run `sensei relabel {run_dir} "
+                          "--motif CKPT` first or pass --motif CKPT")
+    images = steps.values["image"]
+    frames = [images[t] if frame is None else frame for t, frame in enumerate(steps.frames[view])]
+    interactions = {key.split("/", 1)[1]: values for key, values in steps.values.items()
+                    if key.startswith("interaction/")}
+    return Episode(episode_id, np.asarray(r_sem, np.float32), frames, interactions)
 
 
 def choose_steps(r_sem: np.ndarray, count: int) -> list[int]:

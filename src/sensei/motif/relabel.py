@@ -15,14 +15,16 @@ from pathlib import Path
 
 import numpy as np
 
-from sensei.data.chunks import list_chunks, load_chunk, save_chunk
+from sensei.data.reader import Steps, add_step_key, chunk_names, read_chunk
 from sensei.envs.base import resize
 from sensei.errors import SenseiError
 from sensei.motif.model import RewardModel
 from sensei.motif.train import progress_bar
+from sensei.paths import RELABEL_MANIFEST_FILE, REPLAY_DIR
 from sensei.utils import atomic_write_text
 
-MANIFEST_FILE = "relabel.json"
+#: The per-step keys R_psi reads besides its view's annotation frames.
+MODEL_KEYS = ("image", "vector")
 
 
 @dataclass
@@ -44,7 +46,7 @@ def model_key(model: RewardModel, normalize: bool) -> str:
 
 def read_manifest(run_dir: str | Path) -> dict:
     """The relabel manifest of a run (empty when none)."""
-    path = Path(run_dir) / MANIFEST_FILE
+    path = Path(run_dir) / RELABEL_MANIFEST_FILE
     if not path.exists():
         return {"chunks": {}}
     try:
@@ -54,37 +56,42 @@ def read_manifest(run_dir: str | Path) -> dict:
         return {"chunks": {}}
 
 
-def chunk_inputs(chunk: dict[str, np.ndarray], model: RewardModel) -> tuple[np.ndarray, np.ndarray | None, int]:
-    """(frames (T, H, W, 3) at the model's input size, vectors or None, number from kept frames)."""
-    view = str(model.metadata.get("train_view") or "main")
-    images = chunk["image"]  # (T, 64, 64, 3)
-    frames = np.empty((len(images), *model.input_size, 3), np.uint8)
-    mask = chunk["frame_mask"] if f"frames/{view}" in chunk else np.zeros(len(images), bool)
-    kept = chunk[f"frames/{view}"] if mask.any() else None
-    kept_position = np.cumsum(mask) - 1  # (T,) index into the kept frames of each masked step
-    for t in range(len(images)):
-        source = kept[kept_position[t]] if mask[t] else images[t]
-        frames[t] = resize(source, model.input_size)
+def model_view(model: RewardModel) -> str:
+    """The annotation frame ``model`` was trained on."""
+    return str(model.metadata.get("train_view") or "main")
+
+
+def model_inputs(steps: Steps, model: RewardModel) -> tuple[np.ndarray, np.ndarray | None, int]:
+    """(frames (T, H, W, 3) at the model's input size, vectors or None, number from kept frames).
+
+    ``steps`` (read with :data:`MODEL_KEYS` and the model's view) gives each step's kept annotation
+    frame, or its 64x64 agent image where none was kept.
+    """
+    images = steps.values["image"]  # (T, 64, 64, 3)
+    kept = steps.frames.get(model_view(model), [None] * len(steps))
+    frames = np.empty((len(steps), *model.input_size, 3), np.uint8)
+    for t, frame in enumerate(kept):
+        frames[t] = resize(images[t] if frame is None else frame, model.input_size)
     vectors = None
     if model.uses_vector:
-        if "vector" not in chunk:
+        if "vector" not in steps.values:
             raise SenseiError("the reward model reads the observation 'vector' but the replay has none; "
                               "use a model distilled without a vector branch (--set use_vector=false)")
-        vectors = chunk["vector"].astype(np.float32)
-    return frames, vectors, int(mask.sum())
+        vectors = steps.values["vector"].astype(np.float32)
+    return frames, vectors, sum(frame is not None for frame in kept)
 
 
 def relabel(run_dir: str | Path, model: RewardModel, normalize: bool = True, batch_size: int = 256,
             limit: int | None = None, checkpoint: str | None = None, progress: bool = True) -> RelabelReport:
     """Score every chunk of ``run_dir``'s replay not yet scored by ``model``; at most ``limit`` chunks."""
     run_dir = Path(run_dir)
-    paths = list_chunks(run_dir)
-    if not paths:
-        raise SenseiError(f"{run_dir} has no replay chunks under {run_dir / 'replay'}")
+    names = chunk_names(run_dir)
+    if not names:
+        raise SenseiError(f"{run_dir} has no replay chunks under {run_dir / REPLAY_DIR}")
     key = model_key(model, normalize)
     manifest = read_manifest(run_dir)
     done = manifest.setdefault("chunks", {})
-    todo = [p for p in paths if done.get(str(p.relative_to(run_dir)), {}).get("model") != key]
+    todo = [name for name in names if done.get(name, {}).get("model") != key]
     if limit is not None:
         todo, rest = todo[:limit], todo[limit:]
     else:
@@ -94,16 +101,15 @@ def relabel(run_dir: str | Path, model: RewardModel, normalize: bool = True, bat
     bar = progress_bar(progress, len(todo), "relabel")
     with bar:
         task = bar.add_task("relabel", total=len(todo))
-        for path in todo:
-            chunk = load_chunk(path)
-            frames, vectors, n_frames = chunk_inputs(chunk, model)
-            chunk["r_sem"] = model.score(frames, vectors, normalize=normalize, batch_size=batch_size)
-            save_chunk(path, chunk)
-            done[str(path.relative_to(run_dir))] = {"model": key, "from_frames": n_frames,
-                                                    "from_image": len(frames) - n_frames}
-            atomic_write_text(run_dir / MANIFEST_FILE, json.dumps(manifest, indent=1) + "\n")
+        for name in todo:
+            steps = read_chunk(run_dir, name, keys=MODEL_KEYS, views=(model_view(model),))
+            frames, vectors, n_frames = model_inputs(steps, model)
+            add_step_key(run_dir, name, "r_sem",
+                         model.score(frames, vectors, normalize=normalize, batch_size=batch_size))
+            done[name] = {"model": key, "from_frames": n_frames, "from_image": len(frames) - n_frames}
+            atomic_write_text(run_dir / RELABEL_MANIFEST_FILE, json.dumps(manifest, indent=1) + "\n")
             from_frames += n_frames
             from_image += len(frames) - n_frames
             bar.advance(task)
-    return RelabelReport(total=len(paths), relabelled=len(todo), already_done=len(paths) - len(todo) - len(rest),
+    return RelabelReport(total=len(names), relabelled=len(todo), already_done=len(names) - len(todo) - len(rest),
                          remaining=len(rest), from_frames=from_frames, from_image=from_image)
