@@ -1,6 +1,6 @@
 """Sampling observation pairs from a collected run folder (D_init).
 
-Only steps whose annotation frames were kept (``frame_mask``) and that have every requested
+Only steps whose annotation frames were kept (``replay.frame_every``) and that have every requested
 view can be paired. By default both steps are drawn uniformly, from different episodes, and a
 pair whose two frames are byte-identical is skipped (the VLM could only answer "both").
 

@@ -20,10 +20,10 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from sensei.errors import SenseiError
+from sensei.paths import MOTIF_METADATA_FILE as METADATA_FILE
+from sensei.paths import MOTIF_WEIGHTS_FILE as WEIGHTS_FILE
 from sensei.utils import atomic_save, atomic_write_text
 
-WEIGHTS_FILE = "model.safetensors"
-METADATA_FILE = "metadata.json"
 FORMAT = "sensei.motif/1"
 QUANTILES = (0.05, 0.1, 0.25, 0.5, 0.75, 0.9, 0.95)
 
