@@ -9,7 +9,12 @@ This module and :mod:`sensei.data.chunks` are the only code that knows the chunk
   (``replay.frame_every``); elsewhere a block's frame list holds ``None``.
 
 Only the chosen keys are decompressed, so reading frames never decodes the 64x64 agent images.
-Values are copies: holding a step does not keep its chunk in memory.
+A :class:`StepData` holds copies (keeping it does not keep its chunk in memory); a
+:class:`Steps` block (a chunk or an episode) holds views of the chunks it was read from.
+
+Public functions: :func:`read_steps` / :func:`try_read_steps` (and :class:`ReplayReader`, which
+caches chunks between calls), :func:`chunk_names`, :func:`read_chunk`, :func:`iter_chunks`,
+:func:`episode_ids`, :func:`iter_episodes`, :func:`load_episode` and :func:`add_step_key`.
 """
 
 from __future__ import annotations
