@@ -7,7 +7,7 @@ import pytest
 
 from fake_vlm_server import make_run
 from sensei.annotate.annotators import Annotator, Answer, Query
-from sensei.annotate.job import JobSettings, open_job, run_job
+from sensei.annotate.job import JobSettings, open_job, parse_models, run_job
 from sensei.annotate.pricing import estimate, image_tokens, load_prices
 from sensei.annotate.prompts import load_prompt
 from sensei.annotate.store import job_path
@@ -195,3 +195,40 @@ def test_cli_errors_say_what_to_do(tmp_path, capsys, monkeypatch):
     monkeypatch.delenv("OPENAI_API_KEY", raising=False)
     assert main(["annotate", str(tmp_path), "--pairs", "2", "--no-progress"]) == 2
     assert "OPENAI_API_KEY" in capsys.readouterr().err
+
+
+def test_each_view_asks_its_own_annotator(tmp_path):
+    make_run(tmp_path, episodes=4, views=("right", "left"))
+
+    class ViewOracle(Annotator):
+        name = "scripted"
+
+        def __init__(self, model):
+            self._model, self.views = model, set()
+
+        @property
+        def model(self):
+            return self._model
+
+        async def annotate(self, query):
+            self.views.add(query.view)
+            return Answer(expected_label(*query.oracle_scores), "ok")
+
+    right, left = ViewOracle("model-r"), ViewOracle("model-l")
+    settings = JobSettings(job="per-view", num_pairs=10, views=("right", "left"), train_view="right")
+    with pytest.raises(ConfigError, match=r"no entry for \['left'\]"):
+        open_job(tmp_path, settings, {"right": right}, load_prompt("robodesk"))
+    store, _ = open_job(tmp_path, settings, {"right": right, "left": left}, load_prompt("robodesk"))
+    run_job(tmp_path, store, {"right": right, "left": left}, load_prompt("robodesk"), settings)
+    assert store.counts()["done"] == 10 and store.models() == {"right": "model-r", "left": "model-l"}
+    store.close()
+    assert right.views == {"right"} and left.views == {"left"}
+
+
+def test_model_text_names_one_model_or_one_per_view():
+    assert parse_models("gpt-4o", ("right", "left")) == {"right": "gpt-4o", "left": "gpt-4o"}
+    assert parse_models("left=gpt-4o, right=gpt-4-turbo", ("right", "left")) == {
+        "right": "gpt-4-turbo", "left": "gpt-4o"}
+    for bad in ("right=a,right=b", "right=", "right=a,left=b,up=c"):
+        with pytest.raises(ConfigError, match="--model"):
+            parse_models(bad, ("right", "left"))
