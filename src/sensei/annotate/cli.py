@@ -8,16 +8,8 @@ import time
 from pathlib import Path
 
 from sensei.annotate.annotators import Annotator, OracleAnnotator
-from sensei.annotate.job import (
-    Annotators,
-    JobProgress,
-    JobSettings,
-    env_id_of,
-    open_job,
-    parse_models,
-    plan_pairs,
-    run_job,
-)
+from sensei.annotate.job import (Annotators, JobProgress, JobSettings, env_id_of, open_job, parse_models,
+                                 plan_pairs, run_job)
 from sensei.annotate.pricing import estimate, load_prices
 from sensei.annotate.prompts import PromptTemplate, default_prompt, load_prompt
 from sensei.annotate.store import LabelStore, job_path
