@@ -146,7 +146,7 @@ def _make_annotators(args: argparse.Namespace, models: dict[str, str], max_token
     return {view: by_model[model] for view, model in models.items()}
 
 
-def _run_with_progress(run_dir: Path, store: LabelStore, annotator: Annotator, prompt: PromptTemplate | None,
+def _run_with_progress(run_dir: Path, store: LabelStore, annotator: Annotators, prompt: PromptTemplate | None,
                        settings: JobSettings, counts: dict[str, int], quiet: bool) -> JobProgress:
     if quiet or counts["pending"] == 0:
         return run_job(run_dir, store, annotator, prompt, settings)
