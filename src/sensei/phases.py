@@ -124,9 +124,9 @@ def finetune(run_dir: str | Path, steps: int, task: str = "reward", scratch: boo
     from sensei.config import read_config
 
     source = Path(run_dir)
-    if not (source / paths.CONFIG).exists():
-        raise SenseiError(f"{source} is not a run folder (no {paths.CONFIG}); pass the folder of an explore/train run")
-    cfg = finetune_config(read_config(source / paths.CONFIG), task, steps, scratch, overrides)
+    if not (source / paths.CONFIG_FILE).exists():
+        raise SenseiError(f"{source} is not a run folder (no {paths.CONFIG_FILE}); pass the folder of an explore/train run")
+    cfg = finetune_config(read_config(source / paths.CONFIG_FILE), task, steps, scratch, overrides)
     out = Path(out) if out else source / f"finetune-{task}{'-scratch' if scratch else ''}"
     if scratch:
         return _run(cfg, out, "finetune-scratch")

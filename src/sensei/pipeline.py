@@ -100,7 +100,7 @@ class Pipeline:
     def __init__(self, root: str | Path, cfg: Config):
         self.root = Path(root)
         self.cfg = cfg
-        self.tracker = StageTracker(self.root / paths.PIPELINE_STATE, to_dict(cfg), "pipeline",
+        self.tracker = StageTracker(self.root / paths.PIPELINE_STATE_FILE, to_dict(cfg), "pipeline",
                                     compare=self._changes)
 
     @staticmethod
@@ -116,7 +116,7 @@ class Pipeline:
 
     @property
     def motif_dir(self) -> Path:
-        return self.root / paths.MOTIF
+        return self.root / paths.MOTIF_DIR
 
     def methods(self) -> list[str]:
         """SENSEI first, then the baselines."""
@@ -141,7 +141,7 @@ class Pipeline:
         seeds = self.cfg.pipeline.seeds
         finetune = ({m: [self.finetune_dir(m, s) for s in seeds] for m in self.methods() + ["scratch"]}
                     if self.cfg.pipeline.finetune_steps > 0 else {})
-        return PipelineResult(self.root, self.root / paths.REPORT / "report.md",
+        return PipelineResult(self.root, self.root / paths.REPORT_DIR / "report.md",
                               {m: [self.explore_dir(m, s) for s in seeds] for m in self.methods()}, finetune)
 
     def _stage_collect(self) -> None:
@@ -204,7 +204,7 @@ class Pipeline:
         from sensei.report.plots import plot_curves
 
         p = self.cfg.pipeline
-        out = self.root / paths.REPORT
+        out = self.root / paths.REPORT_DIR
         explore = {m: [self.explore_dir(m, seed) for seed in p.seeds] for m in self.methods()}
         images: dict[str, Path] = {}
         if p.finetune_steps > 0:
@@ -227,7 +227,7 @@ class Pipeline:
         from sensei.utils import read_jsonl
 
         run_dir = self.explore_dir("sensei", self.cfg.pipeline.seeds[0])
-        episodes = read_jsonl(run_dir / paths.EPISODES)
+        episodes = read_jsonl(run_dir / paths.EPISODES_FILE)
         if not episodes:
             return None
         best = max(episodes, key=lambda r: sum(v for k, v in r.items() if k.startswith("interactions/")))
@@ -249,11 +249,11 @@ def reannotate(run_dir: str | Path, steps: int, pairs: int, annotate_settings: d
     from sensei.run import read_checkpoint_counters
 
     run_dir = Path(run_dir)
-    cfg = read_config(run_dir / paths.CONFIG) if (run_dir / paths.CONFIG).exists() else None
+    cfg = read_config(run_dir / paths.CONFIG_FILE) if (run_dir / paths.CONFIG_FILE).exists() else None
     if cfg is None or not cfg.motif.checkpoint:
         raise SenseiError(f"{run_dir} is not a SENSEI run with a reward model (motif.checkpoint); "
                           "run `sensei explore` first")
-    state_path = run_dir / paths.REANNOTATE_STATE
+    state_path = run_dir / paths.REANNOTATE_STATE_FILE
     if state_path.exists():
         state = json.loads(state_path.read_text())["settings"]
     else:
@@ -265,7 +265,7 @@ def reannotate(run_dir: str | Path, steps: int, pairs: int, annotate_settings: d
                  "target_steps": counters["env_steps"] + steps}
     tracker = StageTracker(state_path, state, "pipeline:reannotate", compare=lambda saved, mine: [],
                            announce_skips=False)
-    gen2 = run_dir / paths.MOTIF_GEN2
+    gen2 = run_dir / paths.MOTIF_GEN2_DIR
 
     def stage_annotate() -> None:
         from sensei.phases import annotate

@@ -40,7 +40,7 @@ from sensei.progress import ProgressBar
 from sensei.utils import (JsonlWriter, atomic_save, atomic_write_text, clean_tmp_files, resolve_device,
                           seed_everything, truncate_jsonl)
 
-CHECKPOINT = paths.CHECKPOINT
+CHECKPOINT = paths.CHECKPOINT_FILE
 # Keys that may differ between the saved config of a run and the command resuming it.
 RESUMABLE_CHANGES = {"run.steps", "run.progress", "run.log_every", "run.checkpoint_every",
                      "run.eval_every", "agent.threads", "agent.device",
@@ -51,7 +51,7 @@ def prepare_run_dir(run_dir: str | Path, cfg: Config, kind: str = "train",
                     init_from: str | Path | None = None, replay_sources: tuple = ()) -> dict[str, Any]:
     """Create or reopen a run folder (a reopened one must have the same config); returns run.json."""
     run_dir = Path(run_dir)
-    saved_path = run_dir / paths.CONFIG
+    saved_path = run_dir / paths.CONFIG_FILE
     if saved_path.exists():
         saved = read_config(saved_path)
         changed = changed_keys(saved, cfg, sections=TRAINING_SECTIONS, allowed=RESUMABLE_CHANGES)
@@ -62,7 +62,7 @@ def prepare_run_dir(run_dir: str | Path, cfg: Config, kind: str = "train",
     run_dir.mkdir(parents=True, exist_ok=True)
     clean_tmp_files(run_dir)
     save_config(cfg, saved_path)
-    info_path = run_dir / paths.RUN_INFO
+    info_path = run_dir / paths.RUN_INFO_FILE
     if not info_path.exists():
         atomic_write_text(info_path, json.dumps({
             "kind": kind, "env": cfg.env.id, "behavior": cfg.behavior.name,
@@ -180,14 +180,14 @@ class Trainer:
         resumed = self._load_checkpoint(agent, replay, counters, totals)
         if resumed:
             rng = np.random.default_rng([cfg.run.seed, counters["env_steps"]])
-            for name in (paths.METRICS, paths.EPISODES):
+            for name in (paths.METRICS_FILE, paths.EPISODES_FILE):
                 truncate_jsonl(self.run_dir / name, "env_steps", counters["env_steps"])
         elif self.info.get("init_from"):
             load_world_model(agent, self.info["init_from"])
 
-        metrics_log = JsonlWriter(self.run_dir / paths.METRICS)
-        episode_log = JsonlWriter(self.run_dir / paths.EPISODES)
-        tb = _tensorboard(self.run_dir / paths.TENSORBOARD)
+        metrics_log = JsonlWriter(self.run_dir / paths.METRICS_FILE)
+        episode_log = JsonlWriter(self.run_dir / paths.EPISODES_FILE)
+        tb = _tensorboard(self.run_dir / paths.TB_DIR)
         streams = [chunks.new_stream_id(i) for i in range(envs.num)]
         episodes = [_Episode(envs.interaction_names) for _ in range(envs.num)]
         zero_action = np.zeros(codec.dim, np.float32)

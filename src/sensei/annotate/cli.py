@@ -52,7 +52,8 @@ def register(subparsers) -> None:
     add_config_arguments(p, env=False, steps=False, seed=False)
     remote = p.add_argument_group("openai (any OpenAI-compatible endpoint)")
     remote.add_argument("--base-url", help="e.g. http://localhost:8000/v1 for vLLM (default: OpenAI)")
-    remote.add_argument("--model", help="model id (default gpt-4o)")
+    remote.add_argument("--model", help="model id for every view (default gpt-4o), or one per view: "
+                                        "VIEW=MODEL,... e.g. right=gpt-4-turbo,left=gpt-4o")
     remote.add_argument("--api-key-env",
                         help="environment variable holding the API key (never stored)")
     remote.add_argument("--temperature", type=float, help="sampling temperature (default 0.2)")

@@ -11,11 +11,13 @@ from pathlib import Path
 
 from sensei import paths
 from sensei.annotate.annotators import Annotator, OracleAnnotator
-from sensei.annotate.job import JobProgress, JobSettings, env_id_of, estimate, open_job, plan_pairs, run_job
-from sensei.annotate.pricing import load_prices
+from sensei.annotate.job import (Annotators, JobProgress, JobSettings, env_id_of, open_job, parse_models, plan_pairs,
+                                 run_job)
+from sensei.annotate.pricing import estimate, load_prices
 from sensei.annotate.prompts import PromptTemplate, default_prompt, load_prompt
 from sensei.annotate.store import LabelStore, job_path
 from sensei.config import AnnotateConfig
+from sensei.data.reader import read_steps
 from sensei.errors import ConfigError, SenseiError
 from sensei.progress import ProgressBar
 
@@ -38,12 +40,23 @@ def _max_tokens(cfg: AnnotateConfig, prompt: PromptTemplate | None) -> int:
 
 
 def _check_run(run_dir: Path) -> None:
-    if not (run_dir / paths.REPLAY).exists():
-        raise SenseiError(f"{run_dir} has no {paths.REPLAY}/ folder: pass a run folder written by `sensei collect`")
+    if not (run_dir / paths.REPLAY_DIR).exists():
+        raise SenseiError(f"{run_dir} has no {paths.REPLAY_DIR}/ folder: pass a run folder written by `sensei collect`")
 
 
-def make_annotator(cfg: AnnotateConfig, max_tokens: int) -> Annotator:
-    """The annotator the settings name (oracle, an OpenAI-compatible endpoint, or a local transformers VLM)."""
+def view_models(cfg: AnnotateConfig) -> dict[str, str]:
+    """The model of each view (the annotator's name for the oracle and local annotators)."""
+    views = tuple(cfg.views)
+    if cfg.annotator == "openai":
+        return parse_models(cfg.model, views)
+    if "=" in cfg.model:
+        raise ConfigError(f"one model per view (--model {cfg.model}) needs --annotator openai")
+    return {view: cfg.annotator for view in views}
+
+
+def make_annotators(cfg: AnnotateConfig, max_tokens: int) -> Annotators:
+    """The annotator the settings name (oracle, an OpenAI-compatible endpoint, or a local transformers
+    VLM); one per view when the views have different models."""
     if cfg.annotator == "oracle":
         return OracleAnnotator(margin=cfg.margin)
     if cfg.annotator == "transformers":
@@ -55,10 +68,17 @@ def make_annotator(cfg: AnnotateConfig, max_tokens: int) -> Annotator:
                                      temperature=cfg.temperature)
     from sensei.annotate.openai_annotator import OpenAIAnnotator
 
-    return OpenAIAnnotator(cfg.model, base_url=cfg.base_url, api_key_env=cfg.api_key_env,
-                           temperature=cfg.temperature, detail=cfg.detail, max_tokens=max_tokens,
-                           timeout=cfg.timeout, retries=cfg.retries, rate_limit=cfg.rate_limit,
-                           max_connections=cfg.concurrency, prices=load_prices(cfg.prices))
+    prices = load_prices(cfg.prices)
+    models = view_models(cfg)
+    by_model: dict[str, Annotator] = {}
+    for model in dict.fromkeys(models.values()):
+        by_model[model] = OpenAIAnnotator(
+            model, base_url=cfg.base_url, api_key_env=cfg.api_key_env, temperature=cfg.temperature,
+            detail=cfg.detail, max_tokens=max_tokens, timeout=cfg.timeout, retries=cfg.retries,
+            rate_limit=cfg.rate_limit, max_connections=cfg.concurrency, prices=prices)
+    if len(by_model) == 1:
+        return next(iter(by_model.values()))
+    return {view: by_model[model] for view, model in models.items()}
 
 
 def run_annotation(run_dir: Path, cfg: AnnotateConfig, env_id: str | None = None, log=print):
@@ -69,7 +89,8 @@ def run_annotation(run_dir: Path, cfg: AnnotateConfig, env_id: str | None = None
     settings = job_settings(cfg)
     env_id = env_id or env_id_of(run_dir)
     prompt = _prompt(cfg, env_id)
-    annotator = make_annotator(cfg, _max_tokens(cfg, prompt))
+    view_models(cfg)  # a per-view model list that does not fit the views fails before any work
+    annotator = make_annotators(cfg, _max_tokens(cfg, prompt))
     store, added = open_job(run_dir, settings, annotator, prompt, env_id)
     try:
         counts = store.counts()
@@ -89,7 +110,7 @@ def run_annotation(run_dir: Path, cfg: AnnotateConfig, env_id: str | None = None
                           result.sent, result.failed, result.spent)
 
 
-def _run_with_progress(run_dir: Path, store: LabelStore, annotator: Annotator, prompt: PromptTemplate | None,
+def _run_with_progress(run_dir: Path, store: LabelStore, annotator: Annotators, prompt: PromptTemplate | None,
                        settings: JobSettings, counts: dict[str, int], progress: bool) -> JobProgress:
     start, closed_before = time.monotonic(), counts["done"] + counts["invalid"]
     with ProgressBar(sum(counts.values()), "annotate", done=closed_before, enabled=progress and counts["pending"] > 0,
@@ -124,27 +145,33 @@ def dry_run(run_dir: Path, cfg: AnnotateConfig, env_id: str | None = None, log=p
            and (p.ref_b, p.ref_a) not in stored] if len(stored) < settings.num_pairs else []
     pairs = len(pending_refs) + len(new)
     sample_ref = (pending_refs + [p.ref_a for p in new] or [None])[0]
-    model = cfg.model if cfg.annotator == "openai" else cfg.annotator
     prices = load_prices(cfg.prices)
-    est = estimate(run_dir, pairs, settings, model, prompt, prices, cfg.detail, max_tokens, sample_ref, context_done)
+    frame_size = (224, 224)
+    if sample_ref is not None:
+        view = settings.views[0]
+        frame_size = read_steps(run_dir, [sample_ref], keys=(), views=(view,))[sample_ref].frames[view].shape[:2]
+    est = estimate(pairs, view_models(cfg), prompt, prices, cfg.detail, max_tokens, frame_size, context_done)
     log(f"job {settings.job}: {est.pairs} pairs to label, {est.requests} requests ({len(settings.views)} view(s) each)")
     if prompt is None:
         log("oracle annotator: no tokens, no cost")
         return
     log(f"estimated tokens: {est.prompt_tokens:,} prompt + {est.completion_tokens:,} completion "
         f"(prompt {prompt.name}, image detail {cfg.detail})")
-    if est.priced:
-        price_in, price_out = prices.lookup(model)
-        log(f"estimated cost: ${est.cost:.4f} ({model} at ${price_in}/${price_out} per 1M tokens in/out)")
-    else:
-        log(f"estimated cost: unknown (no price for {model!r}; add one with --prices FILE)")
+    unpriced = [m for m in est.cost_by_model if not prices.known(m)]
+    if unpriced:
+        log(f"estimated cost: unknown (no price for {', '.join(map(repr, unpriced))}; add one with --prices FILE)")
+        return
+    several = len(est.cost_by_model) > 1
+    rates = ", ".join(f"{m}{f' ${cost:.4f}' if several else ''} at ${prices.lookup(m)[0]}/${prices.lookup(m)[1]}"
+                      for m, cost in est.cost_by_model.items())
+    log(f"estimated cost: ${est.cost:.4f} ({rates} per 1M tokens in/out)")
 
 
 def print_report(run_dir: Path, job: str, log=print) -> None:
     """Print a job's labels, position bias, view agreement, requests and cost."""
     path = job_path(run_dir, job)
     if not path.exists():
-        found = sorted(p.parent.name for p in (run_dir / paths.ANNOTATIONS).glob(f"*/{paths.LABELS}"))
+        found = [p.parent.name for p in paths.label_store_paths(run_dir)]
         raise SenseiError(f"no annotation job {job!r} in {run_dir} (jobs: {', '.join(found) or 'none'}); "
                           "pass --job NAME")
     store = LabelStore(path)
@@ -165,3 +192,6 @@ def print_report(run_dir: Path, job: str, log=print) -> None:
     log(f"requests: {report['requests']} ({report['retries']} retries, {report['unparseable']} unparseable, "
         f"{report['failed']} failed); tokens {report['prompt_tokens']:,} prompt + "
         f"{report['completion_tokens']:,} completion; cost ${report['cost'] + context_cost:.4f}")
+    if len(report["by_model"]) > 1:
+        log("cost by model: " + ", ".join(f"{model} ${row['cost']:.4f} ({row['requests']} requests)"
+                                          for model, row in report["by_model"].items()))

@@ -30,7 +30,7 @@ def write_report(runs: Runs, out_dir: str | os.PathLike, title: str = "sensei re
               "|---|---|---|" + "---|" * len(names)]
     for method, dirs in runs.items():
         totals = [interaction_totals(d) for d in dirs]
-        episodes = [len(read_jsonl(Path(d) / paths.EPISODES)) for d in dirs]
+        episodes = [len(read_jsonl(Path(d) / paths.EPISODES_FILE)) for d in dirs]
         cells = []
         for n in names:
             values = np.array([t.get(n, 0) for t in totals], float)
