@@ -110,14 +110,13 @@ def _length(chunk: dict[str, np.ndarray]) -> int:
 
 def _block(name: str, chunk: dict[str, np.ndarray], views: tuple[str, ...]) -> Steps:
     """A loaded chunk as a :class:`Steps` block."""
-    length = _length(chunk)
-    rows = frame_rows(chunk["frame_mask"]) if "frame_mask" in chunk else np.full(length, -1)
+    rows = frame_rows(chunk["frame_mask"]) if "frame_mask" in chunk else np.full(_length(chunk), -1)
     frames: dict[str, list[np.ndarray | None]] = {}
     for view in views:
         stored = chunk.get(f"frames/{view}")
         frames[view] = [None if stored is None or row < 0 else stored[row] for row in rows]
     values = {k: v for k, v in chunk.items() if k != "frame_mask" and not k.startswith("frames/")}
-    return Steps([str(StepRef(name, t)) for t in range(length)], values, frames)
+    return Steps([str(StepRef(name, t)) for t in range(len(rows))], values, frames)
 
 
 class ReplayReader:
@@ -129,7 +128,7 @@ class ReplayReader:
         self.keys = keys
         self.views = tuple(views)
         self.cache_chunks = cache_chunks
-        self._chunks: OrderedDict[str, dict[str, np.ndarray]] = OrderedDict()
+        self._chunks: OrderedDict[str, tuple[dict[str, np.ndarray], np.ndarray]] = OrderedDict()
 
     def step(self, ref: str) -> StepData:
         """The step ``ref`` names, with a frame of every view; StepReadError when it cannot be read."""
@@ -137,13 +136,12 @@ class ReplayReader:
             step = StepRef.parse(str(ref))
         except (ValueError, AttributeError):
             raise StepReadError(f"bad step reference {ref!r} (expected CHUNK#INDEX)") from None
-        chunk = self._chunk(step.chunk)
-        length = _length(chunk)
-        if not 0 <= step.index < length:
-            raise StepReadError(f"{ref} is out of range (the chunk has {length} steps)")
+        chunk, rows = self._chunk(step.chunk)
+        if not 0 <= step.index < len(rows):
+            raise StepReadError(f"{ref} is out of range (the chunk has {len(rows)} steps)")
         frames = {}
         if self.views:
-            row = int(frame_rows(chunk["frame_mask"])[step.index]) if "frame_mask" in chunk else -1
+            row = int(rows[step.index])
             for view in self.views:
                 if f"frames/{view}" not in chunk:
                     stored = sorted(k.split("/", 1)[1] for k in chunk if k.startswith("frames/"))
@@ -169,15 +167,17 @@ class ReplayReader:
                 out[ref] = str(err)
         return out
 
-    def _chunk(self, name: str) -> dict[str, np.ndarray]:
+    def _chunk(self, name: str) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """A chunk's chosen arrays and its frame rows (see :func:`frame_rows`), cached."""
         if name in self._chunks:
             self._chunks.move_to_end(name)
             return self._chunks[name]
         chunk = _load(self.run_dir / name, self.keys, self.views)
-        self._chunks[name] = chunk
+        rows = frame_rows(chunk["frame_mask"]) if "frame_mask" in chunk else np.full(_length(chunk), -1)
+        self._chunks[name] = (chunk, rows)
         if len(self._chunks) > self.cache_chunks:
             self._chunks.popitem(last=False)
-        return chunk
+        return chunk, rows
 
 
 def _by_chunk(refs: Iterable[str]) -> list[str]:
