@@ -95,9 +95,12 @@ def explore(cfg: Config, run_dir: str | Path, motif: str | Path, behavior: str =
     if behavior not in SEMANTIC_BEHAVIORS:
         raise ConfigError(f"explore needs a behaviour that uses R_psi ({', '.join(SEMANTIC_BEHAVIORS)}), "
                           f"got {behavior!r}; use `sensei train --behavior {behavior}`")
+    from sensei import paths
+
     motif = Path(motif)
-    if not (motif / "metadata.json").exists():
-        raise SenseiError(f"{motif} is not a reward model folder (no metadata.json); run `sensei distill` first")
+    if not (motif / paths.MOTIF_METADATA_FILE).exists():
+        raise SenseiError(f"{motif} is not a reward model folder (no {paths.MOTIF_METADATA_FILE}); "
+                          "run `sensei distill` first")
     changes: dict[str, Any] = {"behavior.name": behavior, "motif.checkpoint": str(motif.resolve())}
     if steps is not None:
         changes["run.steps"] = steps

@@ -258,10 +258,12 @@ def reannotate(run_dir: str | Path, steps: int, pairs: int, annotate_settings: d
         state = json.loads(state_path.read_text())["settings"]
     else:
         gen1 = Path(cfg.motif.checkpoint)
-        stores = json.loads((gen1 / "metadata.json").read_text())["label_source"]["stores"]
+        stores = json.loads((gen1 / paths.MOTIF_METADATA_FILE).read_text())["label_source"]["stores"]
         counters = read_checkpoint_counters(run_dir) or {"env_steps": 0}
         state = {"gen1": str(gen1), "old_labels": [st["path"] for st in stores], "annotator": stores[0]["annotator"],
-                 "model": stores[0]["model"], "prompt": stores[0]["prompt"], "view": stores[0]["view"],
+                 # the train view's own model (a two-view job may have asked each view another model)
+                 "model": (stores[0].get("models") or {}).get(stores[0]["view"], stores[0]["model"]),
+                 "prompt": stores[0]["prompt"], "view": stores[0]["view"],
                  "target_steps": counters["env_steps"] + steps}
     tracker = StageTracker(state_path, state, "pipeline:reannotate", compare=lambda saved, mine: [],
                            announce_skips=False)

@@ -27,11 +27,11 @@ from sensei.motif.data import (LABEL_A, LABEL_B, LABEL_TIE, PreferenceData, appl
                                make_split, save_split)
 from sensei.motif.model import (Architecture, RewardNet, RewardStats, checkpoint_is_complete,
                                 raw_rewards, save_reward_model)
+from sensei.paths import METRICS_FILE, MOTIF_METADATA_FILE
 from sensei.progress import ProgressBar
 from sensei.utils import atomic_save, atomic_write_text, resolve_device
 
 STATE_FILE = "state.pt"
-METRICS_FILE = "metrics.jsonl"
 
 
 # Fields that change what a training folder computes; a resume refuses to mix them.
@@ -231,4 +231,4 @@ def train_reward_model(data: PreferenceData, out_dir: str | Path, cfg: DistillCo
 def _checkpoint_matches(out_dir: Path, epoch: int) -> bool:
     if not checkpoint_is_complete(out_dir):
         return False
-    return json.loads((out_dir / "metadata.json").read_text()).get("epoch") == epoch
+    return json.loads((out_dir / MOTIF_METADATA_FILE).read_text()).get("epoch") == epoch
