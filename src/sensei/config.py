@@ -173,7 +173,7 @@ class AnnotateConfig:
     job: Optional[str] = None  # label-store name under RUN/annotations/ (default: the annotator's name)
     pairs: int = 1000  # pairs in the job; asking for more extends it
     seed: int = 0  # pair sampling and presentation-order seed
-    views: list = field(default_factory=lambda: ["main"])  # annotation frames; with two, a pair is kept only when both agree
+    views: list = field(default_factory=lambda: ["main"])  # annotation frames; with two, kept only when both agree
     train_view: Optional[str] = None  # the frame R_psi trains on (default: the first view)
     contrastive: float = 0.0  # PRIVILEGED: share of pairs drawn across the oracle-score threshold
     contrastive_threshold: float = 0.0  # oracle score above which a step counts as interesting

@@ -70,7 +70,8 @@ def _run(cfg: Config, run_dir: str | Path, kind: str, **trainer_kw: Any) -> RunR
 
 
 def train(cfg: Config, run_dir: str | Path, behavior: str | None = None, steps: int | None = None) -> RunResult:
-    """Train an agent with ``behavior`` (default ``cfg.behavior.name``) for ``steps`` env steps (default ``run.steps``)."""
+    """Train an agent with ``behavior`` (default ``cfg.behavior.name``) for ``steps`` env steps
+    (default ``run.steps``)."""
     changes: dict[str, Any] = {}
     if behavior is not None:
         changes["behavior.name"] = behavior
@@ -128,7 +129,8 @@ def finetune(run_dir: str | Path, steps: int, task: str = "reward", scratch: boo
 
     source = Path(run_dir)
     if not (source / paths.CONFIG_FILE).exists():
-        raise SenseiError(f"{source} is not a run folder (no {paths.CONFIG_FILE}); pass the folder of an explore/train run")
+        raise SenseiError(f"{source} is not a run folder (no {paths.CONFIG_FILE}); "
+                          "pass the folder of an explore/train run")
     cfg = finetune_config(read_config(source / paths.CONFIG_FILE), task, steps, scratch, overrides)
     out = Path(out) if out else source / f"finetune-{task}{'-scratch' if scratch else ''}"
     if scratch:

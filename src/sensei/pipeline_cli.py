@@ -36,7 +36,8 @@ def register(sub) -> None:
     p.add_argument("--distill-epochs", type=int, help="= distill.epochs (default 10)")
     p.add_argument("--explore-steps", type=int, help="= pipeline.explore_steps")
     p.add_argument("--finetune-steps", type=int, help="= pipeline.finetune_steps; 0 skips finetuning")
-    p.add_argument("--baselines", help="comma-separated behaviours beside sensei, e.g. p2e,motif (= pipeline.baselines)")
+    p.add_argument("--baselines",
+                   help="comma-separated behaviours beside sensei, e.g. p2e,motif (= pipeline.baselines)")
     p.add_argument("--seeds", help="comma-separated seeds of the exploration runs (= pipeline.seeds)")
     p.add_argument("--task", help="downstream task for finetuning (= pipeline.task)")
     p.add_argument("--no-progress", action="store_true")

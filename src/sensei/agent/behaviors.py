@@ -89,7 +89,8 @@ SEMANTIC_BEHAVIORS = tuple(name for name, spec in BEHAVIOR_TABLE.items() if spec
 def behavior_spec(name: str) -> BehaviorSpec:
     """The table entry of ``name``; an unknown name is a :class:`ConfigError` naming the closest one."""
     if name not in BEHAVIOR_TABLE:
-        raise ConfigError(f"behavior.name: {name!r} is not one of {', '.join(BEHAVIORS)}{did_you_mean(name, BEHAVIORS)}")
+        raise ConfigError(f"behavior.name: {name!r} is not one of {', '.join(BEHAVIORS)}"
+                          f"{did_you_mean(name, BEHAVIORS)}")
     return BEHAVIOR_TABLE[name]
 
 
