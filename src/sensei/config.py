@@ -144,6 +144,9 @@ class RunConfig:
     progress: bool = True
     initial_dataset: bool = False  # marks the replay as D_init (set by `sensei collect`)
     task: str = "reward"  # the task reward: "reward" = the env's reward, else info["task_rewards"][task]
+    report_every: int = 0  # env steps between open-loop world-model pictures in the logs; 0 disables
+    logger: Literal["tensorboard", "wandb", "both"] = "tensorboard"  # wandb needs `pip install 'sensei[wandb]'`
+    wandb_project: str = "sensei"
 
 
 @dataclass

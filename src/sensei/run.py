@@ -7,7 +7,7 @@ A run folder holds::
     replay/              the steps, as chunk files (sensei.data.chunks)
     checkpoints/latest.pt  agent + optimisers + normalisers + counters + RNG, written atomically
     metrics.jsonl        one record per log interval; episodes.jsonl one per finished episode
-    tb/                  TensorBoard events
+    tb/                  TensorBoard events (wandb/ + wandb.json with run.logger=wandb)
 
 Re-running the same command on the same folder continues from ``checkpoints/latest.pt``. Steps
 written to the replay after that checkpoint are kept (they are real data), the counters restart
@@ -33,13 +33,14 @@ from sensei.data.replay import Replay
 from sensei.envs.base import env_factory
 from sensei.envs.vector import VectorEnv, stack_obs
 from sensei.errors import ConfigError, SenseiError
+from sensei.report.logger import RunLogger
 from sensei.utils import (JsonlWriter, atomic_save, atomic_write_text, clean_tmp_files, seed_everything,
                           truncate_jsonl)
 
 CHECKPOINT = Path("checkpoints") / "latest.pt"
 # Keys that may differ between the saved config of a run and the command resuming it.
 RESUMABLE_CHANGES = {"run.steps", "run.progress", "run.log_every", "run.checkpoint_every",
-                     "run.eval_every", "agent.threads", "agent.device",
+                     "run.eval_every", "run.report_every", "run.logger", "agent.threads", "agent.device",
                      "motif.checkpoint"}  # generation 2 swaps the reward model and continues
 
 
@@ -189,7 +190,7 @@ class Trainer:
 
         metrics_log = JsonlWriter(self.run_dir / "metrics.jsonl")
         episode_log = JsonlWriter(self.run_dir / "episodes.jsonl")
-        tb = _tensorboard(self.run_dir / "tb")
+        tb = RunLogger(self.run_dir, cfg)
         streams = [chunks.new_stream_id(i) for i in range(envs.num)]
         episodes = [_Episode(envs.interaction_names) for _ in range(envs.num)]
         zero_action = np.zeros(codec.dim, np.float32)
@@ -208,6 +209,7 @@ class Trainer:
         next_log = counters["env_steps"] + cfg.run.log_every
         next_ckpt = counters["env_steps"] + cfg.run.checkpoint_every
         next_eval = counters["env_steps"] + cfg.run.eval_every if cfg.run.eval_every else None
+        next_report = counters["env_steps"] + cfg.run.report_every if cfg.run.report_every else None
         progress = _Progress(cfg.run.steps, counters["env_steps"], enabled=cfg.run.progress,
                              label=f"{cfg.behavior.name} {cfg.env.id}")
         if resumed:
@@ -262,6 +264,11 @@ class Trainer:
                 if next_eval is not None and counters["env_steps"] >= next_eval:
                     self._evaluate(agent, codec, counters, metrics_log, tb)
                     next_eval += cfg.run.eval_every
+                if next_report is not None and counters["env_steps"] >= next_report:
+                    from sensei.report.openloop import log_openloop
+
+                    log_openloop(tb, agent, self.run_dir, counters["env_steps"])
+                    next_report += cfg.run.report_every
                 if counters["env_steps"] >= next_log or counters["env_steps"] >= cfg.run.steps:
                     now = time.time()
                     dt = max(now - last_log[0], 1e-9)
@@ -396,22 +403,6 @@ def read_checkpoint_counters(run_dir: str | Path) -> dict[str, int] | None:
     if not path.exists():
         return None
     return dict(torch.load(path, map_location="cpu", weights_only=False)["counters"])
-
-
-class _NullWriter:
-    def add_scalar(self, *args, **kwargs) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-
-def _tensorboard(path: Path):
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError:
-        return _NullWriter()
-    return SummaryWriter(str(path))
 
 
 class _Progress:

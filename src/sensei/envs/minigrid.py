@@ -51,6 +51,9 @@ Oracle of interestingness
     * ``door_open``: the fraction of the grid's doors that are open -- "the drawer is open";
     * ``goal_reached``: the agent is on the goal -- "the task is solved".
 
+    It also holds the agent's grid cell ``agent_x`` / ``agent_y`` (as MiniHack's oracle does;
+    for coverage maps, not part of the score).
+
     ``oracle_score`` is the weighted sum with :data:`ORACLE_WEIGHTS`. The weights rank the
     steps of a key-door-goal task in order: at the start the score is at most 0.5 (facing
     an object) unless a door starts open, picking up the key gives >= 2, reaching the door
@@ -239,6 +242,8 @@ class MiniGridContractEnv(ContractEnv):
             "at_door_with_key": float(self._at_door_with_key()),
             "door_open": doors_open / len(self._doors) if self._doors else 0.0,
             "goal_reached": float(self._on_goal()),
+            "agent_x": float(env.agent_pos[0]),
+            "agent_y": float(env.agent_pos[1]),
         }
 
     def _at_door_with_key(self) -> bool:
