@@ -59,6 +59,12 @@ def test_pipeline_end_to_end_then_resume_after_an_interrupted_stage(tmp_path, ca
         assert (root / "report" / png).stat().st_size > 5000
         assert png in report
     assert "| sensei | 1 |" in report and "| p2e | 1 |" in report
+    # Open-loop predictions of SENSEI's world model (40-step episodes: 5 observed + 22 imagined) and
+    # both methods' coverage maps.
+    for picture in ("openloop-SENSEI/openloop.png", "openloop-SENSEI/openloop.gif", "coverage.png"):
+        assert (root / "report" / picture).stat().st_size > 5000
+        assert f"({picture})" in report
+    assert json.loads((root / "report" / "openloop-SENSEI" / "openloop.json").read_text())["imagined"] == 22
 
     # A third run has nothing left to do.
     assert main(["pipeline", "--run-dir", str(root), *FLAGS]) == 0

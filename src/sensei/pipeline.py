@@ -200,6 +200,11 @@ class Pipeline:
         notes = [f"Environment `{s.env}`, annotator `{s.annotator}`, {s.pairs} pairs, "
                  f"{s.collect_steps} collection steps, {s.explore_steps} exploration steps per run, "
                  f"{s.finetune_steps} finetuning steps, seeds {s.seeds}."]
+        from sensei.report.pictures import run_pictures
+
+        pictures, picture_notes = run_pictures(explore, out, {"SENSEI": self.explore_dir("sensei", s.seeds[0])})
+        images.update(pictures)
+        notes += picture_notes
         report = write_report(explore, out, title=f"SENSEI pipeline: {s.env}", extra_images=images, notes=notes)
         print(f"[pipeline:report] {report}", flush=True)
 

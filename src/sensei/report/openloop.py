@@ -210,17 +210,22 @@ def write_openloop(agent, run_dir: str | os.PathLike, out_dir: str | os.PathLike
              "animation": write_video(animation_frames(result), out_dir / "openloop.gif", fps=6)}
     paths["summary"] = out_dir / "openloop.json"
     atomic_write_text(paths["summary"], json.dumps(
-        {"context": context, "sequences": len(result.truth), **result.summary()}, indent=1))
+        {"context": context, "imagined": result.truth.shape[1] - context, "sequences": len(result.truth),
+         **result.summary()}, indent=1))
     return paths
 
 
 def openloop_from_run(agent, run_dir: str | os.PathLike, count: int = SEQUENCES, context: int = CONTEXT,
                       horizon: int = HORIZON, seed: int = 0) -> OpenLoop | None:
-    """Predictions over ``count`` windows of ``context + horizon`` steps of a run's replay (None if none fits)."""
-    windows = sequence_windows(run_dir, count, context + horizon, np.random.default_rng(seed))
-    if not windows:
-        return None
-    return predict(agent, windows, context, seed)
+    """Predictions over ``count`` windows of ``context + horizon`` steps of a run's replay.
+
+    Runs with shorter episodes get a half (then a quarter) of ``horizon``; None if even that fits nowhere.
+    """
+    for imagined in (horizon, horizon // 2, horizon // 4):
+        windows = sequence_windows(run_dir, count, context + imagined, np.random.default_rng(seed))
+        if windows:
+            return predict(agent, windows, context, seed)
+    return None
 
 
 def log_openloop(logger, agent, run_dir: str | os.PathLike, step: int, count: int = SEQUENCES) -> bool:

@@ -21,10 +21,11 @@ def openloop_pictures(run_dir: str | os.PathLike, out_dir: str | os.PathLike, la
     env.close()
     paths = write_openloop(agent, run_dir, out_dir, count=sequences)
     if paths is None:
-        return {}, [f"No open-loop pictures for {label}: its replay holds no {CONTEXT + HORIZON} steps of one episode."]
+        return {}, [f"No open-loop pictures for {label}: its replay holds no {CONTEXT + HORIZON // 4} "
+                    "steps of one episode in one chunk."]
     summary = json.loads(Path(paths["summary"]).read_text())
     notes = [f"Open-loop world model of {label}: image MSE {summary['mse_context']:.4f} over the "
-             f"{CONTEXT} observed steps, {summary['mse_imagined']:.4f} over the {HORIZON} imagined ones "
+             f"{CONTEXT} observed steps, {summary['mse_imagined']:.4f} over the {summary['imagined']} imagined ones "
              f"({summary['sequences']} sequences; pixels in [0, 1])."]
     return {f"Open-loop predictions of the {label} world model (truth / prediction / error)": paths["strip"],
             f"Open-loop predictions of the {label} world model, animated": paths["animation"]}, notes

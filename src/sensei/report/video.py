@@ -66,7 +66,8 @@ def curve_panel(curves: dict[str, np.ndarray], width: int, height_per_curve: int
         values = np.atleast_2d(np.asarray(curves[name], dtype=float))
         for k, row in enumerate(values):
             ax.plot(steps, row, color=CURVE_COLORS[k % len(CURVE_COLORS)], linewidth=1.2)
-        ax.set_ylabel(name, fontsize=7, rotation=0, ha="right", va="center")
+        ax.text(0.005, 0.96, name, transform=ax.transAxes, fontsize=7, va="top",
+                bbox=dict(facecolor="white", alpha=0.7, linewidth=0, pad=1))
         ax.tick_params(labelsize=6, length=2, pad=1)
         if boundary is not None:
             ax.axvline(boundary - 0.5, color="grey", linestyle="--", linewidth=0.8)
@@ -79,7 +80,7 @@ def curve_panel(curves: dict[str, np.ndarray], width: int, height_per_curve: int
                     color=CURVE_COLORS[(k + 2) % len(CURVE_COLORS)], label=name, clip_on=False)
     if marks and any(np.any(v) for v in marks.values()):
         axes[-1, 0].legend(fontsize=5, loc="upper left", frameon=False, ncol=3)
-    fig.subplots_adjust(left=0.16, right=0.98, top=0.97, bottom=0.18 / len(names) + 0.05, hspace=0.25)
+    fig.subplots_adjust(left=min(0.16, 45 / width), right=0.98, top=0.97, bottom=0.18 / len(names) + 0.05, hspace=0.25)
     fig.canvas.draw()
     image = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
     display = axes[-1, 0].transData.transform(np.stack([steps, np.zeros(length)], 1))
