@@ -4,6 +4,7 @@ import json
 import struct
 
 import pytest
+import torch
 
 pytest.importorskip("minigrid")
 pytest.importorskip("wandb")
@@ -47,10 +48,14 @@ def test_wandb_offline_run_holds_the_metrics_and_resumes_the_same_run(tmp_path, 
     monkeypatch.setenv("WANDB_SILENT", "true")
     overrides = ["env.id=minigrid:DoorKey-5x5", "env.max_steps=30", "behavior.name=random", "run.progress=false",
                  "run.prefill=64", "agent.train_ratio=8", "run.log_every=40", "run.checkpoint_every=40",
-                 "run.logger=both"]
-    Trainer(load_config("debug", overrides + ["run.steps=100"]), tmp_path).run()
-    run_id = json.loads((tmp_path / "wandb.json").read_text())["id"]
-    Trainer(load_config("debug", overrides + ["run.steps=160"]), tmp_path).run()
+                 "run.logger=both", "agent.threads=1"]
+    threads = torch.get_num_threads()
+    try:
+        Trainer(load_config("debug", overrides + ["run.steps=100"]), tmp_path).run()
+        run_id = json.loads((tmp_path / "wandb.json").read_text())["id"]
+        Trainer(load_config("debug", overrides + ["run.steps=160"]), tmp_path).run()
+    finally:
+        torch.set_num_threads(threads)
     assert json.loads((tmp_path / "wandb.json").read_text())["id"] == run_id
 
     files = sorted((tmp_path / "wandb").glob("offline-run-*/run-*.wandb"))
@@ -64,4 +69,4 @@ def test_wandb_offline_run_holds_the_metrics_and_resumes_the_same_run(tmp_path, 
 
     runs = [r for r in _records(files[0]) if r.WhichOneof("record_type") == "run"]
     config = {item.key: json.loads(item.value_json) for item in runs[0].run.config.update}
-    assert config["env"]["value"]["id"] == "minigrid:DoorKey-5x5" and config["run"]["value"]["logger"] == "both"
+    assert config["env"]["id"] == "minigrid:DoorKey-5x5" and config["run"]["logger"] == "both"

@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 pytest.importorskip("minigrid")
 
@@ -19,12 +20,22 @@ ENV = "minigrid:DoorKey-5x5"
 
 @pytest.fixture(scope="module")
 def trained_run(tmp_path_factory):
-    """A world model trained for (250 - 64) * 64 / 64 = 186 updates on random DoorKey play."""
+    """A world model trained for (300 - 64) * 64 / 64 = 236 updates on random DoorKey play.
+
+    One torch thread: on a loaded machine two threads of this small model spin against each
+    other (measured with load average ~10 on 2 cores: 186 updates took 514 s with two threads,
+    36 s with one; these 236 took 75 s). Fewer updates lose the margin below: after 186 the
+    context error was 0.64 of the shuffled control's, after 236 it is 0.27.
+    """
     run_dir = tmp_path_factory.mktemp("openloop") / "run"
-    cfg = load_config("debug", [f"env.id={ENV}", "env.max_steps=60", "behavior.name=random", "run.steps=250",
+    cfg = load_config("debug", [f"env.id={ENV}", "env.max_steps=60", "behavior.name=random", "run.steps=300",
                                 "run.progress=false", "agent.train_ratio=64", "agent.model_lr=1e-3",
-                                "run.checkpoint_every=100", "run.report_every=200"])
-    assert Trainer(cfg, run_dir).run()["updates"] == 186
+                                "run.checkpoint_every=100", "run.report_every=200", "agent.threads=1"])
+    threads = torch.get_num_threads()
+    try:
+        assert Trainer(cfg, run_dir).run()["updates"] == 236
+    finally:
+        torch.set_num_threads(threads)
     return run_dir
 
 
@@ -56,8 +67,8 @@ def test_predictions_follow_their_own_sequence_not_a_shuffled_one(trained_run):
     prediction = result.prediction.astype(np.float32) / 255.0
     own = ((truth - prediction) ** 2).mean(axis=(2, 3, 4))  # (K, T)
     shuffled = ((np.roll(truth, 1, axis=0) - prediction) ** 2).mean(axis=(2, 3, 4))
-    # Measured (2 shared cores): ~0.005 vs ~0.018 over the context; after ~190 updates the
-    # imagined steps are about as far from their own truth as from another sequence's.
+    # Measured: the context error is 0.27 of the control's; the imagined steps, after so few
+    # updates, are about as far from their own truth as from another sequence's (0.99).
     assert own[:, :5].mean() < 0.5 * shuffled[:, :5].mean()
     assert own.mean() < shuffled.mean()
     assert np.allclose(result.error, own, atol=1e-6)
@@ -102,8 +113,12 @@ def test_sensei_eval_writes_a_playable_video_and_its_json(trained_run, tmp_path)
 def test_eval_plots_r_dis_of_a_p2e_run(tmp_path):
     run_dir = tmp_path / "p2e"
     cfg = load_config("debug", [f"env.id={ENV}", "env.max_steps=20", "behavior.name=p2e", "run.steps=80",
-                                "run.prefill=64", "agent.train_ratio=16", "run.progress=false"])
-    Trainer(cfg, run_dir).run()
+                                "run.prefill=64", "agent.train_ratio=16", "run.progress=false", "agent.threads=1"])
+    threads = torch.get_num_threads()
+    try:
+        Trainer(cfg, run_dir).run()
+    finally:
+        torch.set_num_threads(threads)
     summary = evaluate(run_dir, episodes=1, policy="explore", video=True)
     record = summary["episodes"][0]
     assert record["r_dis_mean"] is not None and record["r_dis_mean"] > 0
