@@ -217,6 +217,11 @@ class Pipeline:
         notes = [f"Environment `{self.cfg.env.id}`, annotator `{self.cfg.annotate.annotator}`, "
                  f"{self.cfg.annotate.pairs} pairs, {p.collect_steps} collection steps, {p.explore_steps} "
                  f"exploration steps per run, {p.finetune_steps} finetuning steps, seeds {p.seeds}."]
+        from sensei.report.pictures import run_pictures
+
+        pictures, picture_notes = run_pictures(explore, out, {"SENSEI": self.explore_dir("sensei", p.seeds[0])})
+        images.update(pictures)
+        notes += picture_notes
         report = write_report(explore, out, title=f"SENSEI pipeline: {self.cfg.env.id}", extra_images=images,
                               notes=notes)
         print(f"[pipeline:report] {report}", flush=True)

@@ -7,7 +7,7 @@ A run folder holds::
     replay/              the steps, as chunk files (sensei.data.chunks)
     checkpoints/latest.pt  agent + optimisers + normalisers + counters + RNG, written atomically
     metrics.jsonl        one record per log interval; episodes.jsonl one per finished episode
-    tb/                  TensorBoard events
+    tb/                  TensorBoard events (wandb/ + wandb.json with run.logger=wandb)
 
 Re-running the same command on the same folder continues from ``checkpoints/latest.pt``. Steps
 written to the replay after that checkpoint are kept (they are real data), the counters restart
@@ -37,13 +37,14 @@ from sensei.envs.base import env_factory
 from sensei.envs.vector import VectorEnv, stack_obs
 from sensei.errors import ConfigError, SenseiError
 from sensei.progress import ProgressBar
+from sensei.report.logger import RunLogger
 from sensei.utils import (JsonlWriter, atomic_save, atomic_write_text, clean_tmp_files, resolve_device,
                           seed_everything, truncate_jsonl)
 
 CHECKPOINT = paths.CHECKPOINT_FILE
 # Keys that may differ between the saved config of a run and the command resuming it.
 RESUMABLE_CHANGES = {"run.steps", "run.progress", "run.log_every", "run.checkpoint_every",
-                     "run.eval_every", "agent.threads", "agent.device",
+                     "run.eval_every", "run.report_every", "run.logger", "agent.threads", "agent.device",
                      "motif.checkpoint"}  # generation 2 swaps the reward model and continues
 
 
@@ -187,7 +188,7 @@ class Trainer:
 
         metrics_log = JsonlWriter(self.run_dir / paths.METRICS_FILE)
         episode_log = JsonlWriter(self.run_dir / paths.EPISODES_FILE)
-        tb = _tensorboard(self.run_dir / paths.TB_DIR)
+        tb = RunLogger(self.run_dir, cfg)
         streams = [chunks.new_stream_id(i) for i in range(envs.num)]
         episodes = [_Episode(envs.interaction_names) for _ in range(envs.num)]
         zero_action = np.zeros(codec.dim, np.float32)
@@ -206,6 +207,7 @@ class Trainer:
         next_log = counters["env_steps"] + cfg.run.log_every
         next_ckpt = counters["env_steps"] + cfg.run.checkpoint_every
         next_eval = counters["env_steps"] + cfg.run.eval_every if cfg.run.eval_every else None
+        next_report = counters["env_steps"] + cfg.run.report_every if cfg.run.report_every else None
         progress = ProgressBar(cfg.run.steps, f"{cfg.behavior.name} {cfg.env.id}", done=counters["env_steps"],
                                enabled=cfg.run.progress, fields={"status": ""})
         if resumed:
@@ -260,6 +262,11 @@ class Trainer:
                 if next_eval is not None and counters["env_steps"] >= next_eval:
                     self._evaluate(agent, codec, counters, metrics_log, tb)
                     next_eval += cfg.run.eval_every
+                if next_report is not None and counters["env_steps"] >= next_report:
+                    from sensei.report.openloop import log_openloop
+
+                    log_openloop(tb, agent, self.run_dir, counters["env_steps"])
+                    next_report += cfg.run.report_every
                 if counters["env_steps"] >= next_log or counters["env_steps"] >= cfg.run.steps:
                     now = time.time()
                     dt = max(now - last_log[0], 1e-9)
@@ -402,19 +409,3 @@ def _status_text(record: dict) -> str:
     text = f"fps {record['fps']:.0f} ups {record['updates_per_s']:.2f}"
     loss = record.get("train/wm/loss")
     return text + (f" wm_loss {loss:.3g}" if loss is not None else "")
-
-
-class _NullWriter:
-    def add_scalar(self, *args, **kwargs) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-
-def _tensorboard(path: Path):
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError:
-        return _NullWriter()
-    return SummaryWriter(str(path))

@@ -19,21 +19,11 @@ from sensei.agent.ensemble import Ensemble
 from sensei.agent.optim import Optimizer
 from sensei.agent.world_model import WorldModel
 from sensei.config import Config, from_dict, resolve_sizes, to_dict
-from sensei.errors import ConfigError, SenseiError
-from sensei.utils import atomic_save
+from sensei.errors import SenseiError
+from sensei.utils import atomic_save, resolve_device
 
 MODES = ("explore", "task", "eval")
 SAVE_FORMAT = "sensei.agent/1"
-
-
-def resolve_device(name: str) -> torch.device:
-    """``auto`` -> cuda if available else cpu; anything else as torch spells it."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    device = torch.device(name)
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise ConfigError(f"agent.device={name} but CUDA is not available here; use agent.device=cpu or auto")
-    return device
 
 
 @contextlib.contextmanager
