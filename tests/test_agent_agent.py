@@ -8,6 +8,8 @@ import pytest
 import torch
 
 from sensei.agent import Agent
+from sensei.agent.behaviors import imagined_rewards
+from sensei.agent.ensemble import transition_pairs
 from sensei.config import load_config
 from sensei.errors import SenseiError
 from sensei.run import ActionCodec
@@ -60,7 +62,12 @@ def test_train_step_metrics_are_finite(behavior, extra):
     assert ("expl/actor_loss" in metrics) == (behavior != "random")
     assert ("task/actor_loss" in metrics) == ("behavior.task_policy=true" in extra)
     if behavior == "sensei":
-        assert "expl/sensei/quantile" in metrics
+        assert {"expl/sensei/threshold", "expl/sensei/explore_fraction"} <= set(metrics)
+    if behavior != "random":  # the balance of the sources is visible in the logs
+        sources = agent.expl_ac.sources
+        for key in ("reward", "reward_std", "return_scale", "adv_abs", "adv_share"):
+            assert all(f"expl/{key}/{src}" in metrics for src in sources)
+        assert abs(sum(metrics[f"expl/adv_share/{src}"] for src in sources) - 1.0) < 1e-5
 
 
 def test_continuous_actions_train_and_stay_in_bounds():
@@ -152,7 +159,9 @@ def test_checkpoint_round_trip_gives_identical_actions_and_updates():
     restored = make_agent("sensei", None, "behavior.task_policy=true", seed=123)
     restored.load_checkpoint_state(torch.load(buffer, weights_only=False))
     assert restored.train_steps == 2
-    assert torch.equal(restored.exploration_reward.quantile.value, agent.exploration_reward.quantile.value)
+    threshold = agent.exploration_reward.threshold.state_dict()
+    assert threshold and all(torch.equal(v, restored.exploration_reward.threshold.state_dict()[k])
+                             for k, v in threshold.items())
     for mode in ("explore", "task", "eval"):
         outputs = []
         for a in (agent, restored):
@@ -188,3 +197,54 @@ def test_checkpoint_from_another_config_is_refused():
     state = make_agent("p2e").checkpoint_state()
     with pytest.raises(SenseiError, match="config"):
         make_agent("sensei").load_checkpoint_state(state)
+
+
+def test_imagination_lines_up_rewards_weights_and_continues_with_actions():
+    agent = make_agent("sensei")
+    with torch.no_grad():  # non-zero heads, so that reading a head at the wrong step would show
+        for head in (agent.world_model.heads["r_sem"], agent.world_model.cont_head):
+            head.out.weight.normal_()
+    deter, stoch = agent.world_model.rssm.initial(5, agent.device)
+    stoch = torch.nn.functional.one_hot(torch.randint(32, (5, 32)), 32).flatten(1).float()
+    start = {"deter": torch.randn(5, 64), "stoch": stoch, "cont": torch.tensor([1.0, 1.0, 0.0, 1.0, 1.0])}
+    seen, chosen = [], []
+
+    class Recorder(torch.nn.Module):  # an actor that remembers which state each action was chosen in
+        def sample(self, feat, with_entropy=False):
+            seen.append(feat.dense())
+            chosen.append(torch.nn.functional.one_hot(torch.randint(A, (5,)), A).float())
+            return chosen[-1], None
+
+    with torch.no_grad():
+        traj = agent.world_model.imagine(Recorder(), start, backprop=False, cont_mode=True)
+        feat = traj["feat"].dense()  # (H+1, N, F): s_0..s_H
+        rewards = imagined_rewards(("r_sem", "r_dis"), agent.world_model, agent.ensemble, traj)
+        H = agent.cfg.agent.horizon
+        assert feat.shape[0] == H + 1 and traj["action"].shape[0] == H
+        for t in range(H):
+            assert torch.equal(seen[t], feat[t]) and torch.equal(traj["action"][t], chosen[t])  # a_t chosen in s_t
+            # r_sem of transition t is the head at s_{t+1}; r_dis is the ensemble on (h_t, z_t, a_t).
+            assert torch.allclose(rewards["r_sem"][t], agent.world_model.predict("r_sem", feat[t + 1]))
+            h_t, z_t = feat[t, :, :64], feat[t, :, 64:]
+            r_dis = agent.ensemble.disagreement(torch.cat([h_t, chosen[t]], -1), agent.ensemble.stoch_index(z_t))
+            assert torch.allclose(rewards["r_dis"][t], r_dis, atol=1e-6)
+            # cont[t] belongs to s_{t+1}; with the authors' mode it is 0/1.
+            assert torch.equal(traj["cont"][t], (agent.world_model.continuation(feat[t + 1]) > 0.5).float())
+        # weight[t]: discounted probability of reaching s_t, from the start state's own continue flag.
+        reach = torch.cat([start["cont"][None], agent.cfg.agent.discount * traj["cont"][:-1]])
+        assert torch.allclose(traj["weight"], torch.cumprod(reach, 0))
+        assert (traj["weight"][:, 2] == 0).all()  # a terminal start state contributes nothing
+
+
+def test_ensemble_learns_next_sample_from_state_and_the_action_taken_there():
+    deter = torch.arange(2 * 4, dtype=torch.float32).view(2, 4, 1)  # h of (b, t) = 4b + t
+    stoch = torch.nn.functional.one_hot(torch.tensor([[0, 1, 2, 0], [1, 2, 0, 1]]), 3).float()  # (2, 4, 3)
+    action = 10.0 + deter  # stored with the observation it led to
+    is_first = torch.tensor([[True, False, True, False], [True, False, False, False]])
+    pairs = transition_pairs(deter, stoch, action, is_first)
+    # Row (b, t) = (h_t, a_t = action[:, t+1]) -> z_{t+1}, flattened b-major.
+    assert pairs["dense"].tolist() == [[0, 11], [1, 12], [2, 13], [4, 15], [5, 16], [6, 17]]
+    assert torch.equal(pairs["stoch"], stoch[:, :-1].flatten(0, 1))
+    assert torch.equal(pairs["target"], stoch[:, 1:].flatten(0, 1))
+    # (0, 1) -> (0, 2) crosses into a new episode: masked out.
+    assert pairs["valid"].tolist() == [True, False, True, True, True, True]

@@ -4,8 +4,9 @@ import torch
 
 import pytest
 
-from sensei.agent.behaviors import (BEHAVIOR_TABLE, BehaviorSpec, ExplorationReward, QuantileEMA, behavior_spec,
-                                    reward_head_gradient, reward_sources, source_weights, switch_weights)
+from sensei.agent.behaviors import (BEHAVIOR_TABLE, BehaviorSpec, ExplorationReward, PercentileScale, QuantileEMA,
+                                    behavior_spec, reward_head_gradient, reward_sources, source_weights,
+                                    switch_weights)
 from sensei.config import BehaviorConfig, load_config
 from sensei.errors import ConfigError
 
@@ -38,13 +39,18 @@ def _imagined(H=6, N=7):
     return rewards, returns
 
 
+def _paper(**kw):
+    """The paper's threshold (EMA of the batch quantile) with unnormalised weights, to read the switch alone."""
+    return BehaviorConfig(name="sensei", threshold="quantile", normalize_weights=False, **kw)
+
+
 def test_switch_on_reward_uses_predicted_r_sem_and_on_return_uses_critic_return():
     rewards, returns = _imagined()
     for switch_on, signal in (("reward", rewards["r_sem"]), ("return", returns["r_sem"][0])):
-        cfg = BehaviorConfig(name="sensei", switch_on=switch_on, quantile=0.75)
+        cfg = _paper(switch_on=switch_on, quantile=0.75)
         weights, metrics = ExplorationReward(cfg).weights(rewards, returns)
         threshold = torch.quantile(signal, 0.75)  # first batch: the EMA is this batch's quantile
-        assert torch.isclose(metrics["sensei/quantile"], threshold)
+        assert torch.isclose(metrics["sensei/threshold"], threshold)
         explore = signal >= threshold
         assert torch.equal(weights["r_sem"], torch.where(explore, cfg.alpha_explore, cfg.alpha_go))
         assert torch.equal(weights["r_dis"], torch.where(explore, cfg.beta_explore, cfg.beta_go))
@@ -54,13 +60,51 @@ def test_switch_on_reward_uses_predicted_r_sem_and_on_return_uses_critic_return(
 
 def test_quantile_estimate_persists_across_batches():
     rewards, returns = _imagined()
-    explorer = ExplorationReward(BehaviorConfig(name="sensei", switch_on="reward", quantile=0.5, quantile_ema=0.9))
+    explorer = ExplorationReward(_paper(switch_on="reward", quantile=0.5, quantile_ema=0.9))
     explorer.weights(rewards, returns)
     shifted = {"r_sem": rewards["r_sem"] + 10.0, "r_dis": rewards["r_dis"]}
     _, metrics = explorer.weights(shifted, returns)
     expected = 0.9 * torch.quantile(rewards["r_sem"], 0.5) + 0.1 * torch.quantile(shifted["r_sem"], 0.5)
-    assert torch.isclose(metrics["sensei/quantile"], expected)
+    assert torch.isclose(metrics["sensei/threshold"], expected)
     assert metrics["sensei/explore_fraction"] == 1.0  # every shifted step clears the slow threshold
+
+
+def test_authors_threshold_is_the_percentile_scale_of_the_signal():
+    # s = 0, 1, ..., 100: P5 = 5, P90 = 90. Both EMAs start at 0 and move 1% per batch.
+    scale = PercentileScale(k=0.9, decay=0.99)
+    s = torch.arange(101.0)
+    assert scale.update(s) == 1.0  # max(1, 0.01 * 90 - 0.01 * 5 = 0.85)
+    for _ in range(199):
+        threshold = scale.update(s)
+    assert torch.isclose(threshold, torch.tensor((1 - 0.99**200) * (90.0 - 5.0)))
+    # Through the switch: returns ~N(0, 1) explore ~0.2% of steps once the EMAs settle (P90 - P5 = 2.93
+    # standard deviations), returns ~N(50, 5) all of them (the threshold is a spread, not a level).
+    gen = torch.Generator().manual_seed(0)
+    for mean, std, fraction in ((0.0, 1.0, 0.0017), (50.0, 5.0, 1.0)):
+        explorer = ExplorationReward(BehaviorConfig(name="sensei", threshold="scale", switch_on="return"))
+        for _ in range(1000):
+            ret = mean + std * torch.randn(15, 256, generator=gen)
+            _, metrics = explorer.weights({}, {"r_sem": (ret, None)})
+        assert torch.isclose(metrics["sensei/threshold"], torch.tensor(2.93 * std), rtol=0.02)
+        assert abs(float(metrics["sensei/explore_fraction"]) - fraction) < 0.002
+
+
+def test_weights_are_normalised_by_the_sum_of_explore_weights():
+    cfg = BehaviorConfig(name="sensei", threshold="quantile", switch_on="reward", alpha_explore=0.3,
+                         beta_explore=1.0, alpha_go=1.0, beta_go=0.1)
+    explorer = ExplorationReward(cfg)  # normalize_weights is on by default
+    assert explorer.explore_weights == pytest.approx({"r_sem": 0.3 / 1.3, "r_dis": 1.0 / 1.3})
+    assert explorer.go_weights == pytest.approx({"r_sem": 1.0 / 1.3, "r_dis": 0.1 / 1.3})
+    rewards, returns = _imagined()
+    weights, metrics = explorer.weights(rewards, returns)
+    explore = rewards["r_sem"] >= metrics["sensei/threshold"]
+    assert torch.allclose(weights["r_dis"], torch.where(explore, 1.0 / 1.3, 0.1 / 1.3))
+    # p2e: any beta gives weight 1 (only the ratio of weights matters); with chi the two share it.
+    assert ExplorationReward(BehaviorConfig(name="p2e", beta=0.1)).weights({}, {})[0] == {"r_dis": 1.0}
+    pokemon_p2e = ExplorationReward(BehaviorConfig(name="p2e", chi=1.0, beta=0.5)).weights({}, {})[0]
+    assert pokemon_p2e == pytest.approx({"reward": 1.0 / 1.5, "r_dis": 0.5 / 1.5})
+    with pytest.raises(ConfigError, match="normalize_weights"):
+        ExplorationReward(BehaviorConfig(name="fixed", alpha_explore=-1.0, beta_explore=1.0))
 
 
 def test_sources_and_weights_per_behaviour():
@@ -82,10 +126,10 @@ def test_fixed_has_no_switch():
     rewards, returns = _imagined()
     cfg = BehaviorConfig(name="fixed", chi=1.0, alpha_explore=0.2, beta_explore=0.8)
     explorer = ExplorationReward(cfg)
-    assert explorer.quantile is None
+    assert explorer.threshold is None
     for scale in (1.0, 100.0):
         weights, metrics = explorer.weights({"r_sem": scale * rewards["r_sem"], "r_dis": rewards["r_dis"]}, returns)
-        assert weights == {"reward": 1.0, "r_sem": 0.2, "r_dis": 0.8} and metrics == {}
+        assert weights == pytest.approx({"reward": 0.5, "r_sem": 0.1, "r_dis": 0.4}) and metrics == {}  # w / 2.0
 
 
 def test_table_answers_what_each_behaviour_needs():

@@ -17,7 +17,7 @@ def _inputs(n, dense_dim, scale=1.0, shift=0.0, seed=0):
 
 def test_stacked_members_match_one_mlp_each():
     torch.manual_seed(0)
-    ens = Ensemble(size=3, dense_dim=7, stoch=STOCH, classes=CLASSES, units=16, layers=2)
+    ens = Ensemble(size=3, dense_dim=7, stoch=STOCH, classes=CLASSES, units=16, layers=2, measure="variance")
     with torch.no_grad():
         for p in list(ens.norm_weights) + list(ens.norm_biases) + [ens.out_bias]:
             p.normal_()
@@ -35,6 +35,21 @@ def test_stacked_members_match_one_mlp_each():
         assert torch.allclose(out[e], h @ ens.out_weight[e] + ens.out_bias[e, 0], atol=1e-5)
     expected = out.var(0, unbiased=False).mean(-1)
     assert torch.allclose(ens.disagreement(dense, index, chunk=4), expected, atol=1e-6)
+    ens.measure = "std"
+    assert torch.allclose(ens.disagreement(dense, index, chunk=4), out.std(0, unbiased=False).mean(-1), atol=1e-6)
+
+
+def test_std_and_variance_by_hand():
+    # Output weights 0: each member predicts its bias. Members disagree by 0.06 on the first dim only.
+    ens = Ensemble(size=2, dense_dim=2, stoch=1, classes=2, units=4, layers=1)
+    with torch.no_grad():
+        ens.out_weight.zero_()
+        ens.out_bias.copy_(torch.tensor([[[0.00, 0.2]], [[0.06, 0.2]]]))
+    dense, index = _inputs(3, 2)
+    index = index[:, :1] % 2
+    assert torch.allclose(ens.disagreement(dense, index), torch.full((3,), 0.015))  # mean over dims of std (0.03, 0)
+    ens.measure = "variance"
+    assert torch.allclose(ens.disagreement(dense, index), torch.full((3,), 4.5e-4))  # variance (9e-4, 0): 30x less
 
 
 def test_disagreement_higher_off_training_data():

@@ -57,6 +57,24 @@ def test_paper_hyperparameters_in_presets():
     keyroom = load_config("keyroom")
     assert (keyroom.behavior.alpha_explore, keyroom.behavior.beta_go) == (0.3, 0.1)
     assert keyroom.agent.deter == 512 and keyroom.agent.train_ratio == 512
+    assert (keyroom.env.max_steps, keychest.env.max_steps) == (600, 800)
+    assert keyroom.motif.clip == keychest.motif.clip == 100.0  # the authors' MiniHack R_psi clip
+
+
+def test_variant_fills_every_key_left_unset_and_keeps_the_ones_set():
+    authors = load_config("debug")
+    assert (authors.behavior.r_dis, authors.behavior.switch_on, authors.behavior.threshold,
+            authors.behavior.continuation, authors.motif.normalize, authors.motif.clip) == (
+        "std", "return", "scale", "mode", False, 100.0)
+    paper = load_config("debug", ["behavior.variant=paper"])
+    assert (paper.behavior.r_dis, paper.behavior.switch_on, paper.behavior.threshold,
+            paper.behavior.continuation, paper.motif.normalize, paper.motif.clip) == (
+        "variance", "reward", "quantile", "probability", True, None)
+    mixed = load_config("debug", ["behavior.variant=paper", "behavior.r_dis=std", "motif.clip=5"])
+    assert (mixed.behavior.r_dis, mixed.behavior.threshold, mixed.motif.clip) == ("std", "quantile", 5.0)
+    # The ensemble's optimiser is DreamerV3's Plan2Explore one in both; its depth follows the size.
+    assert (paper.agent.ensemble_lr, paper.agent.ensemble_eps, paper.agent.ensemble_grad_clip) == (1e-4, 1e-5, 100.0)
+    assert load_config("keychest").agent.ensemble_layers == 2 and load_config("pokemon").agent.ensemble_layers == 4
 
 
 def test_defaults_are_the_dreamerv3_2023_spec():
@@ -65,15 +83,19 @@ def test_defaults_are_the_dreamerv3_2023_spec():
     assert a.horizon == 15 and a.entropy == 3e-4
 
 
-def test_robodesk_and_pokemon_presets_follow_the_paper_table():
+def test_robodesk_and_pokemon_presets_follow_the_paper_and_the_authors():
     variants = {name: load_config(name).behavior for name in
                 ("robodesk-gpt4-2cam", "robodesk-gpt4-right", "robodesk-oracle-p2x", "robodesk-oracle-ceeus")}
     assert [b.quantile for b in variants.values()] == [0.75, 0.85, 0.75, 0.80]
     assert [b.alpha_explore for b in variants.values()] == [0.1, 0.1, 0.05, 0.01]
     assert all((b.beta_explore, b.alpha_go, b.beta_go, b.chi) == (1.0, 1.0, 0.0, 0.0) for b in variants.values())
+    assert all(load_config(name).motif.clip == 200.0 for name in variants)  # the authors' Robodesk clip
+    assert load_config("robodesk-gpt4-2cam").env.kwargs == {"action_repeat": 2}
+    # Pokemon: the paper's table (0.025, 0.5, 0.5, 0.1, k 0.6) disagrees with the authors' config; ours follows them.
     pokemon = load_config("pokemon")
     assert (pokemon.behavior.chi, pokemon.behavior.alpha_explore, pokemon.behavior.beta_explore,
-            pokemon.behavior.alpha_go, pokemon.behavior.beta_go, pokemon.behavior.quantile) == (1.0, 0.025, 0.5, 0.5, 0.1, 0.6)
+            pokemon.behavior.alpha_go, pokemon.behavior.beta_go, pokemon.behavior.quantile) == (
+        1.0, 1.0, 0.5, 1.0, 0.5, 0.75)
     assert pokemon.agent.deter == 2048
     tiny = load_config("keychest-tiny")
     assert tiny.agent.deter == 256 and tiny.behavior.alpha_explore == 0.25

@@ -48,3 +48,27 @@ def test_semantic_behaviours_need_a_reward_model(tmp_path):
     with pytest.raises(ConfigError, match="motif.checkpoint"):
         Trainer(cfg, tmp_path / "run")
     assert not (tmp_path / "run").exists()
+
+
+def test_r_psi_is_raw_and_clipped_for_authors_and_standardised_for_paper(tmp_path):
+    import torch
+
+    from sensei.motif import RewardNet, save_reward_model
+    from sensei.motif.model import Architecture
+
+    net = RewardNet(Architecture(input_size=(24, 24), channels_max=8))
+    with torch.no_grad():
+        net.head[-1].bias.fill_(150.0)  # raw R_psi around 150, beyond the MiniHack clip of 100
+    save_reward_model(tmp_path / "motif", net, {"env": "test:env", "train_view": "main",
+                                                "reward_stats": {"mean": 150.0, "std": 10.0, "quantiles": {}}})
+    frames = np.random.default_rng(0).integers(0, 256, (4, 24, 24, 3), dtype=np.uint8)
+    with torch.no_grad():
+        raw = net(torch.from_numpy(frames)).numpy()
+    assert (raw > 100.0).all()
+    scores = {}
+    for variant in ("authors", "paper"):
+        cfg = load_config("debug", ["behavior.name=sensei", f"behavior.variant={variant}",
+                                    f"motif.checkpoint={tmp_path / 'motif'}", "agent.device=cpu"])
+        scores[variant] = Trainer(cfg, tmp_path / variant).scorer(frames, None)
+    np.testing.assert_allclose(scores["authors"], np.full(4, 100.0))
+    np.testing.assert_allclose(scores["paper"], (raw - 150.0) / 10.0, rtol=1e-4, atol=1e-4)

@@ -70,8 +70,10 @@ class AgentConfig:
     retnorm_decay: float = 0.99
     ensemble_size: int = 8
     ensemble_units: Optional[int] = None
-    ensemble_layers: int = 2
-    ensemble_lr: float = 3e-4
+    ensemble_layers: Optional[int] = None  # hidden layers of each member; None: the model size's (authors' code)
+    ensemble_lr: float = 1e-4  # the ensemble's Adam: DreamerV3's Plan2Explore expl_opt (lr 1e-4, eps 1e-5, clip 100)
+    ensemble_eps: float = 1e-5
+    ensemble_grad_clip: float = 100.0
     batch_size: int = 16
     batch_length: int = 64
     train_ratio: float = 512.0  # replayed steps per policy step
@@ -85,11 +87,11 @@ class AgentConfig:
 
 
 SIZES: dict[str, dict[str, int]] = {
-    "debug": dict(deter=64, units=64, layers=1, cnn_depth=8, ensemble_units=64),
-    "tiny": dict(deter=256, units=256, layers=2, cnn_depth=16, ensemble_units=256),
-    "S": dict(deter=512, units=512, layers=2, cnn_depth=32, ensemble_units=512),
-    "M": dict(deter=1024, units=640, layers=3, cnn_depth=48, ensemble_units=640),
-    "L": dict(deter=2048, units=768, layers=4, cnn_depth=64, ensemble_units=768),
+    "debug": dict(deter=64, units=64, layers=1, cnn_depth=8, ensemble_units=64, ensemble_layers=1),
+    "tiny": dict(deter=256, units=256, layers=2, cnn_depth=16, ensemble_units=256, ensemble_layers=2),
+    "S": dict(deter=512, units=512, layers=2, cnn_depth=32, ensemble_units=512, ensemble_layers=2),
+    "M": dict(deter=1024, units=640, layers=3, cnn_depth=48, ensemble_units=640, ensemble_layers=3),
+    "L": dict(deter=2048, units=768, layers=4, cnn_depth=64, ensemble_units=768, ensemble_layers=4),
 }
 
 @dataclass
@@ -105,8 +107,15 @@ class BehaviorConfig:
     beta_go: float = 0.1
     quantile: float = 0.9  # k of Q_k
     quantile_ema: float = 0.99
-    switch_on: Literal["reward", "return"] = "return"
     task_policy: bool = False  # also train a task (dreamer) policy on the same world model
+    # Where the paper's text and the authors' code differ (README "Exploration reward"): `variant`
+    # fills every key below left at null; each can also be set on its own.
+    variant: Literal["authors", "paper"] = "authors"
+    r_dis: Optional[Literal["std", "variance"]] = None  # across members; authors std, paper variance
+    switch_on: Optional[Literal["reward", "return"]] = None  # s_t: authors the r_sem return, paper predicted r_sem
+    threshold: Optional[Literal["scale", "quantile"]] = None  # authors max(1, P_k - P_5), paper EMA k-quantile
+    continuation: Optional[Literal["mode", "probability"]] = None  # imagined discount: authors mode, paper prob.
+    normalize_weights: bool = True  # weights / sum(explore weights), in both variants
 
 
 @dataclass
@@ -124,7 +133,8 @@ class MotifConfig:
     """The distilled semantic reward R_psi used during exploration."""
 
     checkpoint: Optional[str] = None  # folder written by `sensei distill`
-    normalize: bool = True  # standardise r_sem with the checkpoint's reward statistics
+    normalize: Optional[bool] = None  # standardise R_psi with its training-set stats; null: paper yes, authors no
+    clip: Optional[float] = None  # clip r_sem to +-clip; null: authors 100 (MiniHack), paper no clip
 
 
 @dataclass
@@ -176,8 +186,12 @@ PRESETS: dict[str, dict[str, Any]] = {
         "agent.batch_length": 64,
         "agent.train_ratio": 64,
     },
-    "keyroom": {
+    # The paper's runs. Weights as source / go-explore pairs; "paper" is its hyperparameter table,
+    # "authors" their public configs (as read in the review of issue 10). Where they disagree the
+    # preset follows the authors (the published numbers came from their code) and says so.
+    "keyroom": {  # paper table and authors agree on every value set here
         "env.id": "minihack:KeyRoom-S15",
+        "env.max_steps": 600,
         "agent.size": "S",
         "agent.train_ratio": 512,
         "behavior.name": "sensei",
@@ -187,10 +201,12 @@ PRESETS: dict[str, dict[str, Any]] = {
         "behavior.beta_explore": 1.0,
         "behavior.alpha_go": 1.0,
         "behavior.beta_go": 0.1,
+        "motif.clip": 100.0,  # authors' MiniHack wrapper (a standardised r_sem, variant=paper, never reaches it)
         "run.steps": 500_000,
     },
-    "keychest": {
+    "keychest": {  # paper table and authors agree on every value set here
         "env.id": "minihack:KeyChest",
+        "env.max_steps": 800,
         "agent.size": "S",
         "agent.train_ratio": 512,
         "behavior.name": "sensei",
@@ -200,29 +216,37 @@ PRESETS: dict[str, dict[str, Any]] = {
         "behavior.beta_explore": 1.0,
         "behavior.alpha_go": 1.0,
         "behavior.beta_go": 0.05,
+        "motif.clip": 100.0,  # authors' MiniHack wrapper
         "run.steps": 500_000,
     },
 }
 
 # Robodesk's four variants (paper table, left to right): GPT-4 annotations of Plan2Explore data
 # with two cameras, GPT-4 with the right camera only, the oracle on Plan2Explore data, the
-# oracle on CEE-US data. The Robodesk and Pokemon env families are not implemented yet; these
-# presets carry the paper's exploration hyperparameters for when they are.
+# oracle on CEE-US data. The first is the run of the main results; the authors' config for it
+# agrees with the table (M, explore r_dis 1.0 / r_sem 0.1, go 0 / 1.0, k 0.75, action repeat 2)
+# and adds R_psi clipped to +-200. The Robodesk and Pokemon env families are not implemented yet;
+# these presets carry the exploration hyperparameters for when they are.
 for _name, (_quantile, _alpha_explore) in {
     "robodesk-gpt4-2cam": (0.75, 0.1), "robodesk-gpt4-right": (0.85, 0.1),
     "robodesk-oracle-p2x": (0.75, 0.05), "robodesk-oracle-ceeus": (0.80, 0.01),
 }.items():
     PRESETS[_name] = {
-        "env.id": "robodesk:desk", "env.max_steps": 250, "agent.size": "M", "agent.train_ratio": 512,
+        "env.id": "robodesk:desk", "env.max_steps": 250, "env.kwargs.action_repeat": 2,
+        "agent.size": "M", "agent.train_ratio": 512,
         "behavior.name": "sensei", "behavior.quantile": _quantile, "behavior.chi": 0.0,
         "behavior.alpha_explore": _alpha_explore, "behavior.beta_explore": 1.0,
-        "behavior.alpha_go": 1.0, "behavior.beta_go": 0.0, "run.steps": 1_000_000,
+        "behavior.alpha_go": 1.0, "behavior.beta_go": 0.0, "motif.clip": 200.0, "run.steps": 1_000_000,
     }
+# Pokemon, task-based exploration (chi = 1). Paper and authors disagree: the paper's table gives
+# k 0.6, explore r_dis 0.5 / r_sem 0.025, go r_dis 0.1 / r_sem 0.5; the authors' config has k 0.75,
+# explore r_dis 0.5 / r_sem 1.0 / task 1.0 and go 0.5 / 1.0 / 1.0 (the same weights in both states,
+# so the switch changes nothing there). The preset follows the authors.
 PRESETS["pokemon"] = {
     "env.id": "pokemon:red", "agent.size": "L", "agent.train_ratio": 512, "behavior.name": "sensei",
-    "behavior.quantile": 0.6, "behavior.chi": 1.0, "behavior.alpha_explore": 0.025,
-    "behavior.beta_explore": 0.5, "behavior.alpha_go": 0.5, "behavior.beta_go": 0.1,
-    "behavior.beta": 0.5,  # the Plan2Explore baseline there: r + 0.5 r_dis (paper)
+    "behavior.quantile": 0.75, "behavior.chi": 1.0, "behavior.alpha_explore": 1.0,
+    "behavior.beta_explore": 0.5, "behavior.alpha_go": 1.0, "behavior.beta_go": 0.5,
+    "behavior.beta": 0.5,  # the Plan2Explore baseline there: r + 0.5 r_dis (paper and authors)
     "run.steps": 750_000,
 }
 # CPU-sized versions of the MiniHack presets and a MiniGrid one with the same SENSEI weights.
@@ -337,10 +361,11 @@ def resolve_sizes(cfg: Config) -> Config:
 
 def validate(cfg: Config) -> Config:
     """Cross-field checks that a single field's type cannot express."""
-    from sensei.agent.behaviors import behavior_spec  # the behaviour table lives with the agent
+    from sensei.agent.behaviors import behavior_spec, resolve_variant  # the behaviour table lives with the agent
 
     a, b = cfg.agent, cfg.behavior
     behavior_spec(b.name)
+    resolve_variant(cfg)
     if cfg.env.num_envs < 1:
         raise ConfigError("env.num_envs must be >= 1")
     if not 0.0 < b.quantile < 1.0:

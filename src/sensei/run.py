@@ -27,7 +27,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from sensei.agent.behaviors import behavior_spec, reward_sources
+from sensei.agent.behaviors import behavior_spec, resolve_variant, reward_sources
 from sensei.config import Config, read_config, save_config, to_dict
 from sensei.data import chunks
 from sensei.data.replay import Replay
@@ -138,6 +138,7 @@ class Trainer:
         if scorer is None and not cfg.motif.checkpoint and behavior_spec(cfg.behavior.name).needs_motif:
             raise ConfigError(f"behavior {cfg.behavior.name!r} needs a semantic reward model: "
                               "motif.checkpoint=FOLDER (written by `sensei distill`)")
+        cfg = resolve_variant(cfg)
         self.info = prepare_run_dir(run_dir, cfg, kind, init_from, replay_sources)
         self.cfg = cfg
         self.run_dir = Path(run_dir)
@@ -152,7 +153,13 @@ class Trainer:
 
         model = load_reward_model(self.cfg.motif.checkpoint, device=resolve_device(self.cfg.agent.device))
         self.sem_view = model.metadata.get("train_view", "main")
-        return lambda frames, vector: model.score(frames, vector, normalize=self.cfg.motif.normalize)
+        normalize, clip = self.cfg.motif.normalize, self.cfg.motif.clip
+
+        def score(frames: np.ndarray, vector: np.ndarray | None) -> np.ndarray:
+            r_sem = model.score(frames, vector, normalize=normalize)
+            return r_sem if clip is None else np.clip(r_sem, -clip, clip)
+
+        return score
 
     def _score(self, obs_list: list[dict], infos: list[dict]) -> list[float | None]:
         """r_sem of each env's current frame, in one batched call of R_psi (None without one)."""

@@ -69,6 +69,16 @@ def combine_advantages(advantages: dict[str, Tensor], weights: dict[str, float |
     return sum(weights[name] * adv for name, adv in advantages.items())
 
 
+def advantage_balance(advantages: dict[str, Tensor], weights: dict[str, float | Tensor]) -> dict[str, Tensor]:
+    """How much each source moves the actor: ``adv_abs/<src>`` mean |weight x normalised advantage| and
+    ``adv_share/<src>`` its share of the sum over sources (all shares 0 when every term is 0)."""
+    size = {name: (weights[name] * adv).detach().abs().float().mean() for name, adv in advantages.items()}
+    total = torch.stack(list(size.values())).sum().clamp(min=1e-12)
+    metrics = {f"adv_abs/{name}": value for name, value in size.items()}
+    metrics.update({f"adv_share/{name}": value / total for name, value in size.items()})
+    return metrics
+
+
 class Actor(nn.Module):
     """pi(a | s): one-hot categorical with unimix (discrete) or bounded normal in [-1, 1] (continuous)."""
 
@@ -172,6 +182,7 @@ class ActorCritic(nn.Module):
             log_prob, entropy = self.actor.log_prob_entropy(traj["feat"][:-1].detach(), traj["action"].detach())
             actor_loss = -(weight * (log_prob * adv.detach() + cfg.entropy * entropy)).mean()
         metrics: dict[str, Tensor] = {"actor_loss": actor_loss.detach(), "entropy": entropy.detach().mean()}
+        metrics.update(advantage_balance(advs, weights))
         metrics["actor_grad_norm"] = actor_opt.step(actor_loss)
 
         feat = traj["feat"][:-1].detach()

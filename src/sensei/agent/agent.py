@@ -14,8 +14,9 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from sensei.agent.actor_critic import ActorCritic
-from sensei.agent.behaviors import ExplorationReward, behavior_spec, imagined_rewards, reward_head_gradient, reward_sources
-from sensei.agent.ensemble import Ensemble
+from sensei.agent.behaviors import (ExplorationReward, behavior_spec, imagined_rewards, resolve_variant,
+                                    reward_head_gradient, reward_sources)
+from sensei.agent.ensemble import Ensemble, transition_pairs
 from sensei.agent.optim import Optimizer
 from sensei.agent.world_model import WorldModel
 from sensei.config import Config, from_dict, resolve_sizes, to_dict
@@ -57,7 +58,7 @@ class Agent:
     """
 
     def __init__(self, obs_space: gym.spaces.Dict, act_space: gym.Space, cfg: Config):
-        self.cfg = cfg = resolve_sizes(copy.deepcopy(cfg))
+        self.cfg = cfg = resolve_variant(resolve_sizes(copy.deepcopy(cfg)))
         agent_cfg, behavior_cfg = cfg.agent, cfg.behavior
         self.device = resolve_device(agent_cfg.device)
         if agent_cfg.threads is not None:
@@ -79,8 +80,8 @@ class Agent:
         self.world_model = WorldModel(self.action_dim, agent_cfg, heads, vector_dim, vector_binary)
         feat_dim = self.world_model.feat_dim
         self.ensemble = (Ensemble(agent_cfg.ensemble_size, agent_cfg.deter + self.action_dim, agent_cfg.stoch,
-                                  agent_cfg.classes, agent_cfg.ensemble_units, agent_cfg.ensemble_layers)
-                         if "r_dis" in sources else None)
+                                  agent_cfg.classes, agent_cfg.ensemble_units, agent_cfg.ensemble_layers,
+                                  behavior_cfg.r_dis) if "r_dis" in sources else None)
         self.exploration_reward = ExplorationReward(behavior_cfg)
         self.expl_ac = ActorCritic(feat_dim, self.action_dim, self.discrete, sources, agent_cfg) if sources else None
         # A policy whose only source is the task reward already is the task policy.
@@ -97,7 +98,7 @@ class Agent:
             self.world_model.parameters(), agent_cfg.model_lr, agent_cfg.model_eps, agent_cfg.model_grad_clip)}
         if self.ensemble is not None:
             self.optimizers["ensemble"] = Optimizer(self.ensemble.parameters(), agent_cfg.ensemble_lr,
-                                                    agent_cfg.model_eps, agent_cfg.model_grad_clip)
+                                                    agent_cfg.ensemble_eps, agent_cfg.ensemble_grad_clip)
         for name, ac in (("expl_ac", self.expl_ac), ("task_ac", self.task_ac)):
             if ac is not None:
                 self.optimizers.update({f"{name}.{part}": opt for part, opt in ac.optimizers().items()})
@@ -206,13 +207,10 @@ class Agent:
 
         deter, stoch = post["deter"].detach(), post["stoch"].detach()  # (B, T, deter), (B, T, S*K)
         if self.ensemble is not None:
-            # Pair (h_t, z_t, a_t) with z_{t+1}; a_t is stored with observation t+1.
-            dense = torch.cat([deter[:, :-1], data["action"][:, 1:]], -1).flatten(0, 1)  # (B*(T-1), deter+A)
-            stoch_index = self.ensemble.stoch_index(stoch[:, :-1]).flatten(0, 1)  # (B*(T-1), S)
-            target = post["post_probs"][:, 1:].detach().flatten(0, 1)
-            valid = ~data["is_first"][:, 1:].flatten()
+            pairs = transition_pairs(deter, stoch, data["action"], data["is_first"])
             with self._autocast():
-                ensemble_loss = self.ensemble.loss(dense, stoch_index, target, valid)
+                ensemble_loss = self.ensemble.loss(pairs["dense"], self.ensemble.stoch_index(pairs["stoch"]),
+                                                   pairs["target"], pairs["valid"])
             metrics["ensemble/loss"] = ensemble_loss.detach()
             metrics["ensemble/grad_norm"] = self.optimizers["ensemble"].step(ensemble_loss)
 
@@ -229,7 +227,8 @@ class Agent:
         """Imagine from every posterior state, score the sources, update ``ac``."""
         with frozen(self.world_model, self.ensemble), self._autocast():
             with torch.set_grad_enabled(ac.backprop):
-                traj = self.world_model.imagine(ac.actor, start, ac.backprop)
+                traj = self.world_model.imagine(ac.actor, start, ac.backprop,
+                                                cont_mode=self.cfg.behavior.continuation == "mode")
                 rewards = imagined_rewards(ac.sources, self.world_model, self.ensemble, traj)
                 returns = ac.returns(traj, rewards)
             if exploration:
@@ -240,6 +239,7 @@ class Agent:
                                      self.optimizers[f"{name}.critic"]))
         for source, reward in rewards.items():
             metrics[f"reward/{source}"] = reward.detach().float().mean()
+            metrics[f"reward_std/{source}"] = reward.detach().float().std()
         return metrics
 
     # -- checkpoints --------------------------------------------------------------------------

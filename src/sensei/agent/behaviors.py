@@ -13,25 +13,28 @@ Adding a behaviour is one entry; everything else (the world model's heads, wheth
 ensemble, the critics, whether an R_psi is needed, the CLI's choices) is read from the table.
 
 Value normalisation: each source has its own critic and return normaliser, computed on the
-unweighted returns, and the weights multiply the normalised advantages. For SENSEI the paper
-says the normalisation of the exploration policy uses alpha_explore and beta_explore "of the
-high percentile region"; we read this as: the per-source scales do not depend on the
-go/explore state, so in the explore region the actor sees exactly the DreamerV3 multi-critic
-objective with critic scales (chi, alpha_explore, beta_explore), and in the go region the same
-normalised advantages re-weighted by (chi, alpha_go, beta_go).
+unweighted returns, and the actor's advantage is sum_source w_source * normalised advantage.
+With ``normalize_weights`` every weight is divided by the sum of the explore weights, fixed per
+behaviour (the authors' code; the paper: "to compute this normalization for the exploration
+policy we use alpha_explore and beta_explore of the high percentile region"), so explore and go
+see the same normalised advantages re-weighted.
+
+Where the paper's text and the authors' code differ, :data:`VARIANTS` holds both and
+``behavior.variant`` picks one (:func:`resolve_variant`); README "Exploration reward" lists them.
 """
 
 from __future__ import annotations
 
 import difflib
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable, Mapping, Union
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Union
 
 import torch
 from torch import Tensor, nn
 
+from sensei.agent.actor_critic import ReturnNormalizer
 from sensei.agent.nets import LatentFeat
-from sensei.config import BehaviorConfig
+from sensei.config import BehaviorConfig, Config
 from sensei.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -120,6 +123,30 @@ def reward_head_gradient(cfg: BehaviorConfig) -> bool:
     return "reward" in reward_sources(cfg)
 
 
+# -- the two faithful variants ------------------------------------------------------------------
+VARIANTS: dict[str, dict[str, Any]] = {
+    # The authors' public code: Plan2Explore's std of one-hot sample predictions, the switch on the
+    # r_sem critic's return against a percentile normaliser's scale, raw R_psi clipped per env
+    # (MiniHack 100; the Robodesk presets set 200), the continue head's mode in imagination.
+    "authors": {"behavior.r_dis": "std", "behavior.switch_on": "return", "behavior.threshold": "scale",
+                "behavior.continuation": "mode", "motif.normalize": False, "motif.clip": 100.0},
+    # The paper's text: the variance of its r^dis equation, s_t the predicted r_sem of the next
+    # state, Q_k an EMA of the batch k-quantile, R_psi standardised; on the continuation it is
+    # silent, so DreamerV3's default (the probability).
+    "paper": {"behavior.r_dis": "variance", "behavior.switch_on": "reward", "behavior.threshold": "quantile",
+              "behavior.continuation": "probability", "motif.normalize": True, "motif.clip": None},
+}
+
+
+def resolve_variant(cfg: Config) -> Config:
+    """Fill every variant-dependent key left at None from ``cfg.behavior.variant`` (in place; returns cfg)."""
+    for key, value in VARIANTS[cfg.behavior.variant].items():
+        section, name = key.split(".")
+        if getattr(getattr(cfg, section), name) is None:
+            setattr(getattr(cfg, section), name, value)
+    return cfg
+
+
 # -- reward sources -------------------------------------------------------------------------------
 RewardFn = Callable[["WorldModel", "Ensemble | None", dict], Tensor]
 
@@ -181,7 +208,7 @@ def switch_weights(explore: Tensor, explore_weights: dict[str, float], go_weight
 
 
 class QuantileEMA(nn.Module):
-    """Q_k as an EMA of the k-th quantile of each batch (paper Suppl. "Quantile estimation").
+    """Q_k as an EMA of the batch k-th quantile (paper Suppl. "Quantile estimation"; ``threshold: quantile``).
 
     The first batch sets the estimate; later ones fold in with ``value <- decay * value + (1 - decay) * q``.
     """
@@ -201,15 +228,50 @@ class QuantileEMA(nn.Module):
         return self.value
 
 
+class PercentileScale(nn.Module):
+    """The authors' threshold (``threshold: scale``): max(1, EMA P_k - EMA P_5) of the switch signal.
+
+    The scale output of a DreamerV3 percentile normaliser run on s_t with high = k, both EMAs
+    starting at 0: s_t must exceed this spread to count as "explore".
+    """
+
+    def __init__(self, k: float, decay: float):
+        super().__init__()
+        self.percentiles = ReturnNormalizer(5.0, 100.0 * k, decay)
+
+    @torch.no_grad()
+    def update(self, s: Tensor) -> Tensor:
+        """Fold in this batch's percentiles of ``s`` and return the threshold."""
+        self.percentiles.update(s)
+        return self.percentiles.scale()
+
+
 class ExplorationReward(nn.Module):
-    """The source weights of the exploration policy for the configured behaviour (and the switch's state)."""
+    """The source weights of the exploration policy for the configured behaviour (and the switch's state).
+
+    ``cfg`` must be resolved (:func:`resolve_variant`) when the behaviour has a switch.
+    """
 
     def __init__(self, cfg: BehaviorConfig):
         super().__init__()
         self.cfg = cfg
         self.spec = behavior_spec(cfg.name)
         self.sources = reward_sources(cfg)
-        self.quantile = QuantileEMA(cfg.quantile, cfg.quantile_ema) if self.spec.switch else None
+        explore = source_weights(cfg, "explore")
+        total = sum(explore.values())
+        if cfg.normalize_weights and explore and total <= 0.0:
+            raise ConfigError(f"the explore weights of {cfg.name!r} sum to {total}; make them positive or set "
+                              "behavior.normalize_weights=false")
+        norm = total if cfg.normalize_weights and explore else 1.0
+        self.explore_weights = {name: w / norm for name, w in explore.items()}
+        self.go_weights = {name: w / norm for name, w in source_weights(cfg, "go").items()}
+        self.threshold: QuantileEMA | PercentileScale | None = None
+        if self.spec.switch:
+            if cfg.threshold is None or cfg.switch_on is None:
+                raise ConfigError("behavior.threshold / behavior.switch_on are unset; build the config with "
+                                  "load_config or sensei.agent.behaviors.resolve_variant")
+            threshold_cls = PercentileScale if cfg.threshold == "scale" else QuantileEMA
+            self.threshold = threshold_cls(cfg.quantile, cfg.quantile_ema)
 
     def weights(self, rewards: dict[str, Tensor], returns: dict[str, tuple[Tensor, Tensor]]
                 ) -> tuple[dict[str, Tensor | float], dict[str, Tensor]]:
@@ -221,11 +283,10 @@ class ExplorationReward(nn.Module):
         interesting the next state is, the second how interesting the future reachable from s_t
         is, which is smoother and switches to "explore" already on the way to an interesting state.
         """
-        explore_weights = source_weights(self.cfg, "explore")
-        if self.quantile is None:
-            return explore_weights, {}
+        if self.threshold is None:
+            return dict(self.explore_weights), {}
         s = rewards["r_sem"] if self.cfg.switch_on == "reward" else returns["r_sem"][0]
-        threshold = self.quantile.update(s)
+        threshold = self.threshold.update(s)
         explore = s.detach() >= threshold
-        weights = switch_weights(explore, explore_weights, source_weights(self.cfg, "go"))
-        return weights, {"sensei/quantile": threshold.clone(), "sensei/explore_fraction": explore.float().mean()}
+        weights = switch_weights(explore, self.explore_weights, self.go_weights)
+        return weights, {"sensei/threshold": threshold.clone(), "sensei/explore_fraction": explore.float().mean()}

@@ -24,15 +24,19 @@ class Ensemble(nn.Module):
     split into its dense part cat(h_t, a_t) and the one-hot z_t given as class indices: the
     first layer's z_t product is then a sum of ``stoch`` weight rows (``embedding_bag``) instead
     of a (N, stoch*classes) matmul, the largest cost of the ensemble. The target is the next
-    posterior's flattened stoch x classes probabilities (softer than the one-hot sample, so the
-    members' variance measures disagreement rather than sampling noise).
+    posterior's flattened one-hot sample z_{t+1} (:func:`transition_pairs`), as in DreamerV3's
+    Plan2Explore (``disag_target: [stoch]``). ``measure`` is how members' predictions disagree:
+    ``std`` (the authors' code) or ``variance`` (the paper's equation).
     """
 
-    def __init__(self, size: int, dense_dim: int, stoch: int, classes: int, units: int, layers: int):
+    def __init__(self, size: int, dense_dim: int, stoch: int, classes: int, units: int, layers: int,
+                 measure: str = "std"):
         super().__init__()
         if layers < 1:
             raise ValueError("the ensemble needs at least one hidden layer (agent.ensemble_layers >= 1)")
-        self.size, self.stoch, self.classes, self.units = size, stoch, classes, units
+        if measure not in ("std", "variance"):
+            raise ValueError(f"measure must be 'std' or 'variance', got {measure!r}")
+        self.size, self.stoch, self.classes, self.units, self.measure = size, stoch, classes, units, measure
         fan_in = dense_dim + stoch * classes
         # First layer of all members side by side: (in, E * units), member e in columns e*units:(e+1)*units.
         self.dense_weight = _uniform((dense_dim, size * units), fan_in)
@@ -71,16 +75,34 @@ class Ensemble(nn.Module):
         return ((sq_err * mask).sum(-1) / mask.sum().clamp(min=1.0)).sum()
 
     def disagreement(self, dense: Tensor, stoch_index: Tensor, chunk: int = 512) -> Tensor:
-        """r_dis = (1/J) sum_j Var_n(z_hat^n_j) (paper eq. for r^dis): (N, D), (N, stoch) -> (N,).
+        """r_dis of (N, D), (N, stoch) inputs -> (N,), over the J = stoch*classes output dims.
 
-        The population variance over members, evaluated ``chunk`` rows at a time so the
-        (E, chunk, J) predictions stay in cache, centred in place (several times faster on
-        CPU than ``Tensor.var(0)`` on the stacked predictions).
+        ``variance``: (1/J) sum_j Var_n(z_hat^n_j), the paper's eq. for r^dis; ``std``:
+        (1/J) sum_j Std_n(z_hat^n_j), the authors' code (both population statistics over the
+        members). Evaluated ``chunk`` rows at a time so the (E, chunk, J) predictions stay in
+        cache, centred in place (several times faster on CPU than ``Tensor.var(0)``).
         """
         centred_bias = (self.out_bias - self.out_bias.mean(0)).float()  # (E, 1, J)
         out = []
         for dense_part, index_part in zip(dense.split(chunk), stoch_index.split(chunk)):
             preds = torch.bmm(self.hidden(dense_part, index_part), self.out_weight).float()  # (E, n, J)
             centred = preds.sub_(preds.mean(0)).add_(centred_bias)
-            out.append(torch.linalg.vector_norm(centred, dim=(0, 2)).square() / (self.size * centred.shape[-1]))
+            if self.measure == "variance":
+                out.append(torch.linalg.vector_norm(centred, dim=(0, 2)).square() / (self.size * centred.shape[-1]))
+            else:
+                variance = centred.square().mean(0)  # (n, J)
+                out.append(variance.sqrt().mean(-1))
         return torch.cat(out)
+
+
+def transition_pairs(deter: Tensor, stoch: Tensor, action: Tensor, is_first: Tensor) -> dict[str, Tensor]:
+    """The ensemble's training rows of a (B, T) posterior sequence: (h_t, z_t, a_t) -> z_{t+1}.
+
+    ``action[:, t]`` is the action taken *before* observation t, so a_t is ``action[:, t+1]``;
+    a row is invalid where step t+1 starts an episode (z_{t+1} does not follow from step t).
+    Returns ``dense`` cat(h_t, a_t) (B*(T-1), deter+A), ``stoch`` z_t (B*(T-1), S*K), ``target``
+    z_{t+1} (B*(T-1), S*K) and ``valid`` (B*(T-1),) bool.
+    """
+    return {"dense": torch.cat([deter[:, :-1], action[:, 1:]], -1).flatten(0, 1),
+            "stoch": stoch[:, :-1].flatten(0, 1), "target": stoch[:, 1:].flatten(0, 1),
+            "valid": ~is_first[:, 1:].flatten()}

@@ -139,11 +139,13 @@ class WorldModel(nn.Module):
         """Probability that the episode continues after the state ``feat`` (...,)."""
         return torch.sigmoid(self.cont_head(feat).squeeze(-1).float())
 
-    def imagine(self, actor: nn.Module, start: dict[str, Tensor], backprop: bool) -> dict[str, Tensor | LatentFeat]:
+    def imagine(self, actor: nn.Module, start: dict[str, Tensor], backprop: bool,
+                cont_mode: bool = False) -> dict[str, Tensor | LatentFeat]:
         """Roll the prior forward ``cfg.horizon`` steps under ``actor`` (trajectory layout of actor_critic).
 
         ``start`` holds ``deter`` (N, deter), ``stoch`` (N, S*K) and ``cont`` (N,) of the start
-        states; ``actor.sample(feat, with_entropy)`` picks the actions. Without gradients
+        states; ``actor.sample(feat, with_entropy)`` picks the actions. ``cont`` is the continue
+        head's probability, or with ``cont_mode`` its mode (0/1, the authors' code). Without gradients
         (``backprop`` False: REINFORCE actors) the features are :class:`LatentFeat`, which every
         head reads as cheaply as dense ones; a dynamics-backprop actor gets dense features.
         """
@@ -168,6 +170,8 @@ class WorldModel(nn.Module):
         else:
             feat = LatentFeat(torch.stack([f.deter for f in feats]), torch.stack([f.index for f in feats]), classes)
         cont = self.continuation(feat[1:])  # (H, N)
+        if cont_mode:
+            cont = (cont > 0.5).float()
         reach = torch.cat([start["cont"].unsqueeze(0), self.cfg.discount * cont[:-1].detach()])
         traj = {"feat": feat, "action": torch.stack(actions), "cont": cont, "weight": torch.cumprod(reach, 0)}
         if backprop:
@@ -177,8 +181,8 @@ class WorldModel(nn.Module):
     def loss(self, data: dict[str, Tensor]) -> tuple[Tensor, dict[str, Tensor], dict[str, Tensor]]:
         """World-model loss on a (B, T) batch: (total, parts {name: scalar}, posterior states).
 
-        The posterior states dict holds ``deter`` (B,T,deter), ``stoch`` (B,T,S*K) and
-        ``post_probs`` (B,T,S*K) for the ensemble target and imagination starts.
+        The posterior states dict holds ``deter`` (B,T,deter) and ``stoch`` (B,T,S*K), the
+        ensemble's inputs and targets and the imagination starts.
         """
         cfg = self.cfg
         embed = self.embed(data["image"], data.get("vector"))  # (B, T, E)
@@ -207,5 +211,5 @@ class WorldModel(nn.Module):
         total = sum(parts.values()) + kl_loss.mean()
         parts["dyn_kl"] = dyn_kl.mean()
         parts["rep_kl"] = rep_kl.mean()
-        post = {"deter": deter, "stoch": stoch, "post_probs": post_probs.flatten(-2)}
+        post = {"deter": deter, "stoch": stoch}
         return total, parts, post
