@@ -88,3 +88,21 @@ def test_relabel_command(run_dir, tmp_path, capsys):
     assert args.func(args) == 0
     assert "relabelled 4 chunks" in capsys.readouterr().out
     assert all("r_sem" in load_chunk(p) for p in list_chunks(run_dir))
+
+
+
+def test_relabel_writes_the_runs_r_psi_scale_raw_and_clipped(run_dir, tmp_path):
+    """An `authors` run stores raw R_psi clipped to +-motif.clip; relabelling writes that scale, and a
+    change of scale relabels every chunk again."""
+    model = _model(tmp_path / "m1", seed=0)
+    first = chunk_names(run_dir)[0]
+    frames, vectors, _ = model_inputs(read_chunk(run_dir, first, views=("main",)), model)
+    raw = model.score(frames, vectors, normalize=False)
+    clip = float(np.median(np.abs(raw)))  # half the steps are clipped
+    relabel(run_dir, model, normalize=False, clip=clip, progress=False)
+    stored = read_chunk(run_dir, first).values["r_sem"]
+    np.testing.assert_allclose(stored, np.clip(raw, -clip, clip), rtol=1e-5)
+    assert np.isclose(np.abs(stored).max(), clip) and not np.allclose(stored, raw)
+    assert relabel(run_dir, model, normalize=False, clip=clip, progress=False).relabelled == 0
+    assert relabel(run_dir, model, normalize=False, progress=False).relabelled == len(chunk_names(run_dir))
+    np.testing.assert_allclose(read_chunk(run_dir, first).values["r_sem"], raw, rtol=1e-5)

@@ -144,12 +144,7 @@ class Trainer:
         model = load_reward_model(self.cfg.motif.checkpoint, device=resolve_device(self.cfg.agent.device))
         self.sem_view = model.metadata.get("train_view", "main")
         normalize, clip = self.cfg.motif.normalize, self.cfg.motif.clip
-
-        def score(frames: np.ndarray, vector: np.ndarray | None) -> np.ndarray:
-            r_sem = model.score(frames, vector, normalize=normalize)
-            return r_sem if clip is None else np.clip(r_sem, -clip, clip)
-
-        return score
+        return lambda frames, vector: model.score(frames, vector, normalize=normalize, clip=clip)
 
     def _score(self, obs_list: list[dict], infos: list[dict]) -> list[float | None]:
         """r_sem of each env's current frame, in one batched call of R_psi (None without one)."""

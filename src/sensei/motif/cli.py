@@ -7,7 +7,7 @@ from pathlib import Path
 
 from sensei.config import add_config_arguments, config_from_args
 from sensei.errors import SenseiError
-from sensei.paths import MOTIF_DIR, PLOTS_DIR
+from sensei.paths import CONFIG_FILE, MOTIF_DIR, PLOTS_DIR
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -34,7 +34,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                               description="Resumable: chunks done by the same model are skipped.")
     p.add_argument("run_dir", type=Path)
     p.add_argument("--motif", type=Path, required=True, metavar="CKPT", help="checkpoint folder from `sensei distill`")
-    p.add_argument("--raw", action="store_true", help="store raw R_psi outputs instead of normalised r_sem")
+    p.add_argument("--raw", action="store_true", default=None,
+                   help="store raw R_psi outputs (default: the run's motif.normalize, else standardised)")
+    p.add_argument("--clip", type=float, help="clip r_sem to +-CLIP (default: the run's motif.clip, else none)")
     p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--device", default="cpu")
     p.add_argument("--limit", type=int, help="relabel at most this many chunks in this call")
@@ -68,7 +70,15 @@ def _relabel(args: argparse.Namespace) -> int:
     from sensei.motif.relabel import relabel
 
     model = load_reward_model(args.motif, device=args.device)
-    report = relabel(args.run_dir, model, normalize=not args.raw, batch_size=args.batch_size,
+    normalize, clip = True, None
+    if (args.run_dir / CONFIG_FILE).exists():  # score as the run's exploration did
+        from sensei.config import read_config
+
+        run_motif = read_config(args.run_dir / CONFIG_FILE).motif
+        normalize, clip = run_motif.normalize, run_motif.clip
+    normalize = normalize if args.raw is None else not args.raw
+    clip = clip if args.clip is None else args.clip
+    report = relabel(args.run_dir, model, normalize=normalize, clip=clip, batch_size=args.batch_size,
                      limit=args.limit, checkpoint=str(args.motif.resolve()), progress=not args.no_progress)
     print(f"relabelled {report.relabelled} chunks ({report.already_done} already done by this model, "
           f"{report.remaining} left; {report.from_frames} steps from kept frames, "

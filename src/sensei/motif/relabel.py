@@ -39,9 +39,10 @@ class RelabelReport:
     from_image: int  # steps scored from the 64x64 agent image (frame not kept), resized
 
 
-def model_key(model: RewardModel, normalize: bool) -> str:
+def model_key(model: RewardModel, normalize: bool, clip: float | None = None) -> str:
     """What identifies the r_sem values a model writes."""
-    return f"{model.fingerprint}:{'normalized' if normalize else 'raw'}"
+    key = f"{model.fingerprint}:{'normalized' if normalize else 'raw'}"
+    return key if clip is None else f"{key}:clip{clip:g}"
 
 
 def read_manifest(run_dir: str | Path) -> dict:
@@ -82,13 +83,16 @@ def model_inputs(steps: Steps, model: RewardModel) -> tuple[np.ndarray, np.ndarr
 
 
 def relabel(run_dir: str | Path, model: RewardModel, normalize: bool = True, batch_size: int = 256,
-            limit: int | None = None, checkpoint: str | None = None, progress: bool = True) -> RelabelReport:
-    """Score every chunk of ``run_dir``'s replay not yet scored by ``model``; at most ``limit`` chunks."""
+            limit: int | None = None, checkpoint: str | None = None, progress: bool = True,
+            clip: float | None = None) -> RelabelReport:
+    """Score every chunk of ``run_dir``'s replay not yet scored by ``model`` (standardised when
+    ``normalize``, clipped to +-``clip``: pass the run's ``motif.normalize`` / ``motif.clip`` so the
+    relabelled r_sem matches what exploration stores); at most ``limit`` chunks."""
     run_dir = Path(run_dir)
     names = chunk_names(run_dir)
     if not names:
         raise SenseiError(f"{run_dir} has no replay chunks under {run_dir / REPLAY_DIR}")
-    key = model_key(model, normalize)
+    key = model_key(model, normalize, clip)
     manifest = read_manifest(run_dir)
     done = manifest.setdefault("chunks", {})
     todo = [name for name in names if done.get(name, {}).get("model") != key]
@@ -103,7 +107,7 @@ def relabel(run_dir: str | Path, model: RewardModel, normalize: bool = True, bat
             steps = read_chunk(run_dir, name, keys=MODEL_KEYS, views=(model_view(model),))
             frames, vectors, n_frames = model_inputs(steps, model)
             add_step_key(run_dir, name, "r_sem",
-                         model.score(frames, vectors, normalize=normalize, batch_size=batch_size))
+                         model.score(frames, vectors, normalize=normalize, batch_size=batch_size, clip=clip))
             done[name] = {"model": key, "from_frames": n_frames, "from_image": len(frames) - n_frames}
             atomic_write_text(run_dir / RELABEL_MANIFEST_FILE, json.dumps(manifest, indent=1) + "\n")
             from_frames += n_frames
