@@ -92,14 +92,14 @@ SIZES: dict[str, dict[str, int]] = {
     "L": dict(deter=2048, units=768, layers=4, cnn_depth=64, ensemble_units=768),
 }
 
-BEHAVIORS = ("random", "dreamer", "p2e", "sensei", "motif", "fixed")
+BEHAVIORS = ("random", "dreamer", "p2e", "sensei", "motif", "fixed", "ppo", "rnd")
 
 
 @dataclass
 class BehaviorConfig:
     """What the acting policy maximises. Symbols as in the paper's eq. r_expl (full form)."""
 
-    name: Literal["random", "dreamer", "p2e", "sensei", "motif", "fixed"] = "p2e"
+    name: Literal["random", "dreamer", "p2e", "sensei", "motif", "fixed", "ppo", "rnd"] = "p2e"
     chi: float = 0.0  # weight of the task reward r in the exploration reward
     beta: float = 1.0  # p2e: weight of r_dis  (r_expl = chi * r + beta * r_dis)
     alpha_explore: float = 0.3
@@ -147,6 +147,38 @@ class RunConfig:
 
 
 @dataclass
+class BaselineConfig:
+    """Model-free baselines from Stable-Baselines3 (``behavior.name`` = ppo | rnd; see sensei.baselines).
+
+    PPO defaults are SB3's Atari settings; RND follows Burda et al. 2018 (target and predictor
+    nets, observations whitened and clipped, r_int divided by a running std of discounted
+    intrinsic returns). The PPO reward of ``rnd`` is ``rnd_ext_coef * r + rnd_int_coef * r_int``;
+    the SENSEI paper's RND baseline (Suppl., baselines) uses the intrinsic reward only.
+    """
+
+    n_steps: int = 128  # rollout length per env copy between PPO updates
+    batch_size: int = 256  # PPO (and RND predictor) minibatch
+    n_epochs: int = 4
+    learning_rate: float = 2.5e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.1
+    ent_coef: float = 0.01
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    cnn_features: int = 256  # output width of the policy's NatureCNN on the 64x64 image
+    use_vector: bool = True  # also feed obs["vector"] (when the env has one) to the policy
+    rnd_ext_coef: float = 0.0  # weight of the task reward r (RND paper: 2.0)
+    rnd_int_coef: float = 1.0  # weight of the normalised intrinsic reward r_int
+    rnd_gamma: float = 0.99  # discount of the intrinsic returns whose running std normalises r_int
+    rnd_episodic: bool = False  # PPO sees episode ends (RND paper: the intrinsic return runs on across them)
+    rnd_lr: float = 1e-4
+    rnd_features: int = 512  # output width of the target and predictor nets
+    rnd_update_proportion: float = 1.0  # share of each rollout's steps the predictor trains on
+    rnd_obs_clip: float = 5.0  # whitened observations are clipped to +-this
+
+
+@dataclass
 class Config:
     """The whole resolved configuration of a run."""
 
@@ -156,6 +188,7 @@ class Config:
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     motif: MotifConfig = field(default_factory=MotifConfig)
     run: RunConfig = field(default_factory=RunConfig)
+    baseline: BaselineConfig = field(default_factory=BaselineConfig)
 
 
 # Named presets: dotted overrides applied on top of the defaults. Paper values from the

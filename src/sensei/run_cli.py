@@ -54,11 +54,15 @@ def register(sub) -> None:
 
 
 def _train(args) -> int:
+    from sensei.baselines import BASELINES, train_baseline
     from sensei.run import Trainer
 
     extra = {"behavior.name": args.behavior} if args.behavior else {}
     cfg = config_from_args(args, extra)
-    counters = Trainer(cfg, args.run_dir, kind="train").run()
+    if cfg.behavior.name in BASELINES:  # model-free SB3 baselines run their own loop
+        counters = train_baseline(cfg, args.run_dir, kind="train")
+    else:
+        counters = Trainer(cfg, args.run_dir, kind="train").run()
     print(f"done: {counters['env_steps']} env steps, {counters['updates']} updates -> {args.run_dir}")
     return 0
 
