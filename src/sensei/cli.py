@@ -15,6 +15,7 @@ COMMAND_MODULES = [
     "sensei.annotate.cli",
     "sensei.motif.cli",
     "sensei.pipeline",
+    "sensei.experiment.cli",
 ]
 
 

@@ -226,6 +226,8 @@ class BaselineTrainer:
         totals = dict(state["totals"]) if state else {}
         if state is None:
             seed_everything(cfg.run.seed)
+            for name in ("metrics.jsonl", "episodes.jsonl"):  # left by a run killed before its first checkpoint
+                truncate_jsonl(self.run_dir / name, "env_steps", 0)
         elif counters["env_steps"] >= cfg.run.steps:
             return counters
         venv = make_vec_env(cfg, resume_episodes=counters["episodes"])

@@ -1,0 +1,23 @@
+"""``sensei experiment SPEC.yaml``: methods x seeds x envs (x variants) as Ray Tune trials, and their report.
+
+Needs ``pip install 'sensei[experiment]'`` (Ray Tune, rliable). :func:`load_spec` reads a
+spec, :func:`run_experiment` runs (or resumes) it, :func:`write_experiment_report` aggregates.
+"""
+
+from sensei.experiment.spec import ExperimentSpec, load_spec, output_dir
+
+__all__ = ["ExperimentSpec", "load_spec", "output_dir", "run_experiment", "write_experiment_report"]
+
+
+def run_experiment(*args, **kwargs):
+    """See :func:`sensei.experiment.runner.run_experiment`."""
+    from sensei.experiment.runner import run_experiment as run
+
+    return run(*args, **kwargs)
+
+
+def write_experiment_report(*args, **kwargs):
+    """See :func:`sensei.experiment.report.write_experiment_report`."""
+    from sensei.experiment.report import write_experiment_report as write
+
+    return write(*args, **kwargs)

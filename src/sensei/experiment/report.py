@@ -1,0 +1,266 @@
+"""Aggregation of an experiment: interaction counts and returns across seeds, with honest intervals.
+
+Per env and variant, from the trials' ``episodes.jsonl``:
+
+* interaction counts over exploration steps (cumulative), mean and standard-error band
+  across seeds (the paper's interaction figure);
+* final counts: mean and a 95% percentile-bootstrap interval over seeds (``rliable``) where
+  there are >= 3 seeds, else mean ± standard error; the probability that the first method
+  beats each other one (``rliable``'s probability of improvement) with its interval;
+* task return per episode during exploration (mean ± s.e.);
+* downstream finetuning curves from each explored world model vs DreamerV3 from scratch,
+  smoothed over 3 bins as the paper does (mean ± s.e.).
+
+Everything lands in ``OUT/report/``: ``report.md`` and one PNG per figure.
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sensei.report.plots import _pyplot, _save, interaction_totals
+from sensei.utils import atomic_write_text, read_jsonl
+
+BOOTSTRAP_REPS = 2000
+MIN_SEEDS_FOR_CI = 3
+SMOOTH = 3  # the paper smooths finetuning curves with a window of 3
+
+
+def _se(values: np.ndarray, axis: int = 0) -> np.ndarray:
+    n = np.sum(np.isfinite(values), axis=axis)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.where(n > 1, np.nanstd(values, axis=axis, ddof=1) / np.sqrt(np.maximum(n, 1)), 0.0)
+
+
+def _nanmean(values: np.ndarray, axis: int = 0) -> np.ndarray:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmean(values, axis=axis)
+
+
+def cumulative_counts(run_dir: Path, name: str, grid: np.ndarray) -> np.ndarray:
+    """Interaction ``name`` summed over the episodes finished by each step of ``grid``."""
+    records = read_jsonl(Path(run_dir) / "episodes.jsonl")
+    steps = np.array([r["env_steps"] for r in records], float)
+    counts = np.array([r.get(f"interactions/{name}", 0) for r in records], float)
+    return np.array([counts[steps <= g].sum() for g in grid])
+
+
+def binned(run_dir: Path, key: str, grid: np.ndarray) -> np.ndarray:
+    """Mean of episode ``key`` over the episodes finished in each bin of ``grid``, carried forward
+    through bins where none finished (NaN before the first episode)."""
+    records = read_jsonl(Path(run_dir) / "episodes.jsonl")
+    steps = np.array([r["env_steps"] for r in records], float)
+    values = np.array([r.get(key, np.nan) for r in records], float)
+    edges = np.concatenate([[0.0], grid])
+    out, last = np.full(len(grid), np.nan), np.nan
+    for i in range(len(grid)):
+        sel = (steps > edges[i]) & (steps <= edges[i + 1])
+        if sel.any():
+            last = float(np.nanmean(values[sel]))
+        out[i] = last
+    return out
+
+
+def smooth(curve: np.ndarray, window: int = SMOOTH) -> np.ndarray:
+    """Centred moving average over the finite entries (edges use the entries available)."""
+    out = np.full(len(curve), np.nan)
+    half = window // 2
+    for i in range(len(curve)):
+        part = curve[max(0, i - half): i + half + 1]
+        if np.isfinite(part).any():
+            out[i] = np.nanmean(part)
+    return out
+
+
+def _grid(runs: dict[str, list[Path]], bins: int = 20) -> np.ndarray:
+    last = max((r["env_steps"] for dirs in runs.values() for d in dirs
+                for r in read_jsonl(Path(d) / "episodes.jsonl")), default=1)
+    return np.linspace(last / bins, last, bins)
+
+
+def _bootstrap(score_dict: dict, func, seed: int):
+    """``rliable``'s percentile-bootstrap interval estimates (95%), reproducible by ``seed``."""
+    from rliable import library as rly
+
+    with warnings.catch_warnings():  # arch deprecates the RandomState that rliable hands it
+        warnings.simplefilter("ignore", FutureWarning)
+        return rly.get_interval_estimates(score_dict, func, reps=BOOTSTRAP_REPS,
+                                          random_state=np.random.RandomState(seed))
+
+
+def interval(values: np.ndarray, seed: int = 0) -> tuple[float, float, float, str]:
+    """(mean, low, high, kind) over seeds: 95% bootstrap CI with >= 3 seeds, else ± one s.e."""
+    values = np.asarray(values, float)
+    mean = float(values.mean())
+    if len(values) >= MIN_SEEDS_FOR_CI:
+        _, cis = _bootstrap({"m": values[:, None]}, lambda x: np.array([np.mean(x)]), seed)
+        return mean, float(cis["m"][0, 0]), float(cis["m"][1, 0]), "ci95"
+    se = float(_se(values[:, None], axis=0)[0]) if len(values) > 1 else 0.0
+    return mean, mean - se, mean + se, "se"
+
+
+def probability_of_improvement(x: np.ndarray, y: np.ndarray, seed: int = 0) -> tuple[float, float, float]:
+    """P(X > Y) over seed pairs (ties count half) with a 95% bootstrap interval (``rliable``)."""
+    from rliable import metrics
+
+    x, y = np.asarray(x, float)[:, None], np.asarray(y, float)[:, None]
+    point, cis = _bootstrap({"p": [x, y]}, lambda a, b: np.array([metrics.probability_of_improvement(a, b)]), seed)
+    return float(point["p"][0]), float(cis["p"][0, 0]), float(cis["p"][1, 0])
+
+
+def _band(ax, grid, curves: np.ndarray, label: str, style: str) -> None:
+    mean, se = _nanmean(curves, 0), _se(curves, 0)
+    ax.plot(grid, mean, style, linewidth=2, label=label)
+    ax.fill_between(grid, mean - se, mean + se, alpha=0.2)
+
+
+_STYLES = ("-", "--", ":", "-.")
+
+
+def plot_interaction_curves(runs: dict[str, list[Path]], names: list[str], out: Path, title: str) -> Path:
+    """One panel per interaction: cumulative count over env steps, mean ± s.e. across seeds."""
+    plt = _pyplot()
+    grid = _grid(runs)
+    cols = min(3, len(names))
+    rows = -(-len(names) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(max(7.0, 4.2 * cols), 3.2 * rows + 0.4), squeeze=False)
+    for ax, name in zip(axes.flat, names):
+        for k, (method, dirs) in enumerate(runs.items()):
+            _band(ax, grid, np.array([cumulative_counts(d, name, grid) for d in dirs]),
+                  f"{method} (n={len(dirs)})", _STYLES[k % len(_STYLES)])
+        ax.set_title(name)
+        ax.set_xlabel("exploration env steps")
+        ax.set_ylabel("cumulative count")
+    for ax in list(axes.flat)[len(names):]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=8)
+    fig.suptitle(title)
+    return _save(fig, out)
+
+
+def plot_final_counts(finals: dict[str, dict[str, tuple]], names: list[str], out: Path, title: str) -> Path:
+    """Grouped bars of final counts per method with their interval (CI95 or ± s.e.) as error bars."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.2 * len(names) * max(1, len(finals)) / 2 + 2), 4))
+    width = 0.8 / max(1, len(finals))
+    x = np.arange(len(names))
+    for k, (method, per_name) in enumerate(finals.items()):
+        mean = np.array([per_name[n][0] for n in names])
+        low = np.array([per_name[n][1] for n in names])
+        high = np.array([per_name[n][2] for n in names])
+        ax.bar(x + (k - (len(finals) - 1) / 2) * width, mean, width,
+               yerr=np.stack([mean - low, high - mean]), capsize=3, label=method)
+    ax.set_xticks(x)
+    ax.set_xticklabels(names, rotation=30, ha="right")
+    ax.set_ylabel("count over the whole run")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    return _save(fig, out)
+
+
+def plot_return_curves(runs: dict[str, list[Path]], out: Path, title: str, smoothing: int = 1) -> Path:
+    """Episode return over env steps, mean ± s.e. across seeds (optionally smoothed per seed)."""
+    plt = _pyplot()
+    grid = _grid(runs)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for k, (method, dirs) in enumerate(runs.items()):
+        curves = np.array([smooth(binned(d, "return", grid), smoothing) if smoothing > 1
+                           else binned(d, "return", grid) for d in dirs])
+        _band(ax, grid, curves, f"{method} (n={len(dirs)})", _STYLES[k % len(_STYLES)])
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("episode return")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    return _save(fig, out)
+
+
+def _fmt(mean: float, low: float, high: float, kind: str) -> str:
+    return f"{mean:.1f} [{low:.1f}, {high:.1f}]" if kind == "ci95" else f"{mean:.1f} ± {mean - low:.1f}"
+
+
+def _groups(summary: dict[str, Any], kind: str) -> dict[tuple[str, str], dict[str, list[Path]]]:
+    groups: dict[tuple[str, str], dict[str, list[Path]]] = {}
+    for row in summary["tasks"]:
+        if row["kind"] == kind and (Path(row["run_dir"]) / "episodes.jsonl").exists():
+            groups.setdefault((row["env"], row["variant"]), {}).setdefault(row["method"], []).append(
+                Path(row["run_dir"]))
+    return groups
+
+
+def write_experiment_report(summary: dict[str, Any], out: Path) -> Path:
+    """Write ``out/report/report.md`` and its PNGs from a run summary; returns the report's path."""
+    from sensei.experiment.tasks import env_slug
+
+    report_dir = Path(out) / "report"
+    report_dir.mkdir(parents=True, exist_ok=True)
+    counts = summary["counts"]
+    lines = ["# sensei experiment report", "",
+             f"Trials: {counts['done']} done, {counts['failed']} failed, {counts['blocked']} blocked.", ""]
+    problems = [r for r in summary["tasks"] if r["status"] != "done"]
+    if problems:
+        lines += ["| trial | status | error |", "|---|---|---|"]
+        lines += [f"| {r['id']} | {r['status']} | {r['error'] or ''} |" for r in problems]
+        lines.append("")
+    finetune = _groups(summary, "finetune")
+    for (env, variant), runs in _groups(summary, "explore").items():
+        tag = f"{env_slug(env)}_{variant}"
+        seeds = {m: len(d) for m, d in runs.items()}
+        lines += [f"## {env} ({variant})", ""]
+        totals = {m: [interaction_totals(d) for d in dirs] for m, dirs in runs.items()}
+        names = sorted({n for ts in totals.values() for t in ts for n in t})
+        finals = {m: {n: interval(np.array([t.get(n, 0) for t in ts], float)) for n in names}
+                  for m, ts in totals.items()}
+        returns = {m: interval(np.array([np.mean([r["return"] for r in read_jsonl(d / "episodes.jsonl")] or [0.0])
+                                         for d in dirs])) for m, dirs in runs.items()}
+        lines += ["Final interaction counts (summed over a run's episodes) and mean episode return during "
+                  f"exploration: mean [95% bootstrap CI over seeds] with >= {MIN_SEEDS_FOR_CI} seeds, "
+                  "else mean ± standard error.", ""]
+        lines += ["| method | seeds | " + " | ".join(names) + " | return |", "|---|---|" + "---|" * (len(names) + 1)]
+        for method in runs:
+            cells = [_fmt(*finals[method][n]) for n in names]
+            lines.append(f"| {method} | {seeds[method]} | " + " | ".join(cells) + f" | {_fmt(*returns[method])} |")
+        lines.append("")
+        first = next(iter(runs))
+        others = [m for m in runs if m != first and min(seeds[m], seeds[first]) >= MIN_SEEDS_FOR_CI]
+        if others and names:
+            lines += [f"Probability that {first} has the higher final count (P(X > Y), 95% bootstrap CI):", "",
+                      "| vs | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+            for other in others:
+                cells = []
+                for n in names:
+                    x = [t.get(n, 0) for t in totals[first]]
+                    y = [t.get(n, 0) for t in totals[other]]
+                    p, lo, hi = probability_of_improvement(np.array(x), np.array(y))
+                    cells.append(f"{p:.2f} [{lo:.2f}, {hi:.2f}]")
+                lines.append(f"| {other} | " + " | ".join(cells) + " |")
+            lines.append("")
+        shown = [n for n in names if any(finals[m][n][0] > 0 for m in runs)] or names[:3]
+        if shown:
+            curves = plot_interaction_curves(runs, shown, report_dir / f"interactions_{tag}.png",
+                                             f"Interactions during exploration: {env} ({variant})")
+            bars = plot_final_counts({m: finals[m] for m in runs}, shown, report_dir / f"final_counts_{tag}.png",
+                                     f"Final interaction counts: {env} ({variant})")
+            lines += [f"![interactions over steps]({curves.name})", "", f"![final counts]({bars.name})", ""]
+        task_png = plot_return_curves(runs, report_dir / f"task_return_{tag}.png",
+                                      f"Task return during exploration: {env} ({variant})")
+        lines += [f"![task return]({task_png.name})", ""]
+        if (env, variant) in finetune:
+            ft = finetune[(env, variant)]
+            ft_png = plot_return_curves(ft, report_dir / f"finetune_{tag}.png",
+                                        f"Finetuning: {env} ({variant}), smoothed over {SMOOTH} bins",
+                                        smoothing=SMOOTH)
+            final_ft = {m: interval(np.array([np.mean([r["return"] for r in read_jsonl(d / "episodes.jsonl")][-5:]
+                                                      or [0.0]) for d in dirs])) for m, dirs in ft.items()}
+            lines += ["### Downstream finetuning from each explored world model vs from scratch", "",
+                      "| start | seeds | return, last 5 episodes |", "|---|---|---|"]
+            lines += [f"| {m} | {len(ft[m])} | {_fmt(*final_ft[m])} |" for m in ft]
+            lines += ["", f"![finetuning]({ft_png.name})", ""]
+    report = report_dir / "report.md"
+    atomic_write_text(report, "\n".join(lines) + "\n")
+    return report

@@ -1,0 +1,216 @@
+"""Runs an experiment's trials on Ray Tune, resumably, and writes the summary.
+
+Each trial runs its steps (``sensei`` subcommands, see :mod:`sensei.experiment.tasks`) in a
+subprocess with ``cpus_per_trial`` torch/OpenMP threads and as many Ray CPUs, so Ray never
+starts more trials than the cores hold. A finished step leaves ``experiment-<step>.json`` in
+its folder; re-running the experiment skips those and resumes the others from their run
+folders' checkpoints. Tune retries a failed trial ``retries`` times; a trial that still fails
+is reported in ``summary.json`` with its error (its dependents as ``blocked``), never dropped.
+Trials run in waves (shared stages and independent runs, then the runs needing R_psi, then
+finetuning), one Tune run per wave, so a trial never holds a CPU while waiting for another.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from sensei.errors import SenseiError
+from sensei.experiment.spec import ExperimentSpec
+from sensei.experiment.tasks import Step, Task, build_tasks, waves
+from sensei.utils import atomic_write_text, read_jsonl
+
+SUMMARY = "summary.json"
+_POLL_S = 2.0
+
+
+def _marker(step: Step) -> Path:
+    return step.folder / f"experiment-{step.name}.json"
+
+
+def step_done(step: Step) -> bool:
+    """Whether ``step`` finished with exactly this command (a changed command runs again and resumes)."""
+    path = _marker(step)
+    return path.exists() and json.loads(path.read_text()).get("argv") == list(step.argv)
+
+
+def last_env_steps(folder: Path) -> int | None:
+    """The env-step count of a run folder's newest metrics record (None before the first one)."""
+    records = read_jsonl(folder / "metrics.jsonl")
+    return int(records[-1]["env_steps"]) if records else None
+
+
+def _die_with_parent() -> None:
+    """In the child: get SIGKILL when the trial process dies (a killed experiment leaves no orphans)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+
+
+def _check_labels(step: Step) -> None:
+    from sensei.annotate.store import LabelStore
+    from sensei.motif.distill import find_label_stores
+
+    for path in find_label_stores(step.folder):
+        store = LabelStore(path)
+        try:
+            pending = store.counts()["pending"]
+        finally:
+            store.close()
+        if pending:
+            raise SenseiError(f"{pending} pairs of {path} are still unlabelled (requests failed); "
+                              "re-run the experiment to retry them")
+
+
+def run_step(step: Step, threads: int, report=None) -> None:
+    """Run one step's ``sensei`` command in a subprocess (log: ``FOLDER/experiment-<step>.log``)."""
+    step.folder.mkdir(parents=True, exist_ok=True)
+    log_path = step.folder / f"experiment-{step.name}.log"
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads), "PYTHONUNBUFFERED": "1"}
+    with open(log_path, "a") as log:
+        log.write(f"\n$ sensei {' '.join(step.argv)}\n")
+        log.flush()
+        proc = subprocess.Popen([sys.executable, "-m", "sensei.cli", *step.argv], stdout=log,
+                                stderr=subprocess.STDOUT, env=env, preexec_fn=_die_with_parent)
+        while proc.poll() is None:
+            time.sleep(_POLL_S)
+            if report is not None:
+                report({"step": step.name, "env_steps": last_env_steps(step.folder) or 0})
+    if proc.returncode != 0:
+        tail = [line for line in log_path.read_text().splitlines() if line.strip()][-1:]
+        raise SenseiError(f"{step.name} failed (exit {proc.returncode}): {tail[0] if tail else ''} "
+                          f"[log: {log_path}]")
+    if step.name == "annotate":
+        _check_labels(step)
+    atomic_write_text(_marker(step), json.dumps({"argv": list(step.argv)}))
+
+
+def _attempts_path(status_dir: Path, task: Task) -> Path:
+    return status_dir / (task.id.replace("/", "__").replace(":", "_") + ".json")
+
+
+def _trial(config: dict, tasks: dict[str, Task], status_dir: str, threads: int) -> None:
+    """The Ray Tune trainable: run the task's unfinished steps, reporting env steps as they grow."""
+    from ray import tune
+
+    task = tasks[config["task"]]
+    path = _attempts_path(Path(status_dir), task)
+    attempts = json.loads(path.read_text())["attempts"] + 1 if path.exists() else 1
+    atomic_write_text(path, json.dumps({"attempts": attempts}))
+    for step in task.steps:
+        if not step_done(step):
+            run_step(step, threads, report=tune.report)
+    tune.report({"step": "done", "env_steps": last_env_steps(task.run_dir) or 0})
+
+
+def _fit(wave: list[Task], k: int, spec: ExperimentSpec, out: Path, status_dir: Path) -> dict[str, str | None]:
+    """One Tune run over ``wave``; returns each task's error (None when it finished)."""
+    from ray import tune
+
+    trainable = tune.with_resources(
+        tune.with_parameters(_trial, tasks={t.id: t for t in wave}, status_dir=str(status_dir),
+                             threads=spec.cpus_per_trial),
+        {"cpu": spec.cpus_per_trial})
+    tuner = tune.Tuner(
+        trainable, param_space={"task": tune.grid_search([t.id for t in wave])},
+        run_config=tune.RunConfig(
+            name=f"wave{k}-{time.strftime('%Y%m%d-%H%M%S')}", storage_path=str(out / "ray"), verbose=1,
+            failure_config=tune.FailureConfig(max_failures=spec.retries)))
+    results = tuner.fit()
+    errors: dict[str, str | None] = {}
+    for result in results:
+        errors[result.config["task"]] = _error_text(result.error) if result.error else None
+    return errors
+
+
+def _error_text(error: BaseException) -> str:
+    """The sensei error message inside a Ray/Tune exception (its last line naming the failure)."""
+    lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+    ours = [line for line in lines if "SenseiError" in line or "failed (exit" in line]
+    return (ours[-1] if ours else lines[-1] if lines else type(error).__name__).removeprefix(
+        "sensei.errors.SenseiError: ")
+
+
+def run_experiment(spec: ExperimentSpec, out: Path, address: str | None = None,
+                   num_cpus: int | None = None) -> dict[str, Any]:
+    """Run every unfinished trial of ``spec`` into ``out`` on Ray (local unless ``address``); returns the summary."""
+    import ray
+
+    out = Path(out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    status_dir = out / "status"
+    tasks = build_tasks(spec, out)
+    outcome: dict[str, tuple[str, str | None]] = {}
+    try:
+        ray.init(address=address, num_cpus=None if address else num_cpus, include_dashboard=False,
+                 log_to_driver=False, ignore_reinit_error=True)
+    except Exception as err:  # noqa: BLE001 - Ray raises several types for a bad address
+        raise SenseiError(f"could not start or reach Ray ({err}); check --address "
+                          "(e.g. ray://HOST:10001 or HOST:6379) or leave it out for a local Ray") from err
+    try:
+        for task in tasks:  # attempts count this invocation's tries
+            _attempts_path(status_dir, task).unlink(missing_ok=True)
+        for k, wave in enumerate(waves(tasks)):
+            todo = []
+            for task in wave:
+                if all(step_done(s) for s in task.steps):
+                    outcome[task.id] = ("done", None)
+                    continue
+                failed = [d for d in task.deps if outcome[d][0] != "done"]
+                if failed:
+                    outcome[task.id] = ("blocked", f"needs {failed[0]} ({outcome[failed[0]][0]})")
+                    continue
+                todo.append(task)
+            print(f"[experiment] wave {k + 1}: {len(todo)} trial(s) to run, "
+                  f"{len(wave) - len(todo)} finished or blocked", flush=True)
+            if todo:
+                for task_id, error in _fit(todo, k, spec, out, status_dir).items():
+                    outcome[task_id] = ("failed", error) if error else ("done", None)
+    finally:
+        if address is None:
+            ray.shutdown()
+    summary = _summary(tasks, outcome, status_dir)
+    atomic_write_text(out / SUMMARY, json.dumps(summary, indent=1))
+    return summary
+
+
+def _summary(tasks: list[Task], outcome: dict[str, tuple[str, str | None]], status_dir: Path) -> dict[str, Any]:
+    rows = []
+    for task in tasks:
+        status, error = outcome[task.id]
+        attempts = _attempts_path(status_dir, task)
+        rows.append({"id": task.id, "kind": task.kind, "env": task.env, "variant": task.variant,
+                     "method": task.method, "seed": task.seed, "status": status,
+                     "env_steps": last_env_steps(task.run_dir) if task.kind != "shared" else None,
+                     "attempts": json.loads(attempts.read_text())["attempts"] if attempts.exists() else 0,
+                     "error": error, "run_dir": str(task.run_dir)})
+    counts = {s: sum(r["status"] == s for r in rows) for s in ("done", "failed", "blocked")}
+    return {"counts": counts, "tasks": rows}
+
+
+def read_summary(out: Path) -> dict[str, Any] | None:
+    """The summary written by the last :func:`run_experiment` into ``out`` (None before the first)."""
+    path = Path(out) / SUMMARY
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def print_summary(summary: dict[str, Any]) -> None:
+    """The trial table: id, status, env steps, attempts in the last invocation, error."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="sensei experiment: trials")
+    for col in ("trial", "status", "env steps", "attempts", "error"):
+        table.add_column(col, overflow="fold")
+    for row in summary["tasks"]:
+        table.add_row(row["id"], row["status"], "" if row["env_steps"] is None else str(row["env_steps"]),
+                      str(row["attempts"]), row["error"] or "")
+    Console(width=max(120, Console().width)).print(table)
+    print(", ".join(f"{n} {s}" for s, n in summary["counts"].items()), flush=True)

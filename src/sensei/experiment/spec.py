@@ -1,0 +1,146 @@
+"""The experiment spec: a YAML file naming methods x seeds x envs (x variants) and their sizes.
+
+Example (every key but ``envs``, ``methods`` and ``steps`` has a default)::
+
+    envs: [minigrid:DoorKey-5x5]
+    methods: [sensei, p2e, motif, random, ppo, rnd]
+    seeds: [0, 1, 2]
+    steps: 50000                     # exploration env steps per trial
+    presets: [tiny]                  # config presets of every training run
+    overrides: [env.max_steps=100]   # --set for every training run
+    method_overrides: {ppo: [baseline.n_steps=256]}
+    variants: {base: [], q80: [behavior.quantile=0.8]}   # the optional overrides axis
+    collect_steps: 20000             # shared stage: D_init by Plan2Explore, per env and seed
+    annotator: oracle                # shared stage: annotation (sensei annotate flags in annotate_args)
+    pairs: 5000
+    distill_epochs: 20               # shared stage: R_psi
+    finetune_steps: 20000            # 0: no downstream finetuning
+    task: reward
+    cpus_per_trial: 1                # torch threads and Ray CPUs of each trial
+    retries: 1                       # a failed trial is retried this often, then reported
+    out: results/doorkey             # relative to the spec file; default: next to it, named as it
+
+The shared stages use ``presets`` and ``overrides`` only (not the method or variant ones),
+so every method and variant of one env and seed explores with the same R_psi.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import yaml
+
+from sensei.errors import ConfigError
+
+#: Methods whose exploration needs R_psi (the shared collect -> annotate -> distill stages).
+SEMANTIC_METHODS = ("sensei", "motif", "fixed")
+#: Methods without a world model: nothing to finetune from.
+MODEL_FREE_METHODS = ("ppo", "rnd")
+
+
+@dataclass
+class ExperimentSpec:
+    """What ``sensei experiment`` runs; see the module docstring for the YAML form."""
+
+    envs: list[str]
+    methods: list[str]
+    steps: int
+    seeds: list[int] = field(default_factory=lambda: [0])
+    presets: list[str] = field(default_factory=lambda: ["default"])
+    overrides: list[str] = field(default_factory=list)
+    method_overrides: dict[str, list[str]] = field(default_factory=dict)
+    variants: dict[str, list[str]] = field(default_factory=lambda: {"base": []})
+    collect_steps: int = 5000
+    annotator: str = "oracle"
+    annotate_args: list[str] = field(default_factory=list)
+    pairs: int = 2000
+    distill_epochs: int = 10
+    distill_args: list[str] = field(default_factory=list)
+    finetune_steps: int = 0
+    task: str = "reward"
+    cpus_per_trial: int = 1
+    retries: int = 1
+    out: Optional[str] = None
+
+    def needs_shared(self) -> bool:
+        """Whether any method explores with R_psi."""
+        return any(m in SEMANTIC_METHODS for m in self.methods)
+
+
+_INTS = ("steps", "collect_steps", "pairs", "distill_epochs", "finetune_steps", "cpus_per_trial", "retries")
+_LISTS = ("envs", "methods", "seeds", "presets", "overrides", "annotate_args", "distill_args")
+
+
+def _check(spec: ExperimentSpec) -> ExperimentSpec:
+    from sensei.config import BEHAVIORS
+    from sensei.envs.base import split_id
+
+    for name in _INTS:
+        if not isinstance(getattr(spec, name), int) or isinstance(getattr(spec, name), bool):
+            raise ConfigError(f"spec: {name} must be an integer, got {getattr(spec, name)!r}")
+    for name in _LISTS:
+        if not isinstance(getattr(spec, name), list):
+            raise ConfigError(f"spec: {name} must be a list like [a, b], got {getattr(spec, name)!r}")
+    if not all(isinstance(s, int) for s in spec.seeds):
+        raise ConfigError(f"spec: seeds must be integers, got {spec.seeds}")
+    for method in spec.methods:
+        if method not in BEHAVIORS:
+            close = difflib.get_close_matches(method, BEHAVIORS, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise ConfigError(f"spec: unknown method {method!r} (known: {', '.join(BEHAVIORS)}){hint}")
+    for method in spec.method_overrides:
+        if method not in spec.methods:
+            raise ConfigError(f"spec: method_overrides names {method!r}, which is not in methods {spec.methods}")
+    for env in spec.envs:
+        split_id(env)
+    if not spec.envs or not spec.methods or not spec.seeds:
+        raise ConfigError("spec: envs, methods and seeds must each list at least one entry")
+    if len(set(spec.seeds)) != len(spec.seeds) or len(set(spec.methods)) != len(spec.methods):
+        raise ConfigError("spec: seeds and methods must not repeat")
+    if not spec.variants or any(not isinstance(v, list) for v in spec.variants.values()):
+        raise ConfigError("spec: variants maps a name to a list of key=value overrides, e.g. {base: []}")
+    if spec.steps < 1 or spec.cpus_per_trial < 1 or spec.retries < 0 or spec.finetune_steps < 0:
+        raise ConfigError("spec: steps and cpus_per_trial must be >= 1, retries and finetune_steps >= 0")
+    if spec.needs_shared() and (spec.collect_steps < 1 or spec.pairs < 1):
+        raise ConfigError("spec: collect_steps and pairs must be >= 1 for sensei, motif or fixed")
+    return spec
+
+
+def load_spec(path: str | Path) -> ExperimentSpec:
+    """Read and check a spec YAML; unknown keys are errors that name the closest valid one."""
+    path = Path(path)
+    if not path.exists():
+        raise ConfigError(f"experiment spec {path} does not exist")
+    data = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path} must be a YAML mapping (envs: [...], methods: [...], steps: N, ...)")
+    names = [f.name for f in dataclasses.fields(ExperimentSpec)]
+    for key in data:
+        if key not in names:
+            close = difflib.get_close_matches(key, names, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else f" (keys: {', '.join(names)})"
+            raise ConfigError(f"{path}: unknown key {key!r}{hint}")
+    missing = [k for k in ("envs", "methods", "steps") if k not in data]
+    if missing:
+        raise ConfigError(f"{path}: missing {', '.join(missing)} (e.g. envs: [minigrid:DoorKey-5x5], "
+                          "methods: [sensei, p2e], steps: 5000)")
+    if isinstance(data.get("variants"), list):
+        raise ConfigError(f"{path}: variants maps a name to overrides, e.g. variants: {{base: [], q80: [...]}}")
+    try:
+        spec = ExperimentSpec(**data)
+    except TypeError as err:
+        raise ConfigError(f"{path}: {err}") from err
+    return _check(spec)
+
+
+def output_dir(spec: ExperimentSpec, spec_path: str | Path) -> Path:
+    """The experiment's folder: ``out`` relative to the spec file, else the spec's name beside it."""
+    spec_path = Path(spec_path).resolve()
+    if spec.out:
+        out = Path(spec.out)
+        return out if out.is_absolute() else spec_path.parent / out
+    return spec_path.parent / spec_path.stem

@@ -1,0 +1,197 @@
+"""`sensei experiment`: the spec, the trial graph, the report's numbers and plots, and Ray runs with kill -9 and failures."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("ray")
+pytest.importorskip("rliable")
+
+from sensei.errors import ConfigError  # noqa: E402
+from sensei.experiment.report import write_experiment_report  # noqa: E402
+from sensei.experiment.spec import load_spec  # noqa: E402
+from sensei.experiment.tasks import build_tasks, waves  # noqa: E402
+from kill_helpers import SUBPROCESS_ENV  # noqa: E402
+
+
+def _write(path, text):
+    path.write_text(text)
+    return path
+
+
+def test_spec_errors_name_the_fix(tmp_path):
+    with pytest.raises(ConfigError, match="did you mean 'seeds'"):
+        load_spec(_write(tmp_path / "a.yaml", "envs: [minigrid:Empty-5x5]\nmethods: [p2e]\nsteps: 10\nsedes: [1]\n"))
+    with pytest.raises(ConfigError, match="did you mean 'sensei'"):
+        load_spec(_write(tmp_path / "b.yaml", "envs: [minigrid:Empty-5x5]\nmethods: [sensai]\nsteps: 10\n"))
+    with pytest.raises(ConfigError, match="missing steps"):
+        load_spec(_write(tmp_path / "c.yaml", "envs: [minigrid:Empty-5x5]\nmethods: [p2e]\n"))
+    with pytest.raises(ConfigError, match="steps must be an integer"):
+        load_spec(_write(tmp_path / "d.yaml", "envs: [minigrid:Empty-5x5]\nmethods: [p2e]\nsteps: lots\n"))
+
+
+def test_shared_stages_once_per_env_and_seed_and_the_waves(tmp_path):
+    spec = load_spec(_write(tmp_path / "s.yaml", (
+        "envs: [minigrid:Empty-5x5]\nmethods: [sensei, p2e, ppo]\nseeds: [0, 1]\nsteps: 100\nfinetune_steps: 50\n"
+        "variants: {base: [], q8: [behavior.quantile=0.8]}\ncpus_per_trial: 2\n")))
+    tasks = build_tasks(spec, tmp_path / "out")
+    by_id = {t.id: t for t in tasks}
+    shared = [t for t in tasks if t.kind == "shared"]
+    assert [t.seed for t in shared] == [0, 1]
+    assert [s.name for s in shared[0].steps] == ["collect", "annotate", "distill"]
+    sensei = by_id["minigrid:Empty-5x5/q8/explore/sensei-s1"]
+    assert sensei.deps == ("minigrid:Empty-5x5/shared-s1",)
+    argv = sensei.steps[0].argv
+    assert argv[argv.index("--motif") + 1] == str(shared[1].run_dir)
+    assert "behavior.quantile=0.8" in argv and "agent.threads=2" in argv
+    assert not by_id["minigrid:Empty-5x5/base/explore/p2e-s0"].deps
+    finetunes = {t.method for t in tasks if t.kind == "finetune"}
+    assert finetunes == {"sensei", "p2e", "scratch"}  # ppo has no world model to finetune from
+    assert by_id["minigrid:Empty-5x5/base/finetune/p2e-s0"].deps == ("minigrid:Empty-5x5/base/explore/p2e-s0",)
+    grouped = waves(tasks)
+    assert [{(t.kind, t.method) for t in w} for w in grouped] == [
+        {("shared", "shared"), ("explore", "p2e"), ("explore", "ppo")},
+        {("explore", "sensei"), ("finetune", "p2e")},  # p2e's finetuning need not wait for R_psi
+        {("finetune", "sensei"), ("finetune", "scratch")}]  # scratch is configured like the first method
+    assert len(tasks) == 2 + 2 * 2 * 3 + 2 * 2 * 3
+
+
+def _episodes(run_dir, counts, returns, steps_per_episode=100):
+    run_dir.mkdir(parents=True)
+    lines = []
+    for k, (count, ret) in enumerate(zip(counts, returns)):
+        lines.append(json.dumps({"env_steps": (k + 1) * steps_per_episode, "episode": k + 1, "length": 100,
+                                 "return": ret, "terminated": False, "interactions/picked_up": count,
+                                 "interactions/door_opened": 0}))
+    (run_dir / "episodes.jsonl").write_text("\n".join(lines) + "\n")
+
+
+def _row(kind, method, seed, run_dir):
+    return {"id": f"e/base/{kind}/{method}-s{seed}", "kind": kind, "env": "minigrid:DoorKey-5x5", "variant": "base",
+            "method": method, "seed": seed, "status": "done", "env_steps": 1000, "attempts": 1, "error": None,
+            "run_dir": str(run_dir)}
+
+
+def test_report_numbers_intervals_and_plots(tmp_path):
+    import matplotlib.image
+
+    rows = []
+    for seed, (a, b) in enumerate([(10, 1), (12, 2), (14, 3)]):  # final picked_up totals per seed
+        for method, total in (("sensei", a), ("p2e", b)):
+            run = tmp_path / "explore" / f"{method}-s{seed}"
+            _episodes(run, [total // 2, total - total // 2], [0.0, 1.0 if method == "sensei" else 0.0])
+            rows.append(_row("explore", method, seed, run))
+        for method, slope in (("sensei", 0.1), ("scratch", 0.0)):
+            run = tmp_path / "finetune" / f"{method}-s{seed}"
+            _episodes(run, [0] * 10, [slope * k for k in range(10)])
+            rows.append(_row("finetune", method, seed, run))
+    rows.append({**_row("explore", "rnd", 0, tmp_path / "missing"), "status": "failed", "error": "boom: exit 2"})
+    summary = {"counts": {"done": 12, "failed": 1, "blocked": 0}, "tasks": rows}
+    report = write_experiment_report(summary, tmp_path).read_text()
+
+    assert "| e/base/explore/rnd-s0 | failed | boom: exit 2 |" in report
+    sensei_row = next(line for line in report.splitlines() if line.startswith("| sensei | 3 |"))
+    cells = [c.strip() for c in sensei_row.split("|")[1:-1]]
+    assert cells[2] == "0.0 [0.0, 0.0]"  # door_opened
+    mean, low, high = (float(x) for x in cells[3].replace("[", "").replace("]", "").replace(",", "").split())
+    assert mean == 12.0 and 10.0 <= low < 12.0 < high <= 14.0  # bootstrap CI of [10, 12, 14]
+    assert "| p2e | 0.50 [0.50, 0.50] | 1.00 [1.00, 1.00] |" in report  # P(sensei > p2e); ties count half
+    assert "| sensei | 3 | 0.7 [0.7, 0.7] |" in report  # mean return of the last 5 finetuning episodes
+    assert "| scratch | 3 | 0.0 [0.0, 0.0] |" in report
+    out = tmp_path / "report"
+    names = sorted(p.name for p in out.glob("*.png"))
+    assert names == [f"{kind}_minigrid_DoorKey-5x5_base.png" for kind in
+                     ("final_counts", "finetune", "interactions", "task_return")]
+    for name in names:
+        assert f"]({name})" in report
+        image = matplotlib.image.imread(out / name)[..., :3]
+        blue = np.all(np.abs(image - np.array([0.12, 0.47, 0.71])) < 0.06, axis=-1).sum()
+        orange = np.all(np.abs(image - np.array([1.0, 0.5, 0.05])) < 0.08, axis=-1).sum()
+        assert blue > 100 and orange > 100, name  # both methods are drawn (matplotlib's C0 and C1)
+
+
+DEBUG_SPEC = """envs: [minigrid:DoorKey-5x5]
+methods: [p2e, ppo]
+seeds: [0, 1]
+steps: 256
+presets: [debug]
+overrides: [env.max_steps=40, run.prefill=64, agent.train_ratio=8, run.log_every=64, run.checkpoint_every=64,
+            baseline.n_steps=32, baseline.batch_size=32]
+"""
+
+
+def _experiment(spec_path, *extra, timeout=600):
+    return subprocess.run([sys.executable, "-m", "sensei.cli", "experiment", str(spec_path), "--num-cpus", "2", *extra],
+                          env=SUBPROCESS_ENV, capture_output=True, text=True, timeout=timeout)
+
+
+def _stable(summary):
+    return [{k: row[k] for k in ("id", "status", "env_steps", "error")} for row in summary["tasks"]]
+
+
+@pytest.mark.slow
+def test_debug_experiment_killed_mid_run_resumes_to_the_same_summary(tmp_path):
+    spec = _write(tmp_path / "debug.yaml", DEBUG_SPEC)
+    out = tmp_path / "debug"
+    proc = subprocess.Popen([sys.executable, "-m", "sensei.cli", "experiment", str(spec), "--num-cpus", "2"],
+                            env=SUBPROCESS_ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    runs = out / "minigrid_DoorKey-5x5" / "base" / "explore"
+    deadline = time.time() + 400
+    try:
+        while time.time() < deadline:  # kill once some trial has checkpointed but not every one finished
+            started = list(runs.glob("*/checkpoints/latest.pt"))
+            finished = list(runs.glob("*/experiment-explore.json"))
+            if started and len(finished) < 4 and any(not (p.parent.parent / "experiment-explore.json").exists()
+                                                     for p in started):
+                break
+            time.sleep(0.5)
+        else:
+            pytest.fail("no trial checkpointed in time")
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the driver and the local Ray it started
+        proc.wait()
+    assert len(list(runs.glob("*/experiment-explore.json"))) < 4
+
+    resumed = _experiment(spec)
+    assert resumed.returncode == 0, resumed.stdout[-3000:] + resumed.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["counts"] == {"done": 4, "failed": 0, "blocked": 0}
+    assert [(r["method"], r["seed"], r["env_steps"]) for r in summary["tasks"]] == [
+        ("p2e", 0, 256), ("ppo", 0, 256), ("p2e", 1, 256), ("ppo", 1, 256)]
+    logs = "".join(p.read_text() for p in runs.glob("*/experiment-explore.log"))
+    assert "resumed " in logs  # a trial killed mid-run continued from its checkpoint
+
+    again = _experiment(spec)
+    assert again.returncode == 0 and "wave 1: 0 trial(s) to run, 4 finished" in again.stdout
+    assert _stable(json.loads((out / "summary.json").read_text())) == _stable(summary)
+    report = (out / "report" / "report.md").read_text()
+    assert "Trials: 4 done, 0 failed, 0 blocked." in report
+    assert any(line.startswith("| p2e | 2 | ") for line in report.splitlines())
+    assert any(line.startswith("| ppo | 2 | ") for line in report.splitlines())
+    assert {p.name for p in (out / "report").glob("*.png")} >= {
+        "interactions_minigrid_DoorKey-5x5_base.png", "task_return_minigrid_DoorKey-5x5_base.png"}
+
+
+@pytest.mark.slow
+def test_a_failing_trial_is_retried_once_then_reported_and_blocks_its_dependents(tmp_path):
+    spec = _write(tmp_path / "bad.yaml", (
+        "envs: [minigrid:Empty-5x5]\nmethods: [p2e]\nseeds: [0]\nsteps: 64\nfinetune_steps: 32\n"
+        "presets: [debug]\nmethod_overrides: {p2e: [agent.batch_length=1]}\n"))
+    result = _experiment(spec)
+    assert result.returncode == 1
+    summary = json.loads((tmp_path / "bad" / "summary.json").read_text())
+    rows = {r["id"]: r for r in summary["tasks"]}
+    failed = rows["minigrid:Empty-5x5/base/explore/p2e-s0"]
+    assert failed["status"] == "failed" and failed["attempts"] == 2
+    assert "agent.batch_length must be >= 2" in failed["error"]
+    for method in ("p2e", "scratch"):
+        blocked = rows[f"minigrid:Empty-5x5/base/finetune/{method}-s0"]
+        assert blocked["status"] == "blocked" and "explore/p2e-s0 (failed)" in blocked["error"]
+    assert "agent.batch_length must be >= 2" in (tmp_path / "bad" / "report" / "report.md").read_text()
