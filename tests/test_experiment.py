@@ -195,3 +195,11 @@ def test_a_failing_trial_is_retried_once_then_reported_and_blocks_its_dependents
         blocked = rows[f"minigrid:Empty-5x5/base/finetune/{method}-s0"]
         assert blocked["status"] == "blocked" and "explore/p2e-s0 (failed)" in blocked["error"]
     assert "agent.batch_length must be >= 2" in (tmp_path / "bad" / "report" / "report.md").read_text()
+
+
+def test_env_steps_of_a_folder_ignore_records_without_them(tmp_path):
+    from sensei.experiment.runner import last_env_steps
+
+    assert last_env_steps(tmp_path) is None
+    (tmp_path / "metrics.jsonl").write_text('{"env_steps": 64}\n{"epoch": 1, "val_loss": 0.5}\n')
+    assert last_env_steps(tmp_path) == 64  # a distill folder logs epochs, not env steps

@@ -42,8 +42,8 @@ def step_done(step: Step) -> bool:
 
 def last_env_steps(folder: Path) -> int | None:
     """The env-step count of a run folder's newest metrics record (None before the first one)."""
-    records = read_jsonl(folder / "metrics.jsonl")
-    return int(records[-1]["env_steps"]) if records else None
+    steps = [r["env_steps"] for r in read_jsonl(folder / "metrics.jsonl") if "env_steps" in r]
+    return int(steps[-1]) if steps else None
 
 
 def _die_with_parent() -> None:
@@ -81,7 +81,7 @@ def run_step(step: Step, threads: int, report=None) -> None:
                                 stderr=subprocess.STDOUT, env=env, preexec_fn=_die_with_parent)
         while proc.poll() is None:
             time.sleep(_POLL_S)
-            if report is not None:
+            if report is not None and step.steps is not None:
                 report({"step": step.name, "env_steps": last_env_steps(step.folder) or 0})
     if proc.returncode != 0:
         tail = [line for line in log_path.read_text().splitlines() if line.strip()][-1:]
