@@ -16,6 +16,7 @@ COMMAND_MODULES = [
     "sensei.motif.cli",
     "sensei.pipeline_cli",
     "sensei.report.cli",
+    "sensei.experiment.cli",
 ]
 
 

@@ -72,12 +72,20 @@ def _run(cfg: Config, run_dir: str | Path, kind: str, **trainer_kw: Any) -> RunR
 def train(cfg: Config, run_dir: str | Path, behavior: str | None = None, steps: int | None = None) -> RunResult:
     """Train an agent with ``behavior`` (default ``cfg.behavior.name``) for ``steps`` env steps
     (default ``run.steps``)."""
+    from sensei.agent.behaviors import behavior_spec
+
     changes: dict[str, Any] = {}
     if behavior is not None:
         changes["behavior.name"] = behavior
     if steps is not None:
         changes["run.steps"] = steps
-    return _run(_with(cfg, **changes) if changes else cfg, run_dir, "train")
+    cfg = _with(cfg, **changes) if changes else cfg
+    if behavior_spec(cfg.behavior.name).model_free:  # ppo, rnd: Stable-Baselines3 runs its own loop
+        from sensei.baselines import train_baseline
+
+        counters = train_baseline(cfg, run_dir, kind="train")
+        return RunResult(Path(run_dir), counters["env_steps"], counters["updates"], counters["episodes"])
+    return _run(cfg, run_dir, "train")
 
 
 def collect(cfg: Config, run_dir: str | Path, steps: int | None = None) -> RunResult:

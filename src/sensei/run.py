@@ -282,7 +282,7 @@ class Trainer:
                     for k, v in record.items():
                         if k != "env_steps":
                             tb.add_scalar(k, v, counters["env_steps"])
-                    progress.update(status=_status_text(record))
+                    progress.update(status=status_text(record))
                     train_sums.clear()
                     train_count = 0
                     last_log = (now, counters["env_steps"], counters["updates"])
@@ -407,7 +407,8 @@ def read_checkpoint_counters(run_dir: str | Path) -> dict[str, int] | None:
     return dict(torch.load(path, map_location="cpu", weights_only=False)["counters"])
 
 
-def _status_text(record: dict) -> str:
+def status_text(record: dict) -> str:
+    """The progress bar's status column of a metrics record."""
     text = f"fps {record['fps']:.0f} ups {record['updates_per_s']:.2f}"
     loss = record.get("train/wm/loss")
     return text + (f" wm_loss {loss:.3g}" if loss is not None else "")

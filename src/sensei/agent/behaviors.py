@@ -50,6 +50,7 @@ class BehaviorSpec:
     explore: Mapping[str, Weight]  # source -> weight (the only weights of a behaviour without a switch)
     go: Mapping[str, Weight] | None = None  # the go weights of the Go-Explore switch; None: no switch
     doc: str = ""
+    model_free: bool = False  # trained by sensei.baselines (Stable-Baselines3), not the DreamerV3 agent
 
     @property
     def sources(self) -> tuple[str, ...]:
@@ -84,6 +85,9 @@ BEHAVIOR_TABLE: dict[str, BehaviorSpec] = {
     "sensei": BehaviorSpec({**_TASK_FREE, "r_sem": "alpha_explore", "r_dis": "beta_explore"},
                            go={**_TASK_FREE, "r_sem": "alpha_go", "r_dis": "beta_go"},
                            doc="SENSEI, the paper's eq. r_expl (full form) with the Go-Explore switch"),
+    "ppo": BehaviorSpec({"reward": 1.0}, model_free=True, doc="PPO (Stable-Baselines3) on the task reward"),
+    "rnd": BehaviorSpec({"reward": "chi"}, model_free=True,
+                        doc="RND on PPO: baseline.rnd_ext_coef r + baseline.rnd_int_coef r_int (sensei.baselines)"),
 }
 BEHAVIORS = tuple(BEHAVIOR_TABLE)
 SEMANTIC_BEHAVIORS = tuple(name for name, spec in BEHAVIOR_TABLE.items() if spec.needs_motif)  # need an R_psi

@@ -90,9 +90,9 @@ def plot_coverage(runs: dict[str, list[Path]], cfg: Config, out: str | os.PathLi
     """One panel per method (seeds summed): visits per cell as a log heatmap over the map, interactions marked."""
     from matplotlib.colors import LogNorm
 
-    from sensei.report.plots import _pyplot
+    from sensei.report.plots import pyplot
 
-    plt = _pyplot()
+    plt = pyplot()
     background = map_image(cfg)
     shape = None if background is None else (background.shape[0] // TILE_PX, background.shape[1] // TILE_PX)
     maps = {method: coverage(dirs, shape) for method, dirs in runs.items()}

@@ -124,28 +124,28 @@ def strip(result: OpenLoop, columns: list[int] | None = None) -> np.ndarray:
 
 def plot_strip(result: OpenLoop, out: str | os.PathLike, title: str = "Open-loop world-model predictions") -> Path:
     """The strip with row labels and step numbers, and under it the image error, r_sem and r_dis per step."""
-    from sensei.report.plots import _save
+    from sensei.report.plots import save_figure
 
-    return _save(_strip_figure(result, title), out)
+    return save_figure(_strip_figure(result, title), out)
 
 
 def strip_figure_pixels(result: OpenLoop, title: str = "Open-loop world-model predictions") -> np.ndarray:
     """What :func:`plot_strip` draws, as an (H, W, 3) uint8 array (for loggers)."""
-    from sensei.report.plots import _pyplot
+    from sensei.report.plots import pyplot
 
     fig = _strip_figure(result, title)
     fig.tight_layout()
     fig.canvas.draw()
     pixels = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
-    _pyplot().close(fig)
+    pyplot().close(fig)
     return pixels
 
 
 def _strip_figure(result: OpenLoop, title: str):
-    from sensei.report.plots import _pyplot
+    from sensei.report.plots import pyplot
     from sensei.report.video import CURVE_COLORS
 
-    plt = _pyplot()
+    plt = pyplot()
     columns = strip_columns(result.truth.shape[1], result.context)
     image = strip(result, columns)
     curves = {"image MSE": result.error, **result.curves}

@@ -30,7 +30,8 @@ def interaction_totals(run_dir: str | os.PathLike) -> dict[str, int]:
     return totals
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib's pyplot on the non-interactive Agg backend (no display needed)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -39,18 +40,19 @@ def _pyplot():
     return plt
 
 
-def _save(fig, out: str | os.PathLike) -> Path:
+def save_figure(fig, out: str | os.PathLike) -> Path:
+    """Write ``fig`` as a PNG at ``out`` (parents created) and close it."""
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     fig.savefig(out, dpi=120)
-    _pyplot().close(fig)
+    pyplot().close(fig)
     return out
 
 
 def plot_interactions(runs: Runs, out: str | os.PathLike, title: str = "Interactions during exploration") -> Path:
     """Grouped bars: mean interaction count per method with the std over seeds as error bars."""
-    plt = _pyplot()
+    plt = pyplot()
     per_method = {m: [interaction_totals(d) for d in dirs] for m, dirs in runs.items()}
     names = sorted({n for totals in per_method.values() for t in totals for n in t})
     if not names:
@@ -69,7 +71,7 @@ def plot_interactions(runs: Runs, out: str | os.PathLike, title: str = "Interact
     ax.set_ylabel("count (summed over episodes)")
     ax.set_title(title)
     ax.legend()
-    return _save(fig, out)
+    return save_figure(fig, out)
 
 
 def _curve(run_dir: Path, grid: np.ndarray, key: str) -> np.ndarray:
@@ -92,7 +94,7 @@ def _curve(run_dir: Path, grid: np.ndarray, key: str) -> np.ndarray:
 def plot_curves(runs: Runs, out: str | os.PathLike, key: str = "return", bins: int = 20,
                 title: str = "Task reward per episode during exploration") -> Path:
     """Episode ``key`` against env steps, mean over seeds with a band of one std."""
-    plt = _pyplot()
+    plt = pyplot()
     max_step = max((r["env_steps"] for dirs in runs.values() for d in dirs
                     for r in read_jsonl(Path(d) / paths.EPISODES_FILE)), default=1)
     grid = np.linspace(max_step / bins, max_step, bins)
@@ -110,4 +112,4 @@ def plot_curves(runs: Runs, out: str | os.PathLike, key: str = "return", bins: i
     ax.set_ylabel(f"episode {key}")
     ax.set_title(title)
     ax.legend()
-    return _save(fig, out)
+    return save_figure(fig, out)

@@ -53,9 +53,9 @@ def curve_panel(curves: dict[str, np.ndarray], width: int, height_per_curve: int
     (e.g. the steps where an interaction happened); ``boundary`` draws a dashed line
     before that step (the end of an open-loop context).
     """
-    from sensei.report.plots import _pyplot
+    from sensei.report.plots import pyplot
 
-    plt = _pyplot()
+    plt = pyplot()
     names = list(curves)
     length = int(np.asarray(curves[names[0]]).shape[-1])
     dpi = 100
