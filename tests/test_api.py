@@ -41,3 +41,20 @@ def test_help_of_the_package_lists_the_api():
     for name in ("make_env", "list_envs", "load_config", "collect", "annotate", "distill", "explore", "finetune",
                  "reannotate", "pipeline", "Agent", "Config"):
         assert name in sensei.__all__
+
+
+def test_importing_the_submodules_keeps_the_phase_functions():
+    import sensei
+    import sensei.annotate.store  # noqa: F401  (the subpackage named like the phase)
+    import sensei.pipeline  # noqa: F401
+    from sensei.annotate.store import LabelStore
+    from sensei.pipeline import Pipeline
+
+    import sensei.annotate.store as store_module  # every import form of the submodules still works
+    from sensei import phases
+
+    assert callable(sensei.annotate) and callable(sensei.pipeline)
+    assert store_module.LabelStore is LabelStore and sensei.pipeline.Pipeline is Pipeline
+    with pytest.raises(TypeError, match="missing 1 required positional argument: 'run_dir'"):
+        sensei.annotate()  # the call reaches sensei.phases.annotate
+    assert phases.annotate.__name__ == "annotate"

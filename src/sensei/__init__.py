@@ -25,8 +25,14 @@ from sensei.agent import Agent
 from sensei.config import Config, load_config, read_config, save_config
 from sensei.envs import list_envs, make_env
 from sensei.errors import ConfigError, EnvError, SenseiError
-from sensei.phases import (AnnotateResult, ReannotateResult, RunResult, annotate, collect, demo, distill, explore,
-                           finetune, pipeline, reannotate, train)
+from sensei.phases import (AnnotateResult, ReannotateResult, RunResult, collect, demo, distill, explore, finetune,
+                           reannotate, train)
+
+# `sensei.annotate(...)` and `sensei.pipeline(...)` are phases too: the subpackage and the module of
+# those names are callable as sensei.phases.annotate / sensei.phases.pipeline (see their docstrings).
+from sensei import annotate, pipeline  # noqa: E402
+
+
 
 
 __all__ = ["Agent", "AnnotateResult", "Config", "ConfigError", "EnvError", "ReannotateResult", "RunResult",

@@ -27,7 +27,7 @@ from typing import Any, Callable
 from sensei import paths
 from sensei.config import Config, changed_keys, describe_changes, from_dict, to_dict
 from sensei.errors import ConfigError, SenseiError
-from sensei.utils import atomic_write_text
+from sensei.utils import atomic_write_text, make_module_callable
 
 STAGES = ("collect", "annotate", "distill", "explore", "finetune", "report")
 # Keys a resumed pipeline may change: they alter how it runs, not what it computes.
@@ -307,3 +307,6 @@ def reannotate(run_dir: str | Path, steps: int, pairs: int, annotate_settings: d
     stages = dict(annotate=stage_annotate, distill=stage_distill, relabel=stage_relabel, explore=stage_explore)
     tracker.run([(name, stages[name]) for name in GEN2_STAGES])
     return gen2
+
+
+make_module_callable(__name__, "sensei.phases:pipeline")  # sensei.pipeline(...) = sensei.phases.pipeline
