@@ -13,7 +13,8 @@ import pytest
 pytest.importorskip("ray")
 pytest.importorskip("rliable")
 
-from sensei.errors import ConfigError  # noqa: E402
+from sensei.config import from_dict  # noqa: E402
+from sensei.errors import ConfigError, SenseiError  # noqa: E402
 from sensei.experiment.report import write_experiment_report  # noqa: E402
 from sensei.experiment.spec import load_spec  # noqa: E402
 from sensei.experiment.tasks import build_tasks, waves  # noqa: E402
@@ -47,9 +48,13 @@ def test_shared_stages_once_per_env_and_seed_and_the_waves(tmp_path):
     assert [s.name for s in shared[0].steps] == ["collect", "annotate", "distill"]
     sensei = by_id["minigrid:Empty-5x5/q8/explore/sensei-s1"]
     assert sensei.deps == ("minigrid:Empty-5x5/shared-s1",)
-    argv = sensei.steps[0].argv
-    assert argv[argv.index("--motif") + 1] == str(shared[1].run_dir)
-    assert "behavior.quantile=0.8" in argv and "agent.threads=2" in argv
+    step = sensei.steps[0]
+    assert (step.phase, step.kwargs["behavior"]) == ("explore", "sensei")
+    assert step.kwargs["motif"] == str(shared[1].run_dir)
+    cfg = from_dict(step.kwargs["cfg"])
+    assert cfg.behavior.quantile == 0.8 and cfg.agent.threads == 2
+    assert (cfg.env.id, cfg.run.seed, cfg.env.seed, cfg.run.progress) == ("minigrid:Empty-5x5", 1, 1, False)
+    assert json.loads(json.dumps(step.data())) == step.data()  # what the worker receives
     assert not by_id["minigrid:Empty-5x5/base/explore/p2e-s0"].deps
     finetunes = {t.method for t in tasks if t.kind == "finetune"}
     assert finetunes == {"sensei", "p2e", "scratch"}  # ppo has no world model to finetune from
@@ -60,6 +65,42 @@ def test_shared_stages_once_per_env_and_seed_and_the_waves(tmp_path):
         {("explore", "sensei"), ("finetune", "p2e")},  # p2e's finetuning need not wait for R_psi
         {("finetune", "sensei"), ("finetune", "scratch")}]  # scratch is configured like the first method
     assert len(tasks) == 2 + 2 * 2 * 3 + 2 * 2 * 3
+
+
+def test_stage_settings_are_config_keys_checked_before_any_work(tmp_path):
+    head = "envs: [minigrid:Empty-5x5]\nmethods: [sensei]\nsteps: 10\nseeds: [3]\n"
+    spec = load_spec(_write(tmp_path / "a.yaml", head + "annotate: {model: gpt-4-turbo, views: [main]}\n"
+                                                        "distill: {lr: 0.0003}\ndistill_epochs: 2\n"))
+    annotate, distill = build_tasks(spec, tmp_path / "out")[0].steps[1:]
+    assert annotate.kwargs["model"] == "gpt-4-turbo" and annotate.kwargs["views"] == ["main"]
+    assert (annotate.kwargs["seed"], annotate.kwargs["progress"]) == (3, False)
+    assert (distill.kwargs["lr"], distill.kwargs["epochs"]) == (0.0003, 2)
+    with pytest.raises(ConfigError, match="annotate_args .* is gone.*annotate: {model: gpt-4o}"):
+        load_spec(_write(tmp_path / "b.yaml", head + "annotate_args: [--model, gpt-4o]\n"))
+    with pytest.raises(ConfigError, match="unknown config key 'annotate.modle'; did you mean 'annotate.model'"):
+        load_spec(_write(tmp_path / "c.yaml", head + "annotate: {modle: gpt-4o}\n"))
+    with pytest.raises(ConfigError, match="use the spec's 'pairs'"):
+        load_spec(_write(tmp_path / "d.yaml", head + "annotate: {pairs: 5}\n"))
+    with pytest.raises(ConfigError, match="distill maps distill"):
+        load_spec(_write(tmp_path / "e.yaml", head + "distill: [--lr, '0.1']\n"))
+
+
+def test_a_finished_step_is_recognised_by_its_data(tmp_path):
+    from sensei.experiment.runner import run_step, step_done
+
+    spec = load_spec(_write(tmp_path / "s.yaml", "envs: [minigrid:Empty-5x5]\nmethods: [p2e]\nsteps: 10\n"
+                                                 "finetune_steps: 5\n"))
+    step = build_tasks(spec, tmp_path / "out")[1].steps[0]
+    assert step.phase == "finetune" and not step_done(step)
+    with pytest.raises(SenseiError, match=r"finetune failed \(exit 2\): sensei: error: .* is not a run folder"):
+        run_step(step, threads=1)  # the worker ran the phase, which found no explored run
+    assert not step_done(step)
+    from sensei.utils import atomic_write_text
+
+    atomic_write_text(step.folder / "experiment-finetune.json", json.dumps({"step": step.data()}))
+    assert step_done(step)
+    spec.finetune_steps = 6
+    assert not step_done(build_tasks(spec, tmp_path / "out")[1].steps[0])  # changed call: runs again
 
 
 def _episodes(run_dir, counts, returns, steps_per_episode=100):

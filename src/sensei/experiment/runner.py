@@ -1,7 +1,7 @@
 """Runs an experiment's trials on Ray Tune, resumably, and writes the summary.
 
-Each trial runs its steps (``sensei`` subcommands, see :mod:`sensei.experiment.tasks`) in a
-subprocess with ``cpus_per_trial`` torch/OpenMP threads and as many Ray CPUs, so Ray never
+Each trial runs its steps (phase calls, see :mod:`sensei.experiment.tasks`) in a
+:mod:`sensei.experiment.worker` subprocess with ``cpus_per_trial`` torch/OpenMP threads and as many Ray CPUs, so Ray never
 starts more trials than the cores hold. A finished step leaves ``experiment-<step>.json`` in
 its folder; re-running the experiment skips those and resumes the others from their run
 folders' checkpoints. Tune retries a failed trial ``retries`` times; a trial that still fails
@@ -34,10 +34,15 @@ def _marker(step: Step) -> Path:
     return step.folder / f"experiment-{step.name}.json"
 
 
+def _plain(data: dict[str, Any]) -> dict[str, Any]:
+    """``data`` as it reads back from JSON (tuples as lists), so a marker compares equal to its step."""
+    return json.loads(json.dumps(data))
+
+
 def step_done(step: Step) -> bool:
-    """Whether ``step`` finished with exactly this command (a changed command runs again and resumes)."""
+    """Whether ``step`` finished with exactly this call (a changed call runs again and resumes)."""
     path = _marker(step)
-    return path.exists() and json.loads(path.read_text()).get("argv") == list(step.argv)
+    return path.exists() and json.loads(path.read_text()).get("step") == _plain(step.data())
 
 
 def last_env_steps(folder: Path) -> int | None:
@@ -69,15 +74,25 @@ def _check_labels(step: Step) -> None:
                               "re-run the experiment to retry them")
 
 
+def _describe(step: Step) -> str:
+    """The log's header line: the phase call, its config shown only as ``cfg=...``."""
+    shown = ", ".join(f"{k}={'...' if k == 'cfg' else repr(v)}" for k, v in step.kwargs.items())
+    return f"sensei.phases.{step.phase}({shown})"
+
+
 def run_step(step: Step, threads: int, report=None) -> None:
-    """Run one step's ``sensei`` command in a subprocess (log: ``FOLDER/experiment-<step>.log``)."""
+    """Run one step's phase call in a worker subprocess (log: ``FOLDER/experiment-<step>.log``)."""
+    if step.error is not None:
+        raise SenseiError(f"{step.name}: {step.error}")
     step.folder.mkdir(parents=True, exist_ok=True)
     log_path = step.folder / f"experiment-{step.name}.log"
+    step_path = step.folder / f"experiment-{step.name}.step.json"
+    atomic_write_text(step_path, json.dumps(step.data(), indent=1))
     env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads), "PYTHONUNBUFFERED": "1"}
     with open(log_path, "a") as log:
-        log.write(f"\n$ sensei {' '.join(step.argv)}\n")
+        log.write(f"\n$ {_describe(step)}\n")
         log.flush()
-        proc = subprocess.Popen([sys.executable, "-m", "sensei.cli", *step.argv], stdout=log,
+        proc = subprocess.Popen([sys.executable, "-m", "sensei.experiment.worker", str(step_path)], stdout=log,
                                 stderr=subprocess.STDOUT, env=env, preexec_fn=_die_with_parent)
         while proc.poll() is None:
             time.sleep(_POLL_S)
@@ -89,7 +104,7 @@ def run_step(step: Step, threads: int, report=None) -> None:
                           f"[log: {log_path}]")
     if step.name == "annotate":
         _check_labels(step)
-    atomic_write_text(_marker(step), json.dumps({"argv": list(step.argv)}))
+    atomic_write_text(_marker(step), json.dumps({"step": step.data()}))
 
 
 def _attempts_path(status_dir: Path, task: Task) -> Path:

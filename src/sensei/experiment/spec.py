@@ -11,9 +11,11 @@ Example (every key but ``envs``, ``methods`` and ``steps`` has a default)::
     method_overrides: {ppo: [baseline.n_steps=256]}
     variants: {base: [], q80: [behavior.quantile=0.8]}   # the optional overrides axis
     collect_steps: 20000             # shared stage: D_init by Plan2Explore, per env and seed
-    annotator: oracle                # shared stage: annotation (sensei annotate flags in annotate_args)
+    annotator: oracle                # shared stage: annotation
     pairs: 5000
+    annotate: {views: [main]}        # further annotate.* config keys (`sensei config --keys`)
     distill_epochs: 20               # shared stage: R_psi
+    distill: {batch_size: 64}        # further distill.* config keys
     finetune_steps: 20000            # 0: no downstream finetuning
     task: reward
     cpus_per_trial: 1                # torch threads and Ray CPUs of each trial
@@ -28,18 +30,20 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional
 
 import yaml
 
+from sensei.agent.behaviors import BEHAVIOR_TABLE, BEHAVIORS, SEMANTIC_BEHAVIORS
 from sensei.errors import ConfigError
 
 #: Methods whose exploration needs R_psi (the shared collect -> annotate -> distill stages).
-SEMANTIC_METHODS = ("sensei", "motif", "fixed")
+SEMANTIC_METHODS = SEMANTIC_BEHAVIORS
 #: Methods without a world model: nothing to finetune from.
-MODEL_FREE_METHODS = ("ppo", "rnd")
+MODEL_FREE_METHODS = tuple(name for name, entry in BEHAVIOR_TABLE.items() if entry.model_free)
 
 
 @dataclass
@@ -56,10 +60,10 @@ class ExperimentSpec:
     variants: dict[str, list[str]] = field(default_factory=lambda: {"base": []})
     collect_steps: int = 5000
     annotator: str = "oracle"
-    annotate_args: list[str] = field(default_factory=list)
+    annotate: dict[str, Any] = field(default_factory=dict)
     pairs: int = 2000
     distill_epochs: int = 10
-    distill_args: list[str] = field(default_factory=list)
+    distill: dict[str, Any] = field(default_factory=dict)
     finetune_steps: int = 0
     task: str = "reward"
     cpus_per_trial: int = 1
@@ -72,11 +76,38 @@ class ExperimentSpec:
 
 
 _INTS = ("steps", "collect_steps", "pairs", "distill_epochs", "finetune_steps", "cpus_per_trial", "retries")
-_LISTS = ("envs", "methods", "seeds", "presets", "overrides", "annotate_args", "distill_args")
+_LISTS = ("envs", "methods", "seeds", "presets", "overrides")
+#: Config keys of the shared stages that the spec sets itself, and the spec key that sets each.
+_OWN_KEYS = {"annotate": {"annotator": "annotator", "pairs": "pairs", "seed": "seeds", "progress": None},
+             "distill": {"epochs": "distill_epochs", "progress": None}}
+#: The removed raw-flag keys and their replacements.
+_OLD_KEYS = {"annotate_args": "annotate", "distill_args": "distill"}
+
+
+def _override(key: str, value: Any) -> str:
+    """``key=value`` for :func:`sensei.config.load_config` (non-strings as JSON, which is YAML)."""
+    return f"{key}={value if isinstance(value, str) else json.dumps(value)}"
+
+
+def stage_settings(spec: ExperimentSpec, section: str) -> dict[str, Any]:
+    """The spec's ``annotate``/``distill`` mapping, checked and typed by :func:`sensei.config.load_config`."""
+    from sensei.config import load_config
+
+    given = getattr(spec, section)
+    if not isinstance(given, dict):
+        raise ConfigError(f"spec: {section} maps {section}.* config keys to values, e.g. "
+                          f"{section}: {{{'model: gpt-4o' if section == 'annotate' else 'batch_size: 64'}}}, "
+                          f"got {given!r}")
+    for key in given:
+        if key in _OWN_KEYS[section]:
+            owner = _OWN_KEYS[section][key]
+            fix = f"use the spec's {owner!r}" if owner else "the experiment sets it"
+            raise ConfigError(f"spec: {section}.{key} cannot be set in {section}: ({fix})")
+    cfg = getattr(load_config([], [_override(f"{section}.{k}", v) for k, v in given.items()]), section)
+    return {key: getattr(cfg, key) for key in given}
 
 
 def _check(spec: ExperimentSpec) -> ExperimentSpec:
-    from sensei.config import BEHAVIORS
     from sensei.envs.base import split_id
 
     for name in _INTS:
@@ -107,6 +138,8 @@ def _check(spec: ExperimentSpec) -> ExperimentSpec:
         raise ConfigError("spec: steps and cpus_per_trial must be >= 1, retries and finetune_steps >= 0")
     if spec.needs_shared() and (spec.collect_steps < 1 or spec.pairs < 1):
         raise ConfigError("spec: collect_steps and pairs must be >= 1 for sensei, motif or fixed")
+    for section in _OWN_KEYS:
+        stage_settings(spec, section)
     return spec
 
 
@@ -120,6 +153,11 @@ def load_spec(path: str | Path) -> ExperimentSpec:
         raise ConfigError(f"{path} must be a YAML mapping (envs: [...], methods: [...], steps: N, ...)")
     names = [f.name for f in dataclasses.fields(ExperimentSpec)]
     for key in data:
+        if key in _OLD_KEYS:
+            new = _OLD_KEYS[key]
+            raise ConfigError(f"{path}: {key} (raw `sensei {new}` flags) is gone; give {new}.* config keys as a "
+                              f"mapping instead, e.g. {new}: {{{'model: gpt-4o' if new == 'annotate' else 'lr: 0.0003'}}} "
+                              f"for --set {new}.{'model=gpt-4o' if new == 'annotate' else 'lr=0.0003'}")
         if key not in names:
             close = difflib.get_close_matches(key, names, n=1)
             hint = f"; did you mean {close[0]!r}?" if close else f" (keys: {', '.join(names)})"

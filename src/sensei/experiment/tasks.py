@@ -1,7 +1,9 @@
-"""The trials of an experiment and the ``sensei`` commands each one runs, as data.
+"""The trials of an experiment and the phase calls each one runs, as data.
 
-This is the one place that knows how a phase is started (today: a ``sensei`` subcommand per
-phase, the same commands as ``sensei pipeline``); the runner only executes the steps.
+This is the one place that knows how a phase is started: a :class:`Step` names a function of
+:mod:`sensei.phases` and its JSON-serialisable keyword arguments (a training step carries its
+fully resolved config as :func:`sensei.config.to_dict`); :mod:`sensei.experiment.worker` makes
+the call and the runner only executes the steps.
 
 Layout under the experiment folder ``OUT``::
 
@@ -14,21 +16,36 @@ Layout under the experiment folder ``OUT``::
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional
 
-from sensei.experiment.spec import MODEL_FREE_METHODS, SEMANTIC_METHODS, ExperimentSpec
+from sensei.errors import ConfigError
+from sensei.experiment.spec import MODEL_FREE_METHODS, SEMANTIC_METHODS, ExperimentSpec, stage_settings
+
+#: Phases whose ``cfg`` keyword is a whole config (sent as :func:`sensei.config.to_dict`).
+CONFIG_PHASES = ("collect", "train", "explore")
 
 
 @dataclass(frozen=True)
 class Step:
-    """One ``sensei`` command of a trial, writing into ``folder`` (``steps``: its env-step target)."""
+    """One phase call of a trial, writing into ``folder`` (``steps``: its env-step target).
+
+    ``name`` names the step's marker and log; ``phase`` is the :mod:`sensei.phases` function called
+    with ``kwargs``. ``error`` is set instead when the step's config did not resolve: running the
+    step then fails with it, so one bad trial is reported without stopping the others.
+    """
 
     name: str
-    argv: tuple[str, ...]
+    phase: str
+    kwargs: dict[str, Any] = field(hash=False)
     folder: Path
     steps: Optional[int] = None
+    error: Optional[str] = None
+
+    def data(self) -> dict[str, Any]:
+        """What the worker runs (and what a finished step's marker records)."""
+        return {"phase": self.phase, "kwargs": self.kwargs}
 
 
 @dataclass(frozen=True)
@@ -55,23 +72,32 @@ def env_slug(env_id: str) -> str:
     return env_id.replace(":", "_").replace("/", "_")
 
 
-def _train_flags(spec: ExperimentSpec, env: str, seed: int, extra: list[str]) -> list[str]:
-    flags = [f"--preset={p}" for p in spec.presets] + ["--env", env, "--seed", str(seed)]
-    for text in [*spec.overrides, *extra, "run.progress=false", f"agent.threads={spec.cpus_per_trial}"]:
-        flags += ["--set", text]
-    return flags
+def _train_step(name: str, phase: str, spec: ExperimentSpec, env: str, seed: int, extra: list[str],
+                folder: Path, steps: int, **kwargs: Any) -> Step:
+    """A training-type step whose config is resolved now from the spec (the CLI's order: flags, then ``--set``)."""
+    from sensei.config import load_config, to_dict
+
+    overrides = [f"env.id={env}", f"run.seed={seed}", f"env.seed={seed}", *spec.overrides, *extra,
+                 "run.progress=false", f"agent.threads={spec.cpus_per_trial}"]
+    kwargs = {"run_dir": str(folder), "steps": steps, **kwargs}
+    try:
+        cfg = to_dict(load_config(spec.presets, overrides))
+    except ConfigError as err:
+        return Step(name, phase, kwargs, folder, steps, error=str(err))
+    return Step(name, phase, {"cfg": cfg, **kwargs}, folder, steps)
 
 
 def _shared_task(spec: ExperimentSpec, out: Path, env: str, seed: int) -> Task:
     root = out / env_slug(env) / f"shared-s{seed}"
     collect, motif = root / "collect", root / "motif"
+    annotate = {"run_dir": str(collect), **stage_settings(spec, "annotate"), "annotator": spec.annotator,
+                "pairs": spec.pairs, "seed": seed, "progress": False}
+    distill = {"run_dir": str(collect), "out": str(motif), **stage_settings(spec, "distill"),
+               "epochs": spec.distill_epochs, "progress": False}
     steps = (
-        Step("collect", ("collect", "--run-dir", str(collect), "--steps", str(spec.collect_steps),
-                         *_train_flags(spec, env, seed, [])), collect, spec.collect_steps),
-        Step("annotate", ("annotate", str(collect), "--annotator", spec.annotator, "--pairs", str(spec.pairs),
-                          "--seed", str(seed), *spec.annotate_args, "--no-progress"), collect),
-        Step("distill", ("distill", str(collect), "--out", str(motif), "--epochs", str(spec.distill_epochs),
-                         *spec.distill_args, "--no-progress"), motif),
+        _train_step("collect", "collect", spec, env, seed, [], collect, spec.collect_steps),
+        Step("annotate", "annotate", annotate, collect),
+        Step("distill", "distill", distill, motif),
     )
     return Task(f"{env}/shared-s{seed}", "shared", env, "-", "shared", seed, steps)
 
@@ -91,15 +117,15 @@ def build_tasks(spec: ExperimentSpec, out: Path) -> list[Task]:
                     run_dir = base / "explore" / f"{method}-s{seed}"
                     extra = [*spec.method_overrides.get(method, []), *variant_overrides]
                     if method in SEMANTIC_METHODS:
-                        motif = shared[seed].run_dir
-                        argv = ("explore", "--behavior", method, "--motif", str(motif))
+                        step = _train_step("explore", "explore", spec, env, seed, extra, run_dir, spec.steps,
+                                           behavior=method, motif=str(shared[seed].run_dir))
                         deps: tuple[str, ...] = (shared[seed].id,)
                     else:
-                        argv, deps = ("train", "--behavior", method), ()
-                    argv += ("--run-dir", str(run_dir), "--steps", str(spec.steps),
-                             *_train_flags(spec, env, seed, extra))
+                        step = _train_step("explore", "train", spec, env, seed, extra, run_dir, spec.steps,
+                                           behavior=method)
+                        deps = ()
                     task = Task(f"{env}/{variant}/explore/{method}-s{seed}", "explore", env, variant, method, seed,
-                                (Step("explore", argv, run_dir, spec.steps),), deps)
+                                (step,), deps)
                     explore[method, seed] = task
                     tasks.append(task)
             if spec.finetune_steps > 0:
@@ -112,16 +138,15 @@ def _finetune_tasks(spec: ExperimentSpec, base: Path, env: str, variant: str,
     """Finetuning from every explored world model, and from scratch (configured like the first one)."""
     with_model = [m for m in spec.methods if m not in MODEL_FREE_METHODS]
     tasks = []
-    common = ("--task", spec.task, "--steps", str(spec.finetune_steps), "--set", "run.progress=false",
-              "--set", f"agent.threads={spec.cpus_per_trial}")
+    overrides = ["run.progress=false", f"agent.threads={spec.cpus_per_trial}"]
     for seed in spec.seeds:
         for method in with_model + (["scratch"] if with_model else []):
             source = explore[(method if method != "scratch" else with_model[0]), seed]
             out_dir = base / "finetune" / f"{method}-s{seed}"
-            argv = ("finetune", str(source.run_dir), *common, "--out", str(out_dir),
-                    *(("--scratch",) if method == "scratch" else ()))
+            kwargs = {"run_dir": str(source.run_dir), "steps": spec.finetune_steps, "task": spec.task,
+                      "scratch": method == "scratch", "out": str(out_dir), "overrides": overrides}
             tasks.append(Task(f"{env}/{variant}/finetune/{method}-s{seed}", "finetune", env, variant, method, seed,
-                              (Step("finetune", argv, out_dir, spec.finetune_steps),), (source.id,)))
+                              (Step("finetune", "finetune", kwargs, out_dir, spec.finetune_steps),), (source.id,)))
     return tasks
 
 
