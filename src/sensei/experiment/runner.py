@@ -5,8 +5,9 @@ Each trial runs its steps (phase calls, see :mod:`sensei.experiment.tasks`) in a
 many Ray CPUs, so Ray never starts more trials than the cores hold; a step's call is
 ``experiment-<step>.step.json`` and its output ``experiment-<step>.log`` in the step's folder.
 A finished step leaves ``experiment-<step>.json`` there; re-running the experiment skips those
-and resumes the others from their run folders' checkpoints. Tune retries a failed trial ``retries`` times; a trial that still fails
-is reported in ``summary.json`` with its error (its dependents as ``blocked``), never dropped.
+and resumes the others from their run folders' checkpoints. Tune retries a failed trial
+``retries`` times; a trial that still fails is reported in ``summary.json`` with its error (its
+dependents as ``blocked``), never dropped.
 Trials run in waves (shared stages and independent runs, then the runs needing R_psi, then
 finetuning), one Tune run per wave, so a trial never holds a CPU while waiting for another.
 """

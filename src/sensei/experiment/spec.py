@@ -155,9 +155,10 @@ def load_spec(path: str | Path) -> ExperimentSpec:
     for key in data:
         if key in _OLD_KEYS:
             new = _OLD_KEYS[key]
+            key_value = ("model", "gpt-4o") if new == "annotate" else ("lr", "0.0003")
             raise ConfigError(f"{path}: {key} (raw `sensei {new}` flags) is gone; give {new}.* config keys as a "
-                              f"mapping instead, e.g. {new}: {{{'model: gpt-4o' if new == 'annotate' else 'lr: 0.0003'}}} "
-                              f"for --set {new}.{'model=gpt-4o' if new == 'annotate' else 'lr=0.0003'}")
+                              f"mapping instead, e.g. {new}: {{{key_value[0]}: {key_value[1]}}} "
+                              f"for --set {new}.{key_value[0]}={key_value[1]}")
         if key not in names:
             close = difflib.get_close_matches(key, names, n=1)
             hint = f"; did you mean {close[0]!r}?" if close else f" (keys: {', '.join(names)})"
