@@ -8,7 +8,8 @@ config's ``num_threads`` no longer has an effect once torch is imported.
 
     /work/sheeprl-venv/bin/python benchmarks/sheeprl_p2e_update.py --size tiny --threads 2 --warmup 1 --iters 3
 
-Prints one JSON line: {"impl": "sheeprl", "size": ..., "sec_per_update": ..., "peak_rss_gb": ..., ...}.
+Prints one JSON line: {"impl": "sheeprl", "size": ..., "sec_per_update": ..., "peak_rss_gb": ...,
+"gflop_per_update": ..., ...}.
 This file only imports sheeprl; it is not part of the sensei package.
 """
 
@@ -148,7 +149,15 @@ def run(fabric, cfg, args) -> dict:
             actions_dim=actions_dim,
         )
 
-    for _ in range(args.warmup):
+    gflop, remaining_warmup = None, args.warmup
+    if args.flops:  # the counted update doubles as the first warm-up update
+        from torch.utils.flop_counter import FlopCounterMode
+
+        counter = FlopCounterMode(display=False)
+        with counter:
+            update()
+        gflop, remaining_warmup = counter.get_total_flops() / 1e9, max(args.warmup - 1, 0)
+    for _ in range(remaining_warmup):
         update()
     start, start_cpu = time.perf_counter(), time.process_time()
     for _ in range(args.iters):
@@ -173,6 +182,7 @@ def run(fabric, cfg, args) -> dict:
         "sec_per_update": elapsed / args.iters,
         "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,  # ru_maxrss is in KiB
         "params": params,
+        "gflop_per_update": gflop,
     }
 
 
@@ -188,6 +198,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--actions", type=int, default=7, help="size of the Discrete action space")
     parser.add_argument("--precision", choices=list(PRECISIONS), default="fp32")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--flops", action=argparse.BooleanOptionalAction, default=True,
+                        help="count the GFLOP of one update (FlopCounterMode) on the first warm-up update")
     args = parser.parse_args(argv)
     if args.iters < 1:
         parser.error("--iters must be >= 1")

@@ -5,10 +5,14 @@ random B16 x T64 batch of 64x64 images with 7 discrete actions, at matched model
 measurement runs in a fresh subprocess so that its peak RSS belongs to one implementation; the
 sheeprl side runs ``benchmarks/sheeprl_p2e_update.py`` with the sheeprl venv's python.
 
-    python benchmarks/update_speed.py --sizes tiny,S --threads 2 --warmup 1 --iters 3
+    python benchmarks/update_speed.py --sizes tiny,S --precision fp32,bf16 --threads 2 --warmup 1 --iters 3
 
-Prints a table and writes the results as JSON to ``--out``. SPEC.md's target: ours >= 3x
-sheeprl's updates/s at tiny and >= 1.5x at S.
+Besides the time, each side reports the GFLOP of one update (torch's FlopCounterMode, counted on
+the first warm-up update) and the GFLOP/s it achieves, next to the machine's matmul peak in fp32
+and bf16 measured in the same run (a 2048^3 matmul, best of several, with the same threads).
+
+Prints a table and writes the results as JSON to ``--out``. Targets (SPEC.md, issue 11): fp32 ours
+>= 3x sheeprl's updates/s at tiny and >= 1.5x at S; bf16 ours >= 8x sheeprl's bf16-mixed at tiny.
 """
 
 from __future__ import annotations
@@ -29,8 +33,46 @@ SHEEPRL_SCRIPT = HERE / "sheeprl_p2e_update.py"
 DEFAULT_SHEEPRL_PYTHON = "/work/sheeprl-venv/bin/python"
 DEFAULT_OUT = HERE / "results" / "update_speed.json"
 SIZES = ("debug", "tiny", "S", "M", "L")
-TARGET_RATIO = {"tiny": 3.0, "S": 1.5}  # SPEC.md, "The number to beat"
+PRECISIONS = ("fp32", "bf16")
+# (precision, size) -> ours / sheeprl updates/s to reach: SPEC.md "The number to beat", issue 11.
+TARGET_RATIO = {("fp32", "tiny"): 3.0, ("fp32", "S"): 1.5, ("bf16", "tiny"): 8.0}
 NUM_ACTIONS = 7  # MiniGrid's action space
+PEAK_SIZE = 2048  # side of the square matmul that measures the peak
+
+
+def matmul_peak(dtype_name: str, size: int = PEAK_SIZE, seconds: float = 1.0) -> float:
+    """Best GFLOP/s of a ``size``^3 matmul in ``dtype_name`` (fp32 | bf16) over about ``seconds``."""
+    import torch
+
+    dtype = {"fp32": torch.float32, "bf16": torch.bfloat16}[dtype_name]
+    a, b = torch.randn(size, size, dtype=dtype), torch.randn(size, size, dtype=dtype)
+    out = torch.empty(size, size, dtype=dtype)
+    torch.mm(a, b, out=out)  # warm-up: thread pool, oneDNN/MKL kernel selection
+    best, deadline = float("inf"), time.perf_counter() + seconds
+    while time.perf_counter() < deadline or best == float("inf"):
+        start = time.perf_counter()
+        torch.mm(a, b, out=out)
+        best = min(best, time.perf_counter() - start)
+    return 2 * size**3 / best / 1e9
+
+
+def measure_peak(threads: int) -> dict:
+    """The matmul peak of this machine at ``threads`` threads, fp32 and bf16 (GFLOP/s)."""
+    import torch
+
+    torch.set_num_threads(threads)
+    return {"impl": "peak", "threads": threads, "size": PEAK_SIZE,
+            **{f"{name}_gflops": matmul_peak(name) for name in PRECISIONS}}
+
+
+def counted_update(update) -> float:
+    """Run ``update()`` once under FlopCounterMode and return its GFLOP (matmuls, convolutions, backward)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    counter = FlopCounterMode(display=False)
+    with counter:
+        update()
+    return counter.get_total_flops() / 1e9
 
 
 def random_batch(batch_size: int, batch_length: int, num_actions: int, seed: int) -> dict:
@@ -54,7 +96,7 @@ def random_batch(batch_size: int, batch_length: int, num_actions: int, seed: int
 
 
 def measure_ours(size: str, threads: int, warmup: int, iters: int, precision: str, channels_last: bool | None,
-                 batch_size: int, batch_length: int, ensemble_size: int, seed: int) -> dict:
+                 batch_size: int, batch_length: int, ensemble_size: int, seed: int, count_flops: bool) -> dict:
     """Build sensei's p2e agent (with a task policy, as sheeprl's p2e trains one) and time train_step."""
     import gymnasium as gym
     import numpy as np
@@ -81,7 +123,10 @@ def measure_ours(size: str, threads: int, warmup: int, iters: int, precision: st
     obs_space = gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)})
     agent = Agent(obs_space, gym.spaces.Discrete(NUM_ACTIONS), cfg)
     batch = random_batch(batch_size, batch_length, NUM_ACTIONS, seed)
-    for _ in range(warmup):
+    gflop, remaining_warmup = None, warmup
+    if count_flops:  # the counted update doubles as the first warm-up update
+        gflop, remaining_warmup = counted_update(lambda: agent.train_step(batch)), max(warmup - 1, 0)
+    for _ in range(remaining_warmup):
         agent.train_step(batch)
     start, start_cpu = time.perf_counter(), time.process_time()
     for _ in range(iters):
@@ -102,6 +147,7 @@ def measure_ours(size: str, threads: int, warmup: int, iters: int, precision: st
         "sec_per_update": elapsed / iters,
         "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,  # ru_maxrss is in KiB
         "params": sum(agent.parameter_count().values()),
+        "gflop_per_update": gflop,
     }
 
 
@@ -119,38 +165,50 @@ def run_child(command: list[str], threads: int, timeout: float | None) -> dict:
     return json.loads(lines[-1])
 
 
-def common_flags(args: argparse.Namespace, size: str) -> list[str]:
-    return ["--size", size, "--threads", str(args.threads), "--warmup", str(args.warmup), "--iters", str(args.iters),
-            "--batch-size", str(args.batch_size), "--batch-length", str(args.batch_length),
-            "--ensemble-size", str(args.ensemble_size), "--precision", args.precision, "--seed", str(args.seed)]
+def common_flags(args: argparse.Namespace, size: str, precision: str) -> list[str]:
+    flags = ["--size", size, "--threads", str(args.threads), "--warmup", str(args.warmup), "--iters", str(args.iters),
+             "--batch-size", str(args.batch_size), "--batch-length", str(args.batch_length),
+             "--ensemble-size", str(args.ensemble_size), "--precision", precision, "--seed", str(args.seed)]
+    return flags + ([] if args.flops else ["--no-flops"])
 
 
-def ours_command(args: argparse.Namespace, size: str) -> list[str]:
-    command = [sys.executable, str(Path(__file__).resolve()), "--measure-ours", *common_flags(args, size)]
+def ours_command(args: argparse.Namespace, size: str, precision: str) -> list[str]:
+    command = [sys.executable, str(Path(__file__).resolve()), "--measure-ours", *common_flags(args, size, precision)]
     if args.channels_last is not None:
         command.append("--channels-last" if args.channels_last else "--no-channels-last")
     return command
 
 
-def sheeprl_command(args: argparse.Namespace, size: str) -> list[str]:
-    return [args.sheeprl_python, str(SHEEPRL_SCRIPT), "--actions", str(NUM_ACTIONS), *common_flags(args, size)]
+def sheeprl_command(args: argparse.Namespace, size: str, precision: str) -> list[str]:
+    return [args.sheeprl_python, str(SHEEPRL_SCRIPT), "--actions", str(NUM_ACTIONS),
+            *common_flags(args, size, precision)]
 
 
-def compare(ours: dict, sheeprl: dict | None) -> dict:
-    """Updates/s of each side and ours / sheeprl's (None where a side failed or was skipped)."""
+def peak_command(args: argparse.Namespace) -> list[str]:
+    return [sys.executable, str(Path(__file__).resolve()), "--measure-peak", "--threads", str(args.threads)]
+
+
+def compare(ours: dict, sheeprl: dict | None, peak: dict | None, precision: str) -> dict:
+    """Updates/s and GFLOP/s of each side, ours / sheeprl's, and the share of ``precision``'s matmul peak."""
     row = {"ours": ours, "sheeprl": sheeprl, "ratio": None}
+    peak_gflops = peak.get(f"{precision}_gflops") if peak else None
     for side in ("ours", "sheeprl"):
         result = row[side]
         if result and "sec_per_update" in result:
             result["updates_per_sec"] = 1.0 / result["sec_per_update"]
+            if result.get("gflop_per_update"):
+                result["gflops"] = result["gflop_per_update"] / result["sec_per_update"]
+                if peak_gflops:
+                    result["peak_fraction"] = result["gflops"] / peak_gflops
     if "updates_per_sec" in ours and sheeprl and "updates_per_sec" in sheeprl:
         row["ratio"] = ours["updates_per_sec"] / sheeprl["updates_per_sec"]
     return row
 
 
-def format_table(rows: dict[str, dict]) -> str:
-    """The results as a markdown table, one row per size."""
-    columns = ["size", "ours s/update", "sheeprl s/update", "ours updates/s", "sheeprl updates/s", "ratio", "target",
+def format_table(rows: dict[tuple[str, str], dict]) -> str:
+    """The results as a markdown table, one row per (precision, size)."""
+    columns = ["precision", "size", "ours s/update", "sheeprl s/update", "ratio", "target", "ours GFLOP/update",
+               "ours GFLOP/s", "ours % of peak", "sheeprl GFLOP/update", "sheeprl GFLOP/s", "sheeprl % of peak",
                "ours peak RSS GB", "sheeprl peak RSS GB", "params ours / sheeprl (M)"]
 
     def cell(result: dict | None, key: str, fmt: str, scale: float = 1.0) -> str:
@@ -158,18 +216,22 @@ def format_table(rows: dict[str, dict]) -> str:
             return "skipped"
         if "error" in result:
             return "failed"
+        if result.get(key) is None:
+            return "-"
         return format(result[key] * scale, fmt)
 
     lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    for size, row in rows.items():
+    for (precision, size), row in rows.items():
         ours, sheeprl = row["ours"], row["sheeprl"]
-        target = TARGET_RATIO.get(size)
+        target = TARGET_RATIO.get((precision, size))
         cells = [
-            size,
+            precision, size,
             cell(ours, "sec_per_update", ".2f"), cell(sheeprl, "sec_per_update", ".2f"),
-            cell(ours, "updates_per_sec", ".3f"), cell(sheeprl, "updates_per_sec", ".3f"),
             "-" if row["ratio"] is None else f"{row['ratio']:.2f}x",
             "-" if target is None else f">= {target:g}x",
+            cell(ours, "gflop_per_update", ".0f"), cell(ours, "gflops", ".1f"), cell(ours, "peak_fraction", ".1%"),
+            cell(sheeprl, "gflop_per_update", ".0f"), cell(sheeprl, "gflops", ".1f"),
+            cell(sheeprl, "peak_fraction", ".1%"),
             cell(ours, "peak_rss_gb", ".2f"), cell(sheeprl, "peak_rss_gb", ".2f"),
             f"{cell(ours, 'params', '.1f', 1e-6)} / {cell(sheeprl, 'params', '.1f', 1e-6)}",
         ]
@@ -201,8 +263,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--batch-length", type=int, default=64)
     parser.add_argument("--ensemble-size", type=int, default=8)
-    parser.add_argument("--precision", choices=("fp32", "bf16"), default="fp32",
-                        help="bf16: autocast for ours, fabric bf16-mixed for sheeprl")
+    parser.add_argument("--precision", default="fp32",
+                        help="comma-separated from fp32, bf16 (bf16: autocast for ours, fabric bf16-mixed for sheeprl)")
+    parser.add_argument("--flops", action=argparse.BooleanOptionalAction, default=True,
+                        help="count each side's GFLOP per update on its first warm-up update")
     parser.add_argument("--channels-last", action=argparse.BooleanOptionalAction, default=None,
                         help="ours only: agent.channels_last (default: the config's)")
     parser.add_argument("--seed", type=int, default=0)
@@ -212,7 +276,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--timeout", type=float, default=None, help="seconds allowed per measurement")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="where the JSON results are written")
     parser.add_argument("--measure-ours", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--measure-peak", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    args.precision_list = [p.strip() for p in args.precision.split(",") if p.strip()]
+    if not args.precision_list or any(p not in PRECISIONS for p in args.precision_list):
+        parser.error(f"--precision must be a comma-separated list from {', '.join(PRECISIONS)}")
     args.size_list = [s.strip() for s in args.sizes.split(",") if s.strip()]
     unknown = [s for s in args.size_list if s not in SIZES]
     if unknown:
@@ -225,9 +293,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     if args.measure_ours:
-        result = measure_ours(args.size or args.size_list[0], args.threads, args.warmup, args.iters, args.precision,
-                              args.channels_last, args.batch_size, args.batch_length, args.ensemble_size, args.seed)
+        result = measure_ours(args.size or args.size_list[0], args.threads, args.warmup, args.iters,
+                              args.precision_list[0], args.channels_last, args.batch_size, args.batch_length,
+                              args.ensemble_size, args.seed, args.flops)
         print(json.dumps(result), flush=True)
+        return 0
+    if args.measure_peak:
+        print(json.dumps(measure_peak(args.threads)), flush=True)
         return 0
 
     run_sheeprl = not args.skip_sheeprl
@@ -237,20 +309,30 @@ def main(argv: list[str] | None = None) -> int:
         run_sheeprl = False
 
     info = machine_info()
-    rows: dict[str, dict] = {}
-    for size in args.size_list:
-        print(f"[{size}] sensei ...", file=sys.stderr, flush=True)
-        ours = run_child(ours_command(args, size), args.threads, args.timeout)
-        sheeprl = None
-        if run_sheeprl:
-            print(f"[{size}] sheeprl ...", file=sys.stderr, flush=True)
-            sheeprl = run_child(sheeprl_command(args, size), args.threads, args.timeout)
-        for name, result in (("sensei", ours), ("sheeprl", sheeprl)):
-            if result and "error" in result:
-                print(f"[{size}] {name} failed: {result['error']}", file=sys.stderr)
-        rows[size] = compare(ours, sheeprl)
+    print("matmul peak ...", file=sys.stderr, flush=True)
+    peak = run_child(peak_command(args), args.threads, args.timeout)
+    if "error" in peak:
+        print(f"peak measurement failed: {peak['error']}", file=sys.stderr)
+        peak = None
+    rows: dict[tuple[str, str], dict] = {}
+    for precision in args.precision_list:
+        for size in args.size_list:
+            tag = f"[{precision} {size}]"
+            print(f"{tag} sensei ...", file=sys.stderr, flush=True)
+            ours = run_child(ours_command(args, size, precision), args.threads, args.timeout)
+            sheeprl = None
+            if run_sheeprl:
+                print(f"{tag} sheeprl ...", file=sys.stderr, flush=True)
+                sheeprl = run_child(sheeprl_command(args, size, precision), args.threads, args.timeout)
+            for name, result in (("sensei", ours), ("sheeprl", sheeprl)):
+                if result and "error" in result:
+                    print(f"{tag} {name} failed: {result['error']}", file=sys.stderr)
+            rows[(precision, size)] = compare(ours, sheeprl, peak, precision)
     info["loadavg_1m_end"] = os.getloadavg()[0]
 
+    if peak:
+        print(f"matmul peak ({PEAK_SIZE}^3, {args.threads} threads): fp32 {peak['fp32_gflops']:.0f} GFLOP/s, "
+              f"bf16 {peak['bf16_gflops']:.0f} GFLOP/s")
     print(format_table(rows))
     if max(info["loadavg_1m_start"], info["loadavg_1m_end"]) > args.threads + 0.5:
         print(f"note: load average {info['loadavg_1m_start']:.1f} -> {info['loadavg_1m_end']:.1f} on "
@@ -258,8 +340,10 @@ def main(argv: list[str] | None = None) -> int:
     report = {
         "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
         "machine": info,
-        "settings": {k: v for k, v in vars(args).items() if k not in ("measure_ours", "size", "sizes", "out")},
-        "results": rows,
+        "settings": {k: v for k, v in vars(args).items()
+                     if k not in ("measure_ours", "measure_peak", "size", "sizes", "precision", "out")},
+        "matmul_peak": peak,
+        "results": [{"precision": precision, "size": size, **row} for (precision, size), row in rows.items()],
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=2, default=str) + "\n")

@@ -189,6 +189,8 @@ class AnnotateConfig:
     api_key_env: str = "OPENAI_API_KEY"  # environment variable holding the API key (never stored)
     temperature: float = 0.2  # sampling temperature (paper: 0.2)
     detail: Literal["low", "high", "auto"] = "low"  # image detail sent to the endpoint
+    image_format: Literal["png", "jpeg"] = "png"  # how frames are sent: png (lossless) or jpeg (smaller, lossy)
+    jpeg_quality: int = 90  # JPEG quality 1..95 when image_format is jpeg
     max_tokens: Optional[int] = None  # reply length cap (default: from the prompt)
     timeout: float = 60.0  # seconds per request attempt
     retries: int = 6  # retries on 429 / 5xx / timeouts, with backoff

@@ -1,8 +1,11 @@
 """Annotation through any OpenAI-compatible chat endpoint with image input.
 
 Works with the OpenAI API (GPT-4o), vLLM, Ollama, llama.cpp server and others that speak
-``/v1/chat/completions`` with ``image_url`` parts. Images go as base64 PNG data URLs. The API
-key is read from an environment variable and is never logged or stored.
+``/v1/chat/completions`` with ``image_url`` parts. Images go as base64 PNG (lossless, the
+default) or JPEG data URLs; each distinct frame is encoded once (a content-keyed cache, so a frame
+shared by several pairs or a multi-turn prompt's context image is not re-encoded) in a thread pool,
+so the event loop that keeps the requests in flight never waits on an encoder. The API key is read
+from an environment variable and is never logged or stored.
 
 The SDK's own retries are switched off so that every attempt is counted here: 408, 409, 429,
 5xx, timeouts and connection errors are retried with exponential backoff and jitter (honouring
@@ -13,10 +16,14 @@ from __future__ import annotations
 
 import asyncio
 import base64
+import hashlib
 import io
 import os
 import random
+import threading
 import time
+from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from PIL import Image
@@ -28,17 +35,83 @@ from sensei.annotate.prompts import Message
 from sensei.errors import ConfigError
 
 RETRYABLE_STATUS = (408, 409, 429)
+IMAGE_FORMATS = ("png", "jpeg")
 
 
-def png_data_url(image: np.ndarray) -> str:
-    """An HxWx3 uint8 image as a ``data:image/png;base64,...`` URL."""
+def image_data_url(image: np.ndarray, image_format: str = "png", quality: int = 90) -> str:
+    """An HxWx3 uint8 image as a ``data:image/png;base64,...`` (or ``image/jpeg``, at ``quality``) URL."""
+    if image_format not in IMAGE_FORMATS:
+        raise ConfigError(f"annotate.image_format must be one of {', '.join(IMAGE_FORMATS)}, got {image_format!r}")
     buf = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8)).save(buf, format="PNG")
-    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+    pil = Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8))
+    if image_format == "png":
+        pil.save(buf, format="PNG")
+    else:
+        pil.save(buf, format="JPEG", quality=quality)
+    return f"data:image/{image_format};base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
-def to_openai_messages(messages: list[Message], detail: str) -> list[dict]:
+class ImageEncoder:
+    """Data URLs of frames, each distinct frame encoded once, the encoding done in a thread pool.
+
+    The cache is keyed by a hash of the pixels (and shape), least recently used entries dropped
+    beyond ``cache_mb`` of URLs. PIL's encoders and zlib release the GIL, so the pool's threads
+    encode in parallel with each other and with the event loop.
+    """
+
+    def __init__(self, image_format: str = "png", quality: int = 90, cache_mb: float = 64.0,
+                 workers: int | None = None):
+        if image_format not in IMAGE_FORMATS:
+            raise ConfigError(f"annotate.image_format must be one of {', '.join(IMAGE_FORMATS)}, "
+                              f"got {image_format!r}")
+        if not 1 <= quality <= 95:
+            raise ConfigError(f"annotate.jpeg_quality must be in 1..95, got {quality}")
+        self.image_format, self.quality = image_format, quality
+        self.cache_chars = int(cache_mb * 2**20)
+        self.encoded = 0  # frames actually encoded (cache misses)
+        self._cache: OrderedDict[bytes, str] = OrderedDict()
+        self._cached_chars = 0
+        self._lock = threading.Lock()
+        self._pool = ThreadPoolExecutor(max_workers=workers or min(4, os.cpu_count() or 1),
+                                        thread_name_prefix="sensei-encode")
+
+    def url(self, image: np.ndarray) -> str:
+        """The data URL of ``image``, from the cache when this frame was encoded before (thread-safe)."""
+        image = np.ascontiguousarray(image, dtype=np.uint8)
+        digest = hashlib.blake2b(np.asarray(image.shape, np.int64).tobytes(), digest_size=16)
+        digest.update(image.data)
+        key = digest.digest()
+        with self._lock:
+            url = self._cache.get(key)
+            if url is not None:
+                self._cache.move_to_end(key)
+                return url
+        url = image_data_url(image, self.image_format, self.quality)
+        with self._lock:
+            if key not in self._cache:
+                self.encoded += 1
+                self._cache[key] = url
+                self._cached_chars += len(url)
+                while self._cached_chars > self.cache_chars and len(self._cache) > 1:
+                    self._cached_chars -= len(self._cache.popitem(last=False)[1])
+        return url
+
+    async def urls(self, images: list[np.ndarray]) -> list[str]:
+        """The data URLs of ``images``, computed in the pool while the event loop goes on."""
+        if not images:
+            return []
+        loop = asyncio.get_running_loop()
+        return list(await loop.run_in_executor(self._pool, lambda: [self.url(image) for image in images]))
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+async def to_openai_messages(messages: list[Message], detail: str, encoder: ImageEncoder) -> list[dict]:
     """Our conversation as chat-completions messages (text parts and image_url parts)."""
+    images = [part for message in messages if message.role != "assistant"
+              for part in message.parts if not isinstance(part, str)]
+    urls = iter(await encoder.urls(images))
     out = []
     for message in messages:
         if message.role == "assistant":
@@ -49,7 +122,7 @@ def to_openai_messages(messages: list[Message], detail: str) -> list[dict]:
             if isinstance(part, str):
                 content.append({"type": "text", "text": part})
             else:
-                content.append({"type": "image_url", "image_url": {"url": png_data_url(part), "detail": detail}})
+                content.append({"type": "image_url", "image_url": {"url": next(urls), "detail": detail}})
         out.append({"role": message.role, "content": content})
     return out
 
@@ -80,7 +153,7 @@ class OpenAIAnnotator(Annotator):
                  temperature: float = 0.2, detail: str = "low", max_tokens: int = 16,
                  timeout: float = 60.0, retries: int = 6, backoff: float = 1.0, max_backoff: float = 60.0,
                  rate_limit: float | None = None, max_connections: int = 128,
-                 prices: PriceTable | None = None):
+                 prices: PriceTable | None = None, image_format: str = "png", jpeg_quality: int = 90):
         import openai
 
         if detail not in ("low", "high", "auto"):
@@ -102,6 +175,7 @@ class OpenAIAnnotator(Annotator):
         self.max_backoff = max_backoff
         self.prices = prices or load_prices()
         self.limiter = RateLimiter(rate_limit)
+        self.encoder = ImageEncoder(image_format, jpeg_quality)
         self.retried = 0  # attempts beyond the first, summed over all requests
         self._openai = openai
         # Keep a connection alive per request in flight (the SDK keeps 100): reconnecting costs a round trip.
@@ -118,8 +192,8 @@ class OpenAIAnnotator(Annotator):
         started = time.time()
         if query.conversation is None:
             raise AnnotatorError("the openai annotator needs a prompt conversation")
-        response, attempts, error = await self._create(to_openai_messages(query.conversation, self.detail),
-                                                       self.max_tokens)
+        messages = await to_openai_messages(query.conversation, self.detail, self.encoder)
+        response, attempts, error = await self._create(messages, self.max_tokens)
         if response is None:
             return Answer(None, "", attempts=attempts, error=error, started=started, finished=time.time())
         raw = _reply_text(response)
@@ -130,7 +204,8 @@ class OpenAIAnnotator(Annotator):
 
     async def complete(self, messages: list[Message]) -> Completion:
         max_tokens = max(self.max_tokens, 1024)  # a description, not a one-word answer
-        response, _, error = await self._create(to_openai_messages(messages, self.detail), max_tokens)
+        response, _, error = await self._create(await to_openai_messages(messages, self.detail, self.encoder),
+                                                max_tokens)
         if response is None:
             raise AnnotatorError(f"the context question failed after {self.retries + 1} attempts: {error}")
         prompt_tokens, completion_tokens = _usage(response)
@@ -169,6 +244,7 @@ class OpenAIAnnotator(Annotator):
 
     async def aclose(self) -> None:
         await self._client.close()
+        self.encoder.close()
 
 
 def _reply_text(response) -> str:

@@ -58,7 +58,8 @@ def make_annotator(cfg: AnnotateConfig, max_tokens: int) -> Annotator:
     return OpenAIAnnotator(cfg.model, base_url=cfg.base_url, api_key_env=cfg.api_key_env,
                            temperature=cfg.temperature, detail=cfg.detail, max_tokens=max_tokens,
                            timeout=cfg.timeout, retries=cfg.retries, rate_limit=cfg.rate_limit,
-                           max_connections=cfg.concurrency, prices=load_prices(cfg.prices))
+                           max_connections=cfg.concurrency, prices=load_prices(cfg.prices),
+                           image_format=cfg.image_format, jpeg_quality=cfg.jpeg_quality)
 
 
 def run_annotation(run_dir: Path, cfg: AnnotateConfig, env_id: str | None = None, log=print):
