@@ -7,7 +7,6 @@ model, the critics and the tests share one implementation.
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor
 
 
@@ -45,8 +44,8 @@ class TwoHot(torch.nn.Module):
         return target
 
     def decode(self, logits: Tensor) -> Tensor:
-        """(..., bins) logits -> (...,) the symexp of the expected bin value."""
-        return symexp((torch.softmax(logits.float(), -1) * self.bins).sum(-1))
+        """(..., bins) logits -> (...,) the symexp of the expected bin value (in fp32)."""
+        return symexp(torch.matmul(torch.softmax(logits.float(), -1), self.bins))
 
     def nll(self, log_probs: Tensor, x: Tensor) -> Tensor:
         """(..., bins) log-probabilities, (...,) targets -> (...,) cross-entropy against the twohot code of x."""
@@ -73,18 +72,26 @@ def unimix_logits(logits: Tensor, unimix: float) -> Tensor:
     return torch.log(unimix_probs(logits, unimix))
 
 
+def onehot(index: Tensor, classes: int, dtype: torch.dtype) -> Tensor:
+    """(...,) class indices -> (..., classes) one-hot in ``dtype`` (a scatter: no int64 intermediate)."""
+    out = torch.zeros(*index.shape, classes, dtype=dtype, device=index.device)
+    return out.scatter_(-1, index.unsqueeze(-1), 1.0)
+
+
 def sample_onehot(probs: Tensor) -> Tensor:
     """A one-hot sample of the categorical ``probs`` over the last axis, with straight-through gradients."""
     # Inverse-CDF sampling: one uniform per categorical, no logs (cheaper than Gumbel-max on CPU).
     uniform = torch.rand(*probs.shape[:-1], 1, device=probs.device, dtype=probs.dtype)
     index = (probs.cumsum(-1) < uniform).sum(-1).clamp_(max=probs.shape[-1] - 1)
-    onehot = F.one_hot(index, probs.shape[-1]).to(probs.dtype)
-    return onehot + (probs - probs.detach())
+    sample = onehot(index, probs.shape[-1], probs.dtype)
+    if not probs.requires_grad:  # probs - probs.detach() is exactly 0: skip the two passes
+        return sample
+    return sample + (probs - probs.detach())
 
 
 def mode_onehot(log_probs: Tensor) -> Tensor:
     """The most likely class as a one-hot vector (no gradient)."""
-    return F.one_hot(log_probs.argmax(-1), log_probs.shape[-1]).to(log_probs.dtype)
+    return onehot(log_probs.detach().argmax(-1), log_probs.shape[-1], log_probs.dtype)
 
 
 def categorical_entropy(log_probs: Tensor) -> Tensor:

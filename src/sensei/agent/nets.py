@@ -6,13 +6,25 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from sensei.agent.distributions import onehot
+
+
+def compute_dtype(x: Tensor) -> torch.dtype:
+    """The dtype a matmul on float ``x`` runs in here: autocast's (bf16) inside an enabled autocast region."""
+    if torch.is_autocast_enabled(x.device.type):
+        return torch.get_autocast_dtype(x.device.type)
+    return x.dtype if x.is_floating_point() else torch.float32
+
 
 class LatentFeat:
     """The features cat(h, z) with the one-hot z kept as class indices.
 
     Imagination without gradients passes these instead of the dense (..., deter + stoch*classes)
     features: an :class:`MLP`'s first layer then sums ``stoch`` weight rows (``embedding_bag``)
-    instead of multiplying by a mostly-zero matrix, about 5x cheaper at 32x32 latents.
+    instead of multiplying by a mostly-zero matrix, about 5x cheaper at 32x32 latents in fp32.
+    Where the first layer needs a gradient under bf16 autocast (critics trained on imagined
+    states), the one-hot matmul on the matrix units is faster than embedding_bag's backward
+    (a scatter-add), and the layer runs dense.
     """
 
     __slots__ = ("deter", "index", "classes")
@@ -22,8 +34,11 @@ class LatentFeat:
 
     @classmethod
     def from_dense(cls, deter: Tensor, stoch: Tensor, classes: int) -> "LatentFeat":
-        """From h and the flattened one-hot z (..., stoch*classes)."""
-        return cls(deter, stoch.unflatten(-1, (-1, classes)).argmax(-1), classes)
+        """From h and the flattened, exactly one-hot z (..., stoch*classes), e.g. a straight-through sample."""
+        # The class index of a one-hot row is its dot product with 0..classes-1: one matvec, ~8x faster than argmax.
+        values = torch.arange(classes, dtype=torch.float32, device=stoch.device)
+        index = torch.matmul(stoch.detach().unflatten(-1, (-1, classes)).float(), values)
+        return cls(deter, index.round_().long(), classes)
 
     def __getitem__(self, item) -> "LatentFeat":
         return LatentFeat(self.deter[item], self.index[item], self.classes)
@@ -35,10 +50,10 @@ class LatentFeat:
     def detach(self) -> "LatentFeat":
         return LatentFeat(self.deter.detach(), self.index, self.classes)
 
-    def dense(self) -> Tensor:
-        """The equivalent dense features cat(h, one_hot(z))."""
-        onehot = F.one_hot(self.index, self.classes).flatten(-2).to(self.deter.dtype)
-        return torch.cat([self.deter, onehot], -1)
+    def dense(self, dtype: torch.dtype | None = None) -> Tensor:
+        """The equivalent dense features cat(h, one_hot(z)), in ``dtype`` (default h's)."""
+        dtype = dtype or self.deter.dtype
+        return torch.cat([self.deter.to(dtype), onehot(self.index, self.classes, dtype).flatten(-2)], -1)
 
 
 class MLP(nn.Module):
@@ -67,12 +82,19 @@ class MLP(nn.Module):
         if not len(self.hidden):
             raise ValueError("LatentFeat inputs need an MLP with at least one hidden layer")
         first = self.hidden[0]
+        dtype = compute_dtype(feat.deter)
+        if dtype != torch.float32 and torch.is_grad_enabled() and first.weight.requires_grad:
+            return first(feat.dense(dtype))  # see LatentFeat: the matrix units beat embedding_bag's backward
         deter_dim, stoch = feat.deter.shape[-1], feat.index.shape[-1]
         offsets = torch.arange(stoch, device=feat.index.device) * feat.classes
         index = (feat.index + offsets).reshape(-1, stoch)  # rows of the z part of the weight
-        z_weight = first.weight[:, deter_dim:].t().contiguous()  # (stoch*classes, units); strided gathers are slow
+        # (stoch*classes, units) in the compute dtype, contiguous (strided gathers are slow).
+        z_weight = first.weight[:, deter_dim:].t()
+        z_weight = (z_weight.to(dtype, memory_format=torch.contiguous_format) if z_weight.dtype != dtype
+                    else z_weight.contiguous())
         z_part = F.embedding_bag(index, z_weight, mode="sum")
-        return F.linear(feat.deter, first.weight[:, :deter_dim]) + z_part.view(*feat.deter.shape[:-1], -1)
+        deter_part = F.linear(feat.deter, first.weight[:, :deter_dim])
+        return deter_part + z_part.view(*feat.deter.shape[:-1], -1).to(deter_part.dtype)
 
 
 class LayerNormGRUCell(nn.Module):
@@ -120,7 +142,12 @@ class ConvEncoder(nn.Module):
 
     def forward(self, image: Tensor) -> Tensor:
         # image: (N, 64, 64, 3) uint8; permuting NHWC gives channels_last NCHW without a copy.
-        x = image.permute(0, 3, 1, 2).float() / 255.0 - 0.5
+        x = image.permute(0, 3, 1, 2)
+        dtype = compute_dtype(x)
+        if dtype == torch.float32:
+            x = x.float() / 255.0 - 0.5
+        else:  # straight to the conv's dtype: x - 127.5 is exact in bf16, one rounding in the division
+            x = x.to(dtype).sub_(127.5).div_(255.0)
         if not self.channels_last:
             x = x.contiguous()
         return self.net(x).flatten(1)  # (N, 8*depth*4*4)
