@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 from sensei import paths
+from sensei.agent.behaviors import behavior_spec, reward_sources
 from sensei.config import (TRAINING_SECTIONS, Config, changed_keys, describe_changes, read_config, save_config,
                            to_dict)
 from sensei.data import chunks
@@ -39,7 +40,7 @@ from sensei.progress import ProgressBar
 from sensei.utils import (JsonlWriter, atomic_save, atomic_write_text, clean_tmp_files, resolve_device,
                           seed_everything, truncate_jsonl)
 
-CHECKPOINT = paths.CHECKPOINT
+CHECKPOINT = paths.CHECKPOINT_FILE
 # Keys that may differ between the saved config of a run and the command resuming it.
 RESUMABLE_CHANGES = {"run.steps", "run.progress", "run.log_every", "run.checkpoint_every",
                      "run.eval_every", "agent.threads", "agent.device",
@@ -50,7 +51,7 @@ def prepare_run_dir(run_dir: str | Path, cfg: Config, kind: str = "train",
                     init_from: str | Path | None = None, replay_sources: tuple = ()) -> dict[str, Any]:
     """Create or reopen a run folder (a reopened one must have the same config); returns run.json."""
     run_dir = Path(run_dir)
-    saved_path = run_dir / paths.CONFIG
+    saved_path = run_dir / paths.CONFIG_FILE
     if saved_path.exists():
         saved = read_config(saved_path)
         changed = changed_keys(saved, cfg, sections=TRAINING_SECTIONS, allowed=RESUMABLE_CHANGES)
@@ -61,7 +62,7 @@ def prepare_run_dir(run_dir: str | Path, cfg: Config, kind: str = "train",
     run_dir.mkdir(parents=True, exist_ok=True)
     clean_tmp_files(run_dir)
     save_config(cfg, saved_path)
-    info_path = run_dir / paths.RUN_INFO
+    info_path = run_dir / paths.RUN_INFO_FILE
     if not info_path.exists():
         atomic_write_text(info_path, json.dumps({
             "kind": kind, "env": cfg.env.id, "behavior": cfg.behavior.name,
@@ -73,28 +74,36 @@ def prepare_run_dir(run_dir: str | Path, cfg: Config, kind: str = "train",
 
 
 class ActionCodec:
-    """Env actions <-> the float vectors the agent and the replay use (one-hot for Discrete)."""
+    """The one conversion from the policy's normalised actions (what the replay stores) to env units.
+
+    Policy actions are one-hot vectors for Discrete spaces and [-1, 1] vectors for Box spaces,
+    mapped linearly onto [low, high] (dimensions without finite bounds stay in [-1, 1]).
+    """
 
     def __init__(self, space: gym.Space):
         if isinstance(space, gym.spaces.Discrete):
             self.discrete, self.dim = True, int(space.n)
         elif isinstance(space, gym.spaces.Box):
             self.discrete, self.dim = False, int(np.prod(space.shape))
-            self.low, self.high, self.shape = space.low.flatten(), space.high.flatten(), space.shape
+            low, high = space.low.flatten().astype(np.float64), space.high.flatten().astype(np.float64)
+            bounded = np.isfinite(low) & np.isfinite(high)
+            self.low, self.high = np.where(bounded, low, -1.0), np.where(bounded, high, 1.0)
+            self.shape, self.dtype = space.shape, space.dtype
         else:
             raise SenseiError(f"action space {space} is not supported (Discrete or Box only)")
 
     def random(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        """``n`` uniformly random actions as agent vectors."""
+        """``n`` uniformly random policy actions (N, A) float32."""
         if self.discrete:
             return np.eye(self.dim, dtype=np.float32)[rng.integers(0, self.dim, n)]
-        return rng.uniform(self.low, self.high, (n, self.dim)).astype(np.float32)
+        return rng.uniform(-1.0, 1.0, (n, self.dim)).astype(np.float32)
 
     def to_env(self, vec: np.ndarray):
-        """One agent vector -> the env's action."""
+        """One policy action (A,) -> the env's action."""
         if self.discrete:
             return int(np.argmax(vec))
-        return np.clip(vec, self.low, self.high).reshape(self.shape).astype(np.float32)
+        unit = (np.clip(vec, -1.0, 1.0) + 1.0) / 2.0
+        return (self.low + unit * (self.high - self.low)).reshape(self.shape).astype(self.dtype)
 
 
 class _Episode:
@@ -116,7 +125,7 @@ class Trainer:
                  init_from: str | Path | None = None, replay_sources: tuple = ()):
         """``init_from``: a run folder whose world model initialises this run's (finetuning);
         ``replay_sources``: run folders whose replay is sampled too. Both are kept in run.json."""
-        if scorer is None and not cfg.motif.checkpoint and cfg.behavior.name in ("sensei", "motif", "fixed"):
+        if scorer is None and not cfg.motif.checkpoint and behavior_spec(cfg.behavior.name).needs_motif:
             raise ConfigError(f"behavior {cfg.behavior.name!r} needs a semantic reward model: "
                               "motif.checkpoint=FOLDER (written by `sensei distill`)")
         self.info = prepare_run_dir(run_dir, cfg, kind, init_from, replay_sources)
@@ -171,14 +180,14 @@ class Trainer:
         resumed = self._load_checkpoint(agent, replay, counters, totals)
         if resumed:
             rng = np.random.default_rng([cfg.run.seed, counters["env_steps"]])
-            for name in (paths.METRICS, paths.EPISODES):
+            for name in (paths.METRICS_FILE, paths.EPISODES_FILE):
                 truncate_jsonl(self.run_dir / name, "env_steps", counters["env_steps"])
         elif self.info.get("init_from"):
             load_world_model(agent, self.info["init_from"])
 
-        metrics_log = JsonlWriter(self.run_dir / paths.METRICS)
-        episode_log = JsonlWriter(self.run_dir / paths.EPISODES)
-        tb = _tensorboard(self.run_dir / paths.TENSORBOARD)
+        metrics_log = JsonlWriter(self.run_dir / paths.METRICS_FILE)
+        episode_log = JsonlWriter(self.run_dir / paths.EPISODES_FILE)
+        tb = _tensorboard(self.run_dir / paths.TB_DIR)
         streams = [chunks.new_stream_id(i) for i in range(envs.num)]
         episodes = [_Episode(envs.interaction_names) for _ in range(envs.num)]
         zero_action = np.zeros(codec.dim, np.float32)
@@ -204,7 +213,7 @@ class Trainer:
                            f"({counters['updates']} updates, {len(replay)} steps in replay)")
         try:
             while counters["env_steps"] < cfg.run.steps:
-                random_phase = counters["env_steps"] < cfg.run.prefill or cfg.behavior.name == "random"
+                random_phase = counters["env_steps"] < cfg.run.prefill or not reward_sources(cfg.behavior)
                 if random_phase:
                     actions = codec.random(rng, envs.num)
                 else:

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import yaml
 
-from sensei.config import BEHAVIORS, add_config_arguments, config_from_args, keys_help, to_dict
+from sensei.agent.behaviors import BEHAVIORS, SEMANTIC_BEHAVIORS
+from sensei.config import add_config_arguments, config_from_args, keys_help, to_dict
 
 
 def register(sub) -> None:
@@ -18,7 +19,7 @@ def register(sub) -> None:
     explore = sub.add_parser(
         "explore", help="explore with SENSEI (or the motif / fixed ablations) using a distilled R_psi")
     explore.add_argument("--motif", required=True, metavar="CKPT", help="reward model folder from `sensei distill`")
-    explore.add_argument("--behavior", choices=("sensei", "motif", "fixed"), default="sensei",
+    explore.add_argument("--behavior", choices=SEMANTIC_BEHAVIORS, default="sensei",
                          help="sensei (Go-Explore switch), motif (beta = 0) or fixed (no switch)")
     explore.add_argument("--run-dir", required=True, help="run folder; re-running on it resumes")
     add_config_arguments(explore)
