@@ -73,9 +73,21 @@ class MLP(nn.Module):
 
     def forward(self, x: Tensor | LatentFeat) -> Tensor:
         if isinstance(x, LatentFeat):
-            x = self.hidden[1:](self._latent_first_layer(x))
-        else:
-            x = self.hidden(x)
+            return self.from_first_layer(self._latent_first_layer(x))
+        x = self.hidden(x)
+        return self.out(x) if self.out is not None else x
+
+    def first_layer_part(self, x: Tensor, start: int) -> Tensor:
+        """``x``'s share of the first layer's output, x @ W[:, start:start + D].T for x (..., D).
+
+        The first layer has no bias, so the shares of the blocks of cat(a, b, ...) add up to its
+        output: a block known for a whole sequence is projected in one large matmul, outside a loop.
+        """
+        return F.linear(x, self.hidden[0].weight[:, start:start + x.shape[-1]])
+
+    def from_first_layer(self, pre: Tensor) -> Tensor:
+        """The rest of the MLP, from the first linear layer's output ``pre``."""
+        x = self.hidden[1:](pre)
         return self.out(x) if self.out is not None else x
 
     def _latent_first_layer(self, feat: LatentFeat) -> Tensor:

@@ -75,13 +75,19 @@ class RSSM(nn.Module):
         ``action[:, t]`` is the action taken before observation t; the state, and that
         action, are zeroed where ``is_first`` so sequences may cross episode boundaries.
         """
-        batch, length = embed.shape[:2]
+        batch = embed.shape[0]
         deter, stoch = start if start is not None else self.initial(batch, embed.device)
         keep = (~is_first).to(embed.dtype).unsqueeze(-1)  # (B, T, 1)
+        # The inputs known for the whole sequence enter the first layers of img_in and post_net as
+        # one matmul each (see MLP.first_layer_part): the loop keeps only the recurrent products.
+        # unbind (not [:, t]) so that the backward pass stacks the steps' gradients once.
+        action_part = self.img_in.first_layer_part(action * keep, self.stoch * self.classes)  # (B, T, units)
+        embed_part = self.post_net.first_layer_part(embed, self.deter)  # (B, T, units)
         deters, stochs, post_probs = [], [], []
-        for t in range(length):
-            deter = self.dynamics(deter * keep[:, t], stoch * keep[:, t], action[:, t] * keep[:, t])
-            probs = self.posterior(deter, embed[:, t])
+        for keep_t, action_t, embed_t in zip(keep.unbind(1), action_part.unbind(1), embed_part.unbind(1)):
+            x = self.img_in.from_first_layer(self.img_in.first_layer_part(stoch * keep_t, 0) + action_t)
+            deter = self.gru(x, deter * keep_t)
+            probs = self._probs(self.post_net.from_first_layer(self.post_net.first_layer_part(deter, 0) + embed_t))
             stoch = self.sample(probs)
             deters.append(deter)
             stochs.append(stoch)
@@ -190,7 +196,8 @@ class WorldModel(nn.Module):
         flat_feat = feat.flatten(0, 1)
         parts: dict[str, Tensor] = {}
         target_image = data["image"].flatten(0, 1).float() / 255.0 - 0.5
-        parts["image"] = (self.decoder(flat_feat).float() - target_image).pow(2).sum((1, 2, 3)).mean()
+        # Summed over pixels, averaged over images, in one fused kernel.
+        parts["image"] = F.mse_loss(self.decoder(flat_feat).float(), target_image, reduction="sum") / len(target_image)
         if self.vector_dim:
             vector_out = self.vector_decoder(flat_feat).float()
             vector = data["vector"].flatten(0, 1).float()

@@ -1,4 +1,4 @@
-"""The bf16 fast paths of the agent's building blocks compute what the fp32 ones do."""
+"""The fast paths of the agent (bf16, split first layers, fused losses) compute what the plain ones do."""
 
 import torch
 
@@ -61,3 +61,31 @@ def test_encoder_takes_uint8_straight_to_bf16():
     hook.remove()
     expected = (image.permute(0, 3, 1, 2).double() / 255.0 - 0.5).to(torch.bfloat16)
     assert seen[0].dtype == torch.bfloat16 and torch.equal(seen[0], expected)
+
+
+def test_observe_matches_the_step_by_step_filter():
+    from sensei.agent.world_model import RSSM
+    from sensei.config import AgentConfig
+
+    cfg = AgentConfig(size="debug", stoch=STOCH, classes=CLASSES)
+    cfg.deter, cfg.units, cfg.layers, cfg.cnn_depth = 16, 12, 1, 4
+    torch.manual_seed(0)
+    rssm = RSSM(embed_dim=10, action_dim=3, cfg=cfg)
+    embed = torch.randn(2, 5, 10, requires_grad=True)
+    action = torch.randn(2, 5, 3)
+    is_first = torch.zeros(2, 5, dtype=torch.bool)
+    is_first[:, 0] = True
+    is_first[1, 3] = True  # an episode boundary inside the sequence
+    torch.manual_seed(1)
+    deter, stoch, probs = rssm.observe(embed, action, is_first)
+    torch.manual_seed(1)  # the same uniforms for the samples
+    h, z = rssm.initial(2, embed.device)
+    keep = (~is_first).float().unsqueeze(-1)
+    for t in range(5):
+        h = rssm.dynamics(h * keep[:, t], z * keep[:, t], action[:, t] * keep[:, t])
+        p = rssm.posterior(h, embed[:, t])
+        z = rssm.sample(p)
+        assert torch.allclose(deter[:, t], h, atol=1e-5) and torch.allclose(probs[:, t], p, atol=1e-5)
+        assert torch.equal(stoch[:, t], z)
+    grad = torch.autograd.grad(deter.sum() + probs.sum(), embed)[0]
+    assert grad.shape == embed.shape and grad[:, -1].abs().sum() > 0
