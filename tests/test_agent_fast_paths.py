@@ -89,3 +89,30 @@ def test_observe_matches_the_step_by_step_filter():
         assert torch.equal(stoch[:, t], z)
     grad = torch.autograd.grad(deter.sum() + probs.sum(), embed)[0]
     assert grad.shape == embed.shape and grad[:, -1].abs().sum() > 0
+
+
+def test_imagination_without_gradients_matches_the_dense_rollout():
+    from sensei.agent.actor_critic import Actor
+    from sensei.agent.world_model import WorldModel
+    from sensei.config import AgentConfig
+
+    cfg = AgentConfig(size="debug", stoch=STOCH, classes=CLASSES, horizon=4)
+    cfg.deter, cfg.units, cfg.layers, cfg.cnn_depth = 16, 12, 1, 4
+    torch.manual_seed(0)
+    wm = WorldModel(3, cfg, {"reward": True})
+    actor = Actor(wm.feat_dim, 3, True, cfg)
+    start_index = torch.randint(CLASSES, (6, STOCH))
+    start = {"deter": torch.randn(6, 16), "stoch": LatentFeat(torch.zeros(6, 0), start_index, CLASSES).dense(),
+             "cont": torch.ones(6)}
+    with torch.no_grad():
+        torch.manual_seed(1)
+        traj = wm.imagine(actor, start, backprop=False)
+        torch.manual_seed(1)
+        deter, stoch = start["deter"], start["stoch"]
+        for t in range(cfg.horizon):
+            action, _ = actor.sample(wm.feat(deter, stoch))
+            deter = wm.rssm.dynamics(deter, stoch, action)
+            stoch = wm.rssm.sample(wm.rssm.prior(deter))
+            assert torch.equal(traj["action"][t], action)
+            assert torch.allclose(traj["feat"].deter[t + 1], deter, atol=1e-5)
+            assert torch.equal(traj["feat"].index[t + 1], stoch.unflatten(-1, (STOCH, CLASSES)).argmax(-1))

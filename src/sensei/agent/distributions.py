@@ -78,12 +78,19 @@ def onehot(index: Tensor, classes: int, dtype: torch.dtype) -> Tensor:
     return out.scatter_(-1, index.unsqueeze(-1), 1.0)
 
 
-def sample_onehot(probs: Tensor) -> Tensor:
-    """A one-hot sample of the categorical ``probs`` over the last axis, with straight-through gradients."""
+def sample_index(probs: Tensor) -> Tensor:
+    """The class index (...,) of a sample of the categorical ``probs`` over the last axis (no gradient)."""
     # Inverse-CDF sampling: one uniform per categorical, no logs (cheaper than Gumbel-max on CPU).
     uniform = torch.rand(*probs.shape[:-1], 1, device=probs.device, dtype=probs.dtype)
-    index = (probs.cumsum(-1) < uniform).sum(-1).clamp_(max=probs.shape[-1] - 1)
-    sample = onehot(index, probs.shape[-1], probs.dtype)
+    return (probs.detach().cumsum(-1) < uniform).sum(-1).clamp_(max=probs.shape[-1] - 1)
+
+
+def sample_onehot(probs: Tensor) -> Tensor:
+    """A one-hot sample of the categorical ``probs`` over the last axis, with straight-through gradients.
+
+    The same sample as ``onehot(sample_index(probs))`` for the same random state.
+    """
+    sample = onehot(sample_index(probs), probs.shape[-1], probs.dtype)
     if not probs.requires_grad:  # probs - probs.detach() is exactly 0: skip the two passes
         return sample
     return sample + (probs - probs.detach())

@@ -90,6 +90,22 @@ class MLP(nn.Module):
         x = self.hidden[1:](pre)
         return self.out(x) if self.out is not None else x
 
+    def onehot_part(self, index: Tensor, classes: int, start: int) -> Tensor:
+        """The first layer's share of a block of one-hot latents given as class indices (..., stoch).
+
+        Equal to ``first_layer_part(one_hot(index).flatten(-2), start)``, computed as a sum of
+        ``stoch`` weight rows (``embedding_bag``) in the compute dtype.
+        """
+        weight, stoch = self.hidden[0].weight, index.shape[-1]
+        offsets = torch.arange(stoch, device=index.device) * classes
+        rows = (index + offsets).reshape(-1, stoch)  # rows of the z block of the weight
+        dtype = compute_dtype(weight)
+        # (stoch*classes, units) in the compute dtype, contiguous (strided gathers are slow).
+        z_weight = weight[:, start:start + stoch * classes].t()
+        z_weight = (z_weight.to(dtype, memory_format=torch.contiguous_format) if z_weight.dtype != dtype
+                    else z_weight.contiguous())
+        return F.embedding_bag(rows, z_weight, mode="sum").view(*index.shape[:-1], -1)
+
     def _latent_first_layer(self, feat: LatentFeat) -> Tensor:
         if not len(self.hidden):
             raise ValueError("LatentFeat inputs need an MLP with at least one hidden layer")
@@ -97,16 +113,9 @@ class MLP(nn.Module):
         dtype = compute_dtype(feat.deter)
         if dtype != torch.float32 and torch.is_grad_enabled() and first.weight.requires_grad:
             return first(feat.dense(dtype))  # see LatentFeat: the matrix units beat embedding_bag's backward
-        deter_dim, stoch = feat.deter.shape[-1], feat.index.shape[-1]
-        offsets = torch.arange(stoch, device=feat.index.device) * feat.classes
-        index = (feat.index + offsets).reshape(-1, stoch)  # rows of the z part of the weight
-        # (stoch*classes, units) in the compute dtype, contiguous (strided gathers are slow).
-        z_weight = first.weight[:, deter_dim:].t()
-        z_weight = (z_weight.to(dtype, memory_format=torch.contiguous_format) if z_weight.dtype != dtype
-                    else z_weight.contiguous())
-        z_part = F.embedding_bag(index, z_weight, mode="sum")
-        deter_part = F.linear(feat.deter, first.weight[:, :deter_dim])
-        return deter_part + z_part.view(*feat.deter.shape[:-1], -1).to(deter_part.dtype)
+        deter_dim = feat.deter.shape[-1]
+        deter_part = self.first_layer_part(feat.deter, 0)
+        return deter_part + self.onehot_part(feat.index, feat.classes, deter_dim).to(deter_part.dtype)
 
 
 class LayerNormGRUCell(nn.Module):

@@ -13,7 +13,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from sensei.agent.distributions import TwoHot, categorical_kl, sample_onehot, symlog, unimix_probs
+from sensei.agent.distributions import TwoHot, categorical_kl, sample_index, sample_onehot, symlog, unimix_probs
 from sensei.agent.nets import MLP, ConvDecoder, ConvEncoder, LatentFeat, LayerNormGRUCell
 from sensei.config import AgentConfig
 
@@ -55,6 +55,13 @@ class RSSM(nn.Module):
     def dynamics(self, deter: Tensor, stoch: Tensor, action: Tensor) -> Tensor:
         """(h_t, z_t, a_t) -> h_{t+1}."""
         return self.gru(self.img_in(torch.cat([stoch, action], -1)), deter)
+
+    def dynamics_index(self, deter: Tensor, index: Tensor, action: Tensor) -> Tensor:
+        """:meth:`dynamics` with z_t given as class indices (..., stoch): its first layer sums weight rows."""
+        latent = self.stoch * self.classes
+        pre = self.img_in.onehot_part(index, self.classes, 0)
+        pre = pre + self.img_in.first_layer_part(action.to(pre.dtype), latent).to(pre.dtype)
+        return self.gru(self.img_in.from_first_layer(pre), deter)
 
     def prior(self, deter: Tensor) -> Tensor:
         """h -> prior probabilities (..., stoch, classes) with unimix."""
@@ -155,20 +162,25 @@ class WorldModel(nn.Module):
         """
         horizon, classes = self.cfg.horizon, self.cfg.classes
         deter, stoch = start["deter"], start["stoch"]
-
-        def features(deter: Tensor, stoch: Tensor) -> Tensor | LatentFeat:
-            return self.feat(deter, stoch) if backprop else LatentFeat.from_dense(deter, stoch, classes)
-
-        feats = [features(deter, stoch)]
         actions, entropies = [], []
-        for _ in range(horizon):
-            # The actor sees stop-gradient states; dynamics gradients reach it through its action.
-            action, entropy = actor.sample(feats[-1].detach(), with_entropy=backprop)
-            deter = self.rssm.dynamics(deter, stoch, action.to(stoch.dtype))
-            stoch = self.rssm.sample(self.rssm.prior(deter))
-            feats.append(features(deter, stoch))
-            actions.append(action)
-            entropies.append(entropy)
+        if backprop:
+            feats = [self.feat(deter, stoch)]
+            for _ in range(horizon):
+                # The actor sees stop-gradient states; dynamics gradients reach it through its action.
+                action, entropy = actor.sample(feats[-1].detach(), with_entropy=True)
+                deter = self.rssm.dynamics(deter, stoch, action.to(stoch.dtype))
+                stoch = self.rssm.sample(self.rssm.prior(deter))
+                feats.append(self.feat(deter, stoch))
+                actions.append(action)
+                entropies.append(entropy)
+        else:
+            # No gradients: z stays class indices throughout (no one-hot is built), the same samples.
+            feats = [LatentFeat.from_dense(deter, stoch, classes)]
+            for _ in range(horizon):
+                action, _ = actor.sample(feats[-1], with_entropy=False)
+                deter = self.rssm.dynamics_index(deter, feats[-1].index, action)
+                feats.append(LatentFeat(deter, sample_index(self.rssm.prior(deter)), classes))
+                actions.append(action)
         if backprop:
             feat = torch.stack(feats)  # (H+1, N, F)
         else:
