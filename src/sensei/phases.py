@@ -70,13 +70,22 @@ def _run(cfg: Config, run_dir: str | Path, kind: str, **trainer_kw: Any) -> RunR
 
 
 def train(cfg: Config, run_dir: str | Path, behavior: str | None = None, steps: int | None = None) -> RunResult:
-    """Train an agent with ``behavior`` (default ``cfg.behavior.name``) for ``steps`` env steps (default ``run.steps``)."""
+    """Train an agent with ``behavior`` (default ``cfg.behavior.name``) for ``steps`` env steps
+    (default ``run.steps``)."""
+    from sensei.agent.behaviors import behavior_spec
+
     changes: dict[str, Any] = {}
     if behavior is not None:
         changes["behavior.name"] = behavior
     if steps is not None:
         changes["run.steps"] = steps
-    return _run(_with(cfg, **changes) if changes else cfg, run_dir, "train")
+    cfg = _with(cfg, **changes) if changes else cfg
+    if behavior_spec(cfg.behavior.name).model_free:  # ppo, rnd: Stable-Baselines3 runs its own loop
+        from sensei.baselines import train_baseline
+
+        counters = train_baseline(cfg, run_dir, kind="train")
+        return RunResult(Path(run_dir), counters["env_steps"], counters["updates"], counters["episodes"])
+    return _run(cfg, run_dir, "train")
 
 
 def collect(cfg: Config, run_dir: str | Path, steps: int | None = None) -> RunResult:
@@ -95,9 +104,12 @@ def explore(cfg: Config, run_dir: str | Path, motif: str | Path, behavior: str =
     if behavior not in SEMANTIC_BEHAVIORS:
         raise ConfigError(f"explore needs a behaviour that uses R_psi ({', '.join(SEMANTIC_BEHAVIORS)}), "
                           f"got {behavior!r}; use `sensei train --behavior {behavior}`")
+    from sensei import paths
+
     motif = Path(motif)
-    if not (motif / "metadata.json").exists():
-        raise SenseiError(f"{motif} is not a reward model folder (no metadata.json); run `sensei distill` first")
+    if not (motif / paths.MOTIF_METADATA_FILE).exists():
+        raise SenseiError(f"{motif} is not a reward model folder (no {paths.MOTIF_METADATA_FILE}); "
+                          "run `sensei distill` first")
     changes: dict[str, Any] = {"behavior.name": behavior, "motif.checkpoint": str(motif.resolve())}
     if steps is not None:
         changes["run.steps"] = steps
@@ -125,7 +137,8 @@ def finetune(run_dir: str | Path, steps: int, task: str = "reward", scratch: boo
 
     source = Path(run_dir)
     if not (source / paths.CONFIG_FILE).exists():
-        raise SenseiError(f"{source} is not a run folder (no {paths.CONFIG_FILE}); pass the folder of an explore/train run")
+        raise SenseiError(f"{source} is not a run folder (no {paths.CONFIG_FILE}); "
+                          "pass the folder of an explore/train run")
     cfg = finetune_config(read_config(source / paths.CONFIG_FILE), task, steps, scratch, overrides)
     out = Path(out) if out else source / f"finetune-{task}{'-scratch' if scratch else ''}"
     if scratch:

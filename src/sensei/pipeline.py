@@ -27,7 +27,7 @@ from typing import Any, Callable
 from sensei import paths
 from sensei.config import Config, changed_keys, describe_changes, from_dict, to_dict
 from sensei.errors import ConfigError, SenseiError
-from sensei.utils import atomic_write_text
+from sensei.utils import atomic_write_text, make_module_callable
 
 STAGES = ("collect", "annotate", "distill", "explore", "finetune", "report")
 # Keys a resumed pipeline may change: they alter how it runs, not what it computes.
@@ -217,6 +217,11 @@ class Pipeline:
         notes = [f"Environment `{self.cfg.env.id}`, annotator `{self.cfg.annotate.annotator}`, "
                  f"{self.cfg.annotate.pairs} pairs, {p.collect_steps} collection steps, {p.explore_steps} "
                  f"exploration steps per run, {p.finetune_steps} finetuning steps, seeds {p.seeds}."]
+        from sensei.report.pictures import run_pictures
+
+        pictures, picture_notes = run_pictures(explore, out, {"SENSEI": self.explore_dir("sensei", p.seeds[0])})
+        images.update(pictures)
+        notes += picture_notes
         report = write_report(explore, out, title=f"SENSEI pipeline: {self.cfg.env.id}", extra_images=images,
                               notes=notes)
         print(f"[pipeline:report] {report}", flush=True)
@@ -258,10 +263,12 @@ def reannotate(run_dir: str | Path, steps: int, pairs: int, annotate_settings: d
         state = json.loads(state_path.read_text())["settings"]
     else:
         gen1 = Path(cfg.motif.checkpoint)
-        stores = json.loads((gen1 / "metadata.json").read_text())["label_source"]["stores"]
+        stores = json.loads((gen1 / paths.MOTIF_METADATA_FILE).read_text())["label_source"]["stores"]
         counters = read_checkpoint_counters(run_dir) or {"env_steps": 0}
         state = {"gen1": str(gen1), "old_labels": [st["path"] for st in stores], "annotator": stores[0]["annotator"],
-                 "model": stores[0]["model"], "prompt": stores[0]["prompt"], "view": stores[0]["view"],
+                 # the train view's own model (a two-view job may have asked each view another model)
+                 "model": (stores[0].get("models") or {}).get(stores[0]["view"], stores[0]["model"]),
+                 "prompt": stores[0]["prompt"], "view": stores[0]["view"],
                  "target_steps": counters["env_steps"] + steps}
     tracker = StageTracker(state_path, state, "pipeline:reannotate", compare=lambda saved, mine: [],
                            announce_skips=False)
@@ -287,7 +294,8 @@ def reannotate(run_dir: str | Path, steps: int, pairs: int, annotate_settings: d
         from sensei.motif.model import load_reward_model
         from sensei.motif.relabel import relabel
 
-        relabel(run_dir, load_reward_model(gen2), checkpoint=str(gen2.resolve()), progress=progress)
+        relabel(run_dir, load_reward_model(gen2), normalize=cfg.motif.normalize, clip=cfg.motif.clip,
+                checkpoint=str(gen2.resolve()), progress=progress)
 
     def stage_explore() -> None:
         from sensei.run import Trainer
@@ -299,3 +307,6 @@ def reannotate(run_dir: str | Path, steps: int, pairs: int, annotate_settings: d
     stages = dict(annotate=stage_annotate, distill=stage_distill, relabel=stage_relabel, explore=stage_explore)
     tracker.run([(name, stages[name]) for name in GEN2_STAGES])
     return gen2
+
+
+make_module_callable(__name__, "sensei.phases:pipeline")  # sensei.pipeline(...) = sensei.phases.pipeline
