@@ -13,7 +13,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from sensei.agent.distributions import TwoHot, categorical_kl, sample_onehot, symlog, unimix_probs
+from sensei.agent.distributions import TwoHot, categorical_kl, sample_index, sample_onehot, symlog, unimix_probs
 from sensei.agent.nets import MLP, ConvDecoder, ConvEncoder, LatentFeat, LayerNormGRUCell
 from sensei.config import AgentConfig
 
@@ -56,6 +56,13 @@ class RSSM(nn.Module):
         """(h_t, z_t, a_t) -> h_{t+1}."""
         return self.gru(self.img_in(torch.cat([stoch, action], -1)), deter)
 
+    def dynamics_index(self, deter: Tensor, index: Tensor, action: Tensor) -> Tensor:
+        """:meth:`dynamics` with z_t given as class indices (..., stoch): its first layer sums weight rows."""
+        latent = self.stoch * self.classes
+        pre = self.img_in.onehot_part(index, self.classes, 0)
+        pre = pre + self.img_in.first_layer_part(action.to(pre.dtype), latent).to(pre.dtype)
+        return self.gru(self.img_in.from_first_layer(pre), deter)
+
     def prior(self, deter: Tensor) -> Tensor:
         """h -> prior probabilities (..., stoch, classes) with unimix."""
         return self._probs(self.prior_net(deter))
@@ -75,13 +82,19 @@ class RSSM(nn.Module):
         ``action[:, t]`` is the action taken before observation t; the state, and that
         action, are zeroed where ``is_first`` so sequences may cross episode boundaries.
         """
-        batch, length = embed.shape[:2]
+        batch = embed.shape[0]
         deter, stoch = start if start is not None else self.initial(batch, embed.device)
         keep = (~is_first).to(embed.dtype).unsqueeze(-1)  # (B, T, 1)
+        # The inputs known for the whole sequence enter the first layers of img_in and post_net as
+        # one matmul each (see MLP.first_layer_part): the loop keeps only the recurrent products.
+        # unbind (not [:, t]) so that the backward pass stacks the steps' gradients once.
+        action_part = self.img_in.first_layer_part(action * keep, self.stoch * self.classes)  # (B, T, units)
+        embed_part = self.post_net.first_layer_part(embed, self.deter)  # (B, T, units)
         deters, stochs, post_probs = [], [], []
-        for t in range(length):
-            deter = self.dynamics(deter * keep[:, t], stoch * keep[:, t], action[:, t] * keep[:, t])
-            probs = self.posterior(deter, embed[:, t])
+        for keep_t, action_t, embed_t in zip(keep.unbind(1), action_part.unbind(1), embed_part.unbind(1)):
+            x = self.img_in.from_first_layer(self.img_in.first_layer_part(stoch * keep_t, 0) + action_t)
+            deter = self.gru(x, deter * keep_t)
+            probs = self._probs(self.post_net.from_first_layer(self.post_net.first_layer_part(deter, 0) + embed_t))
             stoch = self.sample(probs)
             deters.append(deter)
             stochs.append(stoch)
@@ -151,20 +164,25 @@ class WorldModel(nn.Module):
         """
         horizon, classes = self.cfg.horizon, self.cfg.classes
         deter, stoch = start["deter"], start["stoch"]
-
-        def features(deter: Tensor, stoch: Tensor) -> Tensor | LatentFeat:
-            return self.feat(deter, stoch) if backprop else LatentFeat.from_dense(deter, stoch, classes)
-
-        feats = [features(deter, stoch)]
         actions, entropies = [], []
-        for _ in range(horizon):
-            # The actor sees stop-gradient states; dynamics gradients reach it through its action.
-            action, entropy = actor.sample(feats[-1].detach(), with_entropy=backprop)
-            deter = self.rssm.dynamics(deter, stoch, action.to(stoch.dtype))
-            stoch = self.rssm.sample(self.rssm.prior(deter))
-            feats.append(features(deter, stoch))
-            actions.append(action)
-            entropies.append(entropy)
+        if backprop:
+            feats = [self.feat(deter, stoch)]
+            for _ in range(horizon):
+                # The actor sees stop-gradient states; dynamics gradients reach it through its action.
+                action, entropy = actor.sample(feats[-1].detach(), with_entropy=True)
+                deter = self.rssm.dynamics(deter, stoch, action.to(stoch.dtype))
+                stoch = self.rssm.sample(self.rssm.prior(deter))
+                feats.append(self.feat(deter, stoch))
+                actions.append(action)
+                entropies.append(entropy)
+        else:
+            # No gradients: z stays class indices throughout (no one-hot is built), the same samples.
+            feats = [LatentFeat.from_dense(deter, stoch, classes)]
+            for _ in range(horizon):
+                action, _ = actor.sample(feats[-1], with_entropy=False)
+                deter = self.rssm.dynamics_index(deter, feats[-1].index, action)
+                feats.append(LatentFeat(deter, sample_index(self.rssm.prior(deter)), classes))
+                actions.append(action)
         if backprop:
             feat = torch.stack(feats)  # (H+1, N, F)
         else:
@@ -194,7 +212,8 @@ class WorldModel(nn.Module):
         flat_feat = feat.flatten(0, 1)
         parts: dict[str, Tensor] = {}
         target_image = data["image"].flatten(0, 1).float() / 255.0 - 0.5
-        parts["image"] = (self.decoder(flat_feat).float() - target_image).pow(2).sum((1, 2, 3)).mean()
+        # Summed over pixels, averaged over images, in one fused kernel.
+        parts["image"] = F.mse_loss(self.decoder(flat_feat).float(), target_image, reduction="sum") / len(target_image)
         if self.vector_dim:
             vector_out = self.vector_decoder(flat_feat).float()
             vector = data["vector"].flatten(0, 1).float()

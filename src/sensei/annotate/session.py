@@ -75,7 +75,8 @@ def make_annotators(cfg: AnnotateConfig, max_tokens: int) -> Annotators:
         by_model[model] = OpenAIAnnotator(
             model, base_url=cfg.base_url, api_key_env=cfg.api_key_env, temperature=cfg.temperature,
             detail=cfg.detail, max_tokens=max_tokens, timeout=cfg.timeout, retries=cfg.retries,
-            rate_limit=cfg.rate_limit, max_connections=cfg.concurrency, prices=prices)
+            rate_limit=cfg.rate_limit, max_connections=cfg.concurrency, prices=prices,
+            image_format=cfg.image_format, jpeg_quality=cfg.jpeg_quality)
     if len(by_model) == 1:
         return next(iter(by_model.values()))
     return {view: by_model[model] for view, model in models.items()}
