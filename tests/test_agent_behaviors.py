@@ -136,7 +136,9 @@ def test_table_answers_what_each_behaviour_needs():
     needs = {name: (spec.needs_motif, spec.needs_ensemble, spec.switch) for name, spec in BEHAVIOR_TABLE.items()}
     assert needs == {"random": (False, False, False), "dreamer": (False, False, False),
                      "p2e": (False, True, False), "motif": (True, False, False),
-                     "fixed": (True, True, False), "sensei": (True, True, True)}
+                     "fixed": (True, True, False), "sensei": (True, True, True),
+                     "ppo": (False, False, False), "rnd": (False, False, False)}
+    assert [name for name, spec in BEHAVIOR_TABLE.items() if spec.model_free] == ["ppo", "rnd"]
     # A source weighted 0 everywhere is left out; a behaviour with none left acts at random.
     assert reward_sources(BehaviorConfig(name="fixed", beta_explore=0.0)) == ("r_sem",)
     assert reward_sources(BehaviorConfig(name="p2e", beta=0.0)) == ()
