@@ -13,6 +13,7 @@ from rich.markup import escape
 
 from sensei.envs.base import check_contract, list_envs, make_env
 from sensei.errors import EnvError, SenseiError
+from sensei.progress import ProgressBar
 
 # How many evenly spaced steps ``env-check --out`` saves, besides each interaction's first step.
 SAMPLED_FRAMES = 5
@@ -79,7 +80,6 @@ def show_envs(args: argparse.Namespace) -> int:
 def env_check(args: argparse.Namespace) -> int:
     """Take ``args.steps`` random steps in ``args.env``, checking the contract; report counts and speed."""
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
     from rich.table import Table
 
     if args.steps < 1:
@@ -101,10 +101,7 @@ def env_check(args: argparse.Namespace) -> int:
     if saver is not None:
         saver.save(0, "start", obs, info)
 
-    progress = Progress(TextColumn(f"[bold]{args.env}"), BarColumn(), MofNCompleteColumn(),
-                        TimeRemainingColumn(), console=console, transient=True)
-    with progress:
-        task = progress.add_task("steps", total=args.steps)
+    with ProgressBar(args.steps, args.env, console=console, transient=True) as progress:
         for step in range(1, args.steps + 1):
             action = env.action_space.sample()
             start = time.perf_counter()
@@ -128,7 +125,7 @@ def env_check(args: argparse.Namespace) -> int:
                 obs, info = env.reset()
                 env_seconds += time.perf_counter() - start
                 _check(env, obs, info, step)
-            progress.advance(task)
+            progress.advance()
     env.close()
 
     summary = Table(title=f"env-check {args.env}", show_header=False)
