@@ -110,8 +110,9 @@ class _Handler(BaseHTTPRequestHandler):
         state = self.server.state
         if not self.path.endswith("/chat/completions"):
             return self._send(404, {"error": {"message": "not found"}})
-        if self.headers.get("Authorization") == "Bearer reject-me":
-            return self._send(401, {"error": {"message": "Incorrect API key provided"}})
+        api_key = self.headers.get("Authorization", "").removeprefix("Bearer ")
+        if api_key.startswith(("reject-me", "sk-reject")):  # echoes the key, as some servers do
+            return self._send(401, {"error": {"message": f"Incorrect API key provided: {api_key}"}})
         images = _images(body)
         if len(images) < 2:  # a context question: a free-text reply
             return self._reply(body, "A simulated environment. Interesting: interactions with objects.",

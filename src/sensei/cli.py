@@ -1,4 +1,8 @@
-"""The ``sensei`` command line. Each phase module registers its own subcommands."""
+"""The ``sensei`` command line. Each phase module registers its own subcommands.
+
+A failure a user can act on (a :class:`SenseiError`, or an OS error such as a full disk) is printed as one
+redacted line, exit status 2; Ctrl-C exits with 130 and the same command resumes.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +10,7 @@ import argparse
 import importlib
 import sys
 
-from sensei.errors import SenseiError
+from sensei.errors import SenseiError, os_error_message, redact
 
 # Modules with ``register(subparsers)``; each adds its subcommands and sets ``func``.
 COMMAND_MODULES = [
@@ -15,6 +19,7 @@ COMMAND_MODULES = [
     "sensei.annotate.cli",
     "sensei.motif.cli",
     "sensei.pipeline_cli",
+    "sensei.doctor",
 ]
 
 
@@ -44,6 +49,9 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except SenseiError as err:
         print(f"sensei: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:  # a full disk, a read-only folder, a path through a file: one line naming it
+        print(f"sensei: error: {os_error_message(err)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("sensei: interrupted; re-run the same command to resume", file=sys.stderr)

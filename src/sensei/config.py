@@ -125,6 +125,7 @@ class MotifConfig:
 
     checkpoint: Optional[str] = None  # folder written by `sensei distill`
     normalize: bool = True  # standardise r_sem with the checkpoint's reward statistics
+    allow_env_mismatch: bool = False  # use a reward model distilled on another env (its metadata's env)
 
 
 @dataclass
@@ -430,39 +431,76 @@ def resolve_sizes(cfg: Config) -> Config:
     return cfg
 
 
-def validate(cfg: Config) -> Config:
-    """Cross-field checks that a single field's type cannot express."""
-    from sensei.agent.behaviors import behavior_spec  # the behaviour table lives with the agent
+# The range of every numeric field (a tuple field: of each element), checked by validate(); None
+# (an Optional field left unset) is always allowed. "(a, b]" style: open or closed ends.
+_POSITIVE, _COUNT, _NONNEG = "> 0", ">= 1", ">= 0"
+RANGES: dict[str, str] = {
+    "env.num_envs": _COUNT, "env.max_steps": _COUNT,
+    **{f"agent.{k}": _COUNT for k in ("deter", "units", "layers", "cnn_depth", "stoch", "classes", "horizon",
+                                       "slow_critic_every", "ensemble_units", "ensemble_layers", "batch_size",
+                                       "threads")},
+    "agent.bins": ">= 2", "agent.batch_length": ">= 2", "agent.ensemble_size": ">= 2",
+    **{f"agent.{k}": _POSITIVE for k in ("model_lr", "model_eps", "model_grad_clip", "actor_lr", "critic_lr",
+                                          "ac_eps", "ac_grad_clip", "ensemble_lr", "train_ratio")},
+    **{f"agent.{k}": _NONNEG for k in ("free_nats", "dyn_scale", "rep_scale", "entropy")},
+    "agent.unimix": "[0, 1)", "agent.discount": "(0, 1]", "agent.lambda_": "[0, 1]",
+    "agent.slow_critic_fraction": "(0, 1]", "agent.retnorm_decay": "[0, 1)",
+    "agent.retnorm_low": "[0, 100]", "agent.retnorm_high": "[0, 100]",
+    "behavior.quantile": "(0, 1)", "behavior.quantile_ema": "[0, 1)",
+    "replay.capacity": _COUNT, "replay.chunk": _COUNT, "replay.frame_every": _COUNT,
+    "run.steps": _NONNEG, "run.prefill": _NONNEG, "run.log_every": _COUNT, "run.eval_every": _NONNEG,
+    "run.eval_episodes": _COUNT, "run.checkpoint_every": _COUNT,
+    **{f"distill.{k}": _COUNT for k in ("epochs", "batch_size", "channels_max", "pool", "eval_batch_size",
+                                         "grid_batch_size", "grid_channels_max")},
+    "distill.lr": _POSITIVE, "distill.grid_lr": _POSITIVE, "distill.weight_decay": _NONNEG,
+    "distill.grid_weight_decay": _NONNEG, "distill.val_fraction": "(0, 1)",
+    "annotate.pairs": _COUNT, "annotate.concurrency": _COUNT, "annotate.limit": _NONNEG,
+    "annotate.contrastive": "[0, 1]", "annotate.temperature": _NONNEG, "annotate.max_tokens": _COUNT,
+    "annotate.timeout": _POSITIVE, "annotate.retries": _NONNEG, "annotate.rate_limit": _POSITIVE,
+    "annotate.margin": _NONNEG,
+    "pipeline.collect_steps": _COUNT, "pipeline.explore_steps": _COUNT, "pipeline.finetune_steps": _NONNEG,
+}
 
-    a, b = cfg.agent, cfg.behavior
-    behavior_spec(b.name)
-    if cfg.env.num_envs < 1:
-        raise ConfigError("env.num_envs must be >= 1")
-    if not 0.0 < b.quantile < 1.0:
-        raise ConfigError(f"behavior.quantile must lie in (0, 1), got {b.quantile}")
-    if not 0.0 <= b.quantile_ema < 1.0:
-        raise ConfigError(f"behavior.quantile_ema must lie in [0, 1), got {b.quantile_ema}")
-    if a.batch_length < 2:
-        raise ConfigError("agent.batch_length must be >= 2")
-    if a.ensemble_size < 2:
-        raise ConfigError("agent.ensemble_size must be >= 2 (disagreement needs two members)")
-    if cfg.replay.frame_every < 1:
-        raise ConfigError("replay.frame_every must be >= 1")
-    d = cfg.distill
-    if d.epochs < 1 or d.batch_size < 1:
-        raise ConfigError("distill.epochs and distill.batch_size must be >= 1")
-    if not 0.0 < d.val_fraction < 1.0:
-        raise ConfigError(f"distill.val_fraction must lie in (0, 1), got {d.val_fraction}")
+
+def _in_range(value: float, spec: str) -> bool:
+    if spec.startswith(">="):
+        return value >= float(spec[2:])
+    if spec.startswith(">"):
+        return value > float(spec[1:])
+    low, high = (float(x) for x in spec[1:-1].split(","))
+    return ((low <= value) if spec[0] == "[" else (low < value)) and ((value <= high) if spec[-1] == "]"
+                                                                       else (value < high))
+
+
+def _check_ranges(cfg: Config) -> None:
+    values = flat_dict(cfg)
+    for key, spec in RANGES.items():
+        value = values[key]
+        for item in (value if isinstance(value, (list, tuple)) else [value]):
+            if item is not None and not _in_range(item, spec):
+                what = "each value of " + key if isinstance(value, (list, tuple)) else key
+                raise ConfigError(f"{what} must be {spec}, got {item!r}; fix it with --set {key}=...")
+
+
+def validate(cfg: Config) -> Config:
+    """Every value's range (:data:`RANGES`), every name (behaviours, baselines) and the cross-field checks,
+    so that a bad setting fails before any work."""
+    from sensei.agent.behaviors import BEHAVIORS, behavior_spec  # the behaviour table lives with the agent
+
+    a = cfg.agent
+    behavior_spec(cfg.behavior.name)
+    _check_ranges(cfg)
+    if a.retnorm_low >= a.retnorm_high:
+        raise ConfigError(f"agent.retnorm_low ({a.retnorm_low}) must be below agent.retnorm_high ({a.retnorm_high})")
     n = cfg.annotate
-    if n.pairs < 1 or n.concurrency < 1:
-        raise ConfigError("annotate.pairs and annotate.concurrency must be >= 1")
     if not n.views or not all(isinstance(v, str) and v for v in n.views):
         raise ConfigError("annotate.views needs at least one frame name, e.g. [main]")
     p = cfg.pipeline
-    if min(p.collect_steps, p.explore_steps) < 1 or p.finetune_steps < 0:
-        raise ConfigError("pipeline.collect_steps and pipeline.explore_steps must be >= 1, "
-                          "pipeline.finetune_steps >= 0")
-    if not p.seeds or not all(isinstance(x, int) for x in p.seeds):
+    for name in p.baselines:
+        if name not in BEHAVIORS:
+            raise ConfigError(f"pipeline.baselines: unknown behaviour {name!r} (known: {', '.join(BEHAVIORS)})"
+                              f"{did_you_mean(name, BEHAVIORS)}")
+    if not p.seeds or not all(isinstance(x, int) and not isinstance(x, bool) for x in p.seeds):
         raise ConfigError(f"pipeline.seeds must be a list of integers like [0, 1], got {p.seeds!r}")
     return cfg
 
@@ -506,16 +544,22 @@ def flat_dict(cfg: Config) -> dict[str, Any]:
 
 def changed_keys(old: Config, new: Config, sections=None, allowed=()) -> list[str]:
     """The dotted keys whose values differ between ``old`` and ``new`` (within ``sections``,
-    leaving out ``allowed``), sorted."""
+    leaving out ``allowed``), sorted; a changed ``agent.size`` stands for the sizes it fills in."""
     before, after = flat_dict(old), flat_dict(new)
-    return sorted(k for k in after if after[k] != before.get(k) and k not in allowed
+    keys = sorted(k for k in after if after[k] != before.get(k) and k not in allowed
                   and (sections is None or k.split(".", 1)[0] in sections))
+    if "agent.size" in keys:
+        follow = {f"agent.{k}" for k, v in SIZES[new.agent.size].items()
+                  if after[f"agent.{k}"] == v and before.get(f"agent.{k}") == SIZES[old.agent.size][k]}
+        keys = ["agent.size"] + [k for k in keys if k not in follow and k != "agent.size"]
+    return keys
 
 
 def describe_changes(old: Config, new: Config, keys: list[str], limit: int = 4) -> str:
     """``"a.b: 1 -> 2, ..."`` for the first ``limit`` of ``keys``."""
     before, after = flat_dict(old), flat_dict(new)
-    return ", ".join(f"{k}: {before.get(k)!r} -> {after[k]!r}" for k in keys[:limit])
+    more = f" and {len(keys) - limit} more" if len(keys) > limit else ""
+    return ", ".join(f"{k}: {before.get(k)!r} -> {after[k]!r}" for k in keys[:limit]) + more
 
 
 def field_help(section_cls: type) -> dict[str, str]:
@@ -554,9 +598,27 @@ def save_config(cfg: Config, path: str | os.PathLike) -> None:
 
 
 def read_config(path: str | os.PathLike) -> Config:
-    """Read a config YAML written by :func:`save_config`."""
-    with open(path) as fh:
-        return from_dict(yaml.safe_load(fh))
+    """Read a config YAML written by :func:`save_config`; a ConfigError naming the file when it is
+    missing, empty, garbled or holds bad values."""
+    path = Path(path)
+    fix = (f"restore it with `sensei doctor {path.parent} --fix` (from the run's checkpoint), "
+           "or delete it to start the run afresh")
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"{path} does not exist; is {path.parent} a run folder?") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(f"{path} cannot be read ({err}); {fix}") from err
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{path} is not valid YAML ({str(err).splitlines()[0]}); {fix}") from err
+    if not isinstance(data, dict) or not data:
+        raise ConfigError(f"{path} is {'empty' if not data else 'not a config mapping'}; {fix}")
+    try:
+        return from_dict(data)
+    except ConfigError as err:
+        raise ConfigError(f"{path}: {err}; {fix}") from err
 
 
 def add_config_arguments(parser, env: bool = True, steps: bool = True, seed: bool = True) -> None:

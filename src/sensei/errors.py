@@ -1,8 +1,47 @@
-"""Errors a user can act on. The CLI prints them as one line and exits with status 2."""
+"""Errors a user can act on. The CLI prints them as one line and exits with status 2.
+
+Every message goes through :func:`redact` (the API key's value and any ``sk-``-style token become
+``***``), so whatever a server echoes never reaches a terminal, a log or a label store.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import re
+from pathlib import Path
+
+_SECRETS: set[str] = set()
+# OpenAI-style keys: sk-..., sk-proj-..., with at least 8 characters after the prefix.
+_TOKEN = re.compile(r"\bsk-[A-Za-z0-9_\-]{8,}")
+
+
+def register_secret(value: str | None) -> None:
+    """Remember a secret (an API key's value) so that :func:`redact` removes it from every message."""
+    if value and len(value) >= 4:
+        _SECRETS.add(value)
+
+
+def redact(text: object) -> str:
+    """``text`` with every registered secret replaced by ``***`` and every sk- token by ``sk-***``."""
+    out = str(text)
+    for secret in sorted(_SECRETS, key=len, reverse=True):
+        out = out.replace(secret, "***")
+    return _TOKEN.sub("sk-***", out)
+
+
+def warn(message: str) -> None:
+    """Print a warning the user should see (one line on stderr, redacted)."""
+    import sys
+
+    print(f"sensei: warning: {redact(message)}", file=sys.stderr, flush=True)
 
 
 class SenseiError(Exception):
     """Base class for errors whose message tells the user what to change."""
+
+    def __str__(self) -> str:
+        return redact(super().__str__())
 
 
 class ConfigError(SenseiError):
@@ -11,6 +50,36 @@ class ConfigError(SenseiError):
 
 class EnvError(SenseiError):
     """An unknown environment id or a missing optional dependency."""
+
+
+class StorageError(SenseiError):
+    """A file could not be written or read because of the file system (full, read-only, not a folder)."""
+
+
+# errno -> (what is wrong, what to do)
+_OS_REASONS = {
+    errno.ENOSPC: ("no space left on device", "free some space and re-run the same command (it resumes)"),
+    errno.EDQUOT: ("disk quota exceeded", "free some space and re-run the same command (it resumes)"),
+    errno.EROFS: ("read-only file system", "choose a folder on a writable file system"),
+    errno.EACCES: ("permission denied", "choose a folder you can write to, or fix its permissions"),
+    errno.EPERM: ("operation not permitted", "choose a folder you can write to, or fix its permissions"),
+    errno.ENOTDIR: ("a part of the path is a file, not a folder", "choose another path"),
+    errno.EISDIR: ("it is a folder, not a file", "name a file"),
+    errno.EEXIST: ("it exists and is not a folder", "choose another path"),
+    errno.ENOENT: ("no such file or folder", "check the path"),
+    errno.ENAMETOOLONG: ("the name is too long", "choose a shorter path"),
+}
+
+
+def os_error_message(err: OSError, path: str | os.PathLike | None = None, verb: str = "write") -> str:
+    """One line for an OS error: the path, what is wrong and what to do (``verb``: write or read)."""
+    where = os.fspath(path) if path is not None else (err.filename or "a file")
+    what, fix = _OS_REASONS.get(err.errno, (err.strerror or str(err), "check the path and the file system"))
+    if err.errno in (errno.ENOTDIR, errno.EEXIST):
+        blocker = next((p for p in (where, *map(os.fspath, Path(where).parents)) if os.path.isfile(p)), None)
+        if blocker is not None:
+            what = f"{blocker} is a file, not a folder"
+    return redact(f"cannot {verb} {where}: {what}; {fix}")
 
 
 def did_you_mean(name: str, choices, cutoff: float = 0.6, prefix: str = "") -> str:

@@ -5,7 +5,8 @@ A run folder (``sensei collect`` / ``explore`` / ``finetune`` / ``train``)::
     config.yaml                        CONFIG_FILE: the resolved config
     run.json                           RUN_INFO_FILE: what kind of run this is
     replay/<stream>/<seq>.npz          REPLAY_DIR: the steps (layout in sensei.data.chunks)
-    checkpoints/latest.pt              CHECKPOINT_FILE: agent, optimisers, counters, RNG
+    checkpoints/latest.pt              CHECKPOINT_FILE: agent, optimisers, counters, RNG, chunks counted
+    checkpoints/previous.pt            PREVIOUS_CHECKPOINT_FILE: the one before (a fallback)
     metrics.jsonl                      METRICS_FILE: one record per log interval
     episodes.jsonl                     EPISODES_FILE: one record per finished episode
     tb/                                TB_DIR: TensorBoard events
@@ -15,6 +16,7 @@ A run folder (``sensei collect`` / ``explore`` / ``finetune`` / ``train``)::
     relabel.json                       RELABEL_MANIFEST_FILE: chunks scored by which R_psi
     reannotate.json                    REANNOTATE_STATE_FILE: generation 2's finished stages
     plots/                             PLOTS_DIR: ``sensei plot-reward`` output
+    quarantine/                        QUARANTINE_DIR: unreadable files moved aside by ``sensei doctor --fix``
     finetune-<task>[-scratch]/         finetune_dir_name(): ``sensei finetune``'s default output
 
 A reward-model folder holds MOTIF_WEIGHTS_FILE and MOTIF_METADATA_FILE. A pipeline folder
@@ -33,6 +35,7 @@ CONFIG_FILE = "config.yaml"
 RUN_INFO_FILE = "run.json"
 REPLAY_DIR = "replay"
 CHECKPOINT_FILE = "checkpoints/latest.pt"
+PREVIOUS_CHECKPOINT_FILE = "checkpoints/previous.pt"
 METRICS_FILE = "metrics.jsonl"
 EPISODES_FILE = "episodes.jsonl"
 TB_DIR = "tb"
@@ -43,6 +46,7 @@ MOTIF_GEN2_DIR = "motif-gen2"
 RELABEL_MANIFEST_FILE = "relabel.json"
 REANNOTATE_STATE_FILE = "reannotate.json"
 PLOTS_DIR = "plots"
+QUARANTINE_DIR = "quarantine"
 
 MOTIF_WEIGHTS_FILE = "model.safetensors"
 MOTIF_METADATA_FILE = "metadata.json"

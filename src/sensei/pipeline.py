@@ -13,7 +13,9 @@ Layout of a pipeline folder ``P``::
 
 Every stage calls a phase function of :mod:`sensei.phases` (each resumable on its own) through one
 :class:`StageTracker`; a complete stage is skipped, an interrupted one is re-run and resumes where it
-stopped. Generation 2 (:func:`reannotate`) uses the same tracker.
+stopped, a stage that produced nothing (no labelled pair) fails instead of being marked done. More
+steps (or distillation epochs) on a finished pipeline extend it. Generation 2 (:func:`reannotate`)
+uses the same tracker.
 """
 
 from __future__ import annotations
@@ -25,43 +27,65 @@ from pathlib import Path
 from typing import Any, Callable
 
 from sensei import paths
-from sensei.config import Config, changed_keys, describe_changes, from_dict, to_dict
+from sensei.config import Config, changed_keys, describe_changes, flat_dict, from_dict, to_dict
 from sensei.errors import ConfigError, SenseiError
-from sensei.utils import atomic_write_text
+from sensei.utils import atomic_write_text, ensure_dir
 
 STAGES = ("collect", "annotate", "distill", "explore", "finetune", "report")
 # Keys a resumed pipeline may change: they alter how it runs, not what it computes.
 RESUMABLE = {"run.progress", "annotate.progress", "agent.threads", "agent.device", "annotate.concurrency",
              "annotate.limit", "annotate.rate_limit", "annotate.timeout", "annotate.retries"}
+# Keys that may grow (an extension, never a shrink): the stage they extend and every later one run again
+# (each resumes and does only what is new).
+EXTENSIONS = {"pipeline.collect_steps": "collect", "distill.epochs": "distill", "pipeline.explore_steps": "explore",
+              "pipeline.finetune_steps": "finetune"}
 
 
 class StageTracker:
     """Which stages of a multi-stage job are complete, in one JSON file next to the job's folders.
 
-    ``settings`` (plain data) are stored with the stages; reopening with other settings is refused,
-    so that stages computed under one setting are never mixed with another's.
+    ``settings`` (plain data) are stored with the stages once the first stage is complete (a command
+    that fails before that, e.g. on a typo, pins nothing); reopening with other settings is refused,
+    so that stages computed under one setting are never mixed with another's, except for the
+    changes ``extends(saved, settings)`` accepts: it returns the first stage they extend (that stage
+    and the later ones are run again), or None.
     """
 
     def __init__(self, path: str | Path, settings: dict[str, Any], label: str,
-                 compare: Callable[[dict, dict], list[str]] | None = None, announce_skips: bool = True):
+                 compare: Callable[[dict, dict], list[str]] | None = None, announce_skips: bool = True,
+                 extends: Callable[[dict, dict], str | None] | None = None):
         self.path, self.label, self.announce_skips = Path(path), label, announce_skips
         self.settings, self.done = settings, []
         if self.path.exists():
-            saved = json.loads(self.path.read_text())
+            saved = self._read()
             changed = (compare or _changed_plain)(saved["settings"], settings)
             if changed:
                 raise ConfigError(f"{self.path.parent} holds a {label} with other settings ({', '.join(changed)}); "
                                   "re-run it with the same ones or choose a new --run-dir")
-            self.settings, self.done = saved["settings"], list(saved["done"])
+            self.done = list(saved["done"])
+            first = extends(saved["settings"], settings) if extends else None
+            if first is None:
+                self.settings = saved["settings"]
+            elif first in self.done:
+                print(f"[{label}] extending from stage {first!r}", flush=True)
+                self.done = self.done[: self.done.index(first)]
+
+    def _read(self) -> dict[str, Any]:
+        try:
+            saved = json.loads(self.path.read_text())
+            if not isinstance(saved, dict) or not {"settings", "done"} <= set(saved):
+                raise ValueError("not a stage file")
+            return saved
+        except (OSError, ValueError) as err:
+            raise SenseiError(f"{self.path} is unreadable ({err}); delete it to re-check every stage (each "
+                              "finished stage is found complete again and skipped quickly)") from err
 
     def save(self) -> None:
         """Write settings and completed stages atomically."""
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(self.path, json.dumps({"settings": self.settings, "done": self.done}, indent=1))
 
     def run(self, stages: list[tuple[str, Callable[[], None]]]) -> None:
         """Run every stage not yet complete, in order, marking each done as it finishes."""
-        self.save()
         for name, stage in stages:
             prefix = f"[{self.label}:{name}]"
             if name in self.done:
@@ -101,13 +125,24 @@ class Pipeline:
         self.root = Path(root)
         self.cfg = cfg
         self.tracker = StageTracker(self.root / paths.PIPELINE_STATE_FILE, to_dict(cfg), "pipeline",
-                                    compare=self._changes)
+                                    compare=self._changes, extends=self._extends)
 
     @staticmethod
     def _changes(saved: dict, mine: dict) -> list[str]:
+        """The refused changes: any but RESUMABLE ones and EXTENSIONS that grow."""
         old, new = from_dict(saved), from_dict(mine)
-        keys = changed_keys(old, new, allowed=RESUMABLE)
-        return [describe_changes(old, new, keys)] if keys else []
+        before, after = flat_dict(old), flat_dict(new)
+        keys = [k for k in changed_keys(old, new, allowed=RESUMABLE) if k not in EXTENSIONS or after[k] < before[k]]
+        shrunk = [k for k in keys if k in EXTENSIONS]
+        note = f"; {', '.join(shrunk)} can only grow" if shrunk else ""
+        return [describe_changes(old, new, keys) + note] if keys else []
+
+    @staticmethod
+    def _extends(saved: dict, mine: dict) -> str | None:
+        """The first stage that EXTENSIONS growing in ``mine`` extend."""
+        before, after = flat_dict(from_dict(saved)), flat_dict(from_dict(mine))
+        grown = {EXTENSIONS[k] for k in EXTENSIONS if after[k] > before[k]}
+        return next((stage for stage in STAGES if stage in grown), None)
 
     # -- folders ---------------------------------------------------------------------------
     @property
@@ -136,7 +171,7 @@ class Pipeline:
     # -- running ---------------------------------------------------------------------------
     def run(self) -> PipelineResult:
         """Run every stage not yet complete; returns the report's path and the run folders."""
-        self.root.mkdir(parents=True, exist_ok=True)
+        ensure_dir(self.root)
         self.tracker.run([(name, getattr(self, f"_stage_{name}")) for name in STAGES])
         seeds = self.cfg.pipeline.seeds
         finetune = ({m: [self.finetune_dir(m, s) for s in seeds] for m in self.methods() + ["scratch"]}
@@ -154,7 +189,11 @@ class Pipeline:
         from sensei.motif.distill import find_label_stores
         from sensei.phases import annotate
 
-        annotate(self.collect_dir, self.cfg)
+        result = annotate(self.collect_dir, self.cfg)
+        if result.done == 0:
+            raise SenseiError(f"no pair of {self.collect_dir} was labelled ({result.invalid} invalid, {result.pending} "
+                              "pending): collect more steps (--collect-steps) so that steps of different episodes can "
+                              "be paired, or allow pairs within one episode (--set annotate.same_episode=true)")
         for path in find_label_stores(self.collect_dir):
             store = LabelStore(path)
             try:

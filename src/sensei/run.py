@@ -5,13 +5,18 @@ A run folder holds::
     config.yaml          the resolved config (a resumed run must match it, except run.steps)
     run.json             what kind of run this is (train / collect = initial dataset D_init)
     replay/              the steps, as chunk files (sensei.data.chunks)
-    checkpoints/latest.pt  agent + optimisers + normalisers + counters + RNG, written atomically
+    checkpoints/latest.pt  agent + optimisers + normalisers + counters + RNG + the chunks it counts,
+                         written atomically; checkpoints/previous.pt is the one before
     metrics.jsonl        one record per log interval; episodes.jsonl one per finished episode
     tb/                  TensorBoard events
 
-Re-running the same command on the same folder continues from ``checkpoints/latest.pt``. Steps
-written to the replay after that checkpoint are kept (they are real data), the counters restart
-from the checkpoint, and every env starts a fresh episode in a new stream.
+The checkpoint is the truth. Re-running the same command on the same folder continues from
+``checkpoints/latest.pt`` (or, when that one is unreadable, from ``previous.pt`` with a warning):
+chunk files and log rows written after that checkpoint are dropped, the counters restart from it
+and every env starts a fresh episode in a new stream. Without a checkpoint the run starts afresh.
+A finished run re-run does nothing. ``config.yaml`` and ``run.json`` are written only once the run
+has really started (the envs were built and their first observations stored), so a typo in a
+command leaves the folder usable.
 """
 
 from __future__ import annotations
@@ -29,48 +34,112 @@ import torch
 
 from sensei import paths
 from sensei.agent.behaviors import behavior_spec, reward_sources
-from sensei.config import (TRAINING_SECTIONS, Config, changed_keys, describe_changes, read_config, save_config,
-                           to_dict)
+from sensei.config import (TRAINING_SECTIONS, Config, changed_keys, describe_changes, from_dict, read_config,
+                           save_config, to_dict)
 from sensei.data import chunks
-from sensei.data.replay import Replay
+from sensei.data.replay import Replay, prune
 from sensei.envs.base import env_factory
 from sensei.envs.vector import VectorEnv, stack_obs
-from sensei.errors import ConfigError, SenseiError
+from sensei.errors import ConfigError, SenseiError, warn
 from sensei.progress import ProgressBar
-from sensei.utils import (JsonlWriter, atomic_save, atomic_write_text, clean_tmp_files, resolve_device,
+from sensei.utils import (JsonlWriter, atomic_save, atomic_write_text, clean_tmp_files, ensure_dir, resolve_device,
                           seed_everything, truncate_jsonl)
 
 CHECKPOINT = paths.CHECKPOINT_FILE
+PREVIOUS_CHECKPOINT = paths.PREVIOUS_CHECKPOINT_FILE
 # Keys that may differ between the saved config of a run and the command resuming it.
 RESUMABLE_CHANGES = {"run.steps", "run.progress", "run.log_every", "run.checkpoint_every",
-                     "run.eval_every", "agent.threads", "agent.device",
+                     "run.eval_every", "agent.threads", "agent.device", "motif.allow_env_mismatch",
                      "motif.checkpoint"}  # generation 2 swaps the reward model and continues
 
 
-def prepare_run_dir(run_dir: str | Path, cfg: Config, kind: str = "train",
-                    init_from: str | Path | None = None, replay_sources: tuple = ()) -> dict[str, Any]:
-    """Create or reopen a run folder (a reopened one must have the same config); returns run.json."""
+def check_run_dir(run_dir: str | Path, cfg: Config, kind: str = "train", init_from: str | Path | None = None,
+                  replay_sources: tuple = ()) -> dict[str, Any]:
+    """Create or reopen a run folder; a reopened one must have been started with the same config
+    (its config.yaml, or the checkpoint's when config.yaml is unreadable). Writes nothing but the
+    folder; returns what run.json holds (or will hold once the run starts)."""
     run_dir = Path(run_dir)
-    saved_path = run_dir / paths.CONFIG_FILE
-    if saved_path.exists():
-        saved = read_config(saved_path)
+    ensure_dir(run_dir)
+    clean_tmp_files(run_dir)
+    saved = _saved_config(run_dir)
+    if saved is not None:
         changed = changed_keys(saved, cfg, sections=TRAINING_SECTIONS, allowed=RESUMABLE_CHANGES)
         if changed:
             raise ConfigError(
                 f"{run_dir} was started with another config ({describe_changes(saved, cfg, changed)}); resume "
                 f"with the same settings or choose a new --run-dir")
-    run_dir.mkdir(parents=True, exist_ok=True)
-    clean_tmp_files(run_dir)
-    save_config(cfg, saved_path)
     info_path = run_dir / paths.RUN_INFO_FILE
-    if not info_path.exists():
-        atomic_write_text(info_path, json.dumps({
-            "kind": kind, "env": cfg.env.id, "behavior": cfg.behavior.name,
+    if info_path.exists():
+        try:
+            return json.loads(info_path.read_text())
+        except ValueError:
+            warn(f"{info_path} is unreadable; it is written again when the run continues")
+    return {"kind": kind, "env": cfg.env.id, "behavior": cfg.behavior.name,
             "initial_dataset": bool(cfg.run.initial_dataset),
             "init_from": str(init_from) if init_from else None,
             "replay_sources": [str(p) for p in replay_sources],
-            "created": time.strftime("%Y-%m-%dT%H:%M:%S")}, indent=1))
-    return json.loads(info_path.read_text())
+            "created": time.strftime("%Y-%m-%dT%H:%M:%S")}
+
+
+def _saved_config(run_dir: Path) -> Config | None:
+    """The config a run folder was started with: config.yaml, else the checkpoint's; None when new."""
+    path = run_dir / paths.CONFIG_FILE
+    problem = None
+    if path.exists():
+        try:
+            return read_config(path)
+        except ConfigError as err:
+            problem = str(err).split("; restore it")[0]
+    state = read_checkpoint(run_dir, quiet=True)
+    if state is None or "config" not in state:
+        if problem:
+            warn(f"{problem}; the run has no checkpoint, so it starts afresh and writes it again")
+        return None
+    if problem:
+        warn(f"{problem}; using the config stored in the checkpoint instead (config.yaml is written again)")
+    return from_dict(state["config"])
+
+
+def read_checkpoint(run_dir: str | Path, quiet: bool = False) -> dict[str, Any] | None:
+    """The state of a run's latest readable checkpoint: latest.pt, else previous.pt (with a warning
+    unless ``quiet``); None when the run has none. A SenseiError naming the fix when none is readable."""
+    run_dir = Path(run_dir)
+    problems = []
+    for path in (run_dir / CHECKPOINT, run_dir / PREVIOUS_CHECKPOINT):
+        if not path.exists():
+            if path.name == Path(CHECKPOINT).name and (run_dir / PREVIOUS_CHECKPOINT).exists():
+                problems.append(f"{path} is missing (a kill while it was replaced?)")
+            continue
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=False)
+            if not isinstance(state, dict) or "counters" not in state:
+                raise ValueError("not a sensei checkpoint")
+        except Exception as err:  # noqa: BLE001 - torch raises many kinds for a torn or garbled file
+            problems.append(f"{path} is unreadable ({type(err).__name__}: {str(err).splitlines()[0][:100]})")
+            continue
+        if problems and not quiet:
+            warn(f"{problems[0]}; resuming from {path} (step {state['counters']['env_steps']})")
+        return state
+    if problems and any("unreadable" in p for p in problems):
+        raise SenseiError(f"{problems[-1]} and no earlier checkpoint is readable; `sensei doctor {run_dir} --fix` "
+                          "moves it aside so that the run restarts from step 0")
+    return None
+
+
+def write_checkpoint(run_dir: str | Path, state: dict[str, Any]) -> None:
+    """Write ``state`` as latest.pt atomically, keeping the checkpoint it replaces as previous.pt."""
+    import io
+
+    run_dir = Path(run_dir)
+    latest, previous = run_dir / CHECKPOINT, run_dir / PREVIOUS_CHECKPOINT
+    buf = io.BytesIO()
+    torch.save(state, buf)  # in memory, so that a full disk is an OSError naming the file
+
+    def rotate() -> None:
+        if latest.exists():
+            latest.replace(previous)
+
+    atomic_save(latest, lambda tmp: Path(tmp).write_bytes(buf.getvalue()), before_replace=rotate)
 
 
 class ActionCodec:
@@ -128,7 +197,7 @@ class Trainer:
         if scorer is None and not cfg.motif.checkpoint and behavior_spec(cfg.behavior.name).needs_motif:
             raise ConfigError(f"behavior {cfg.behavior.name!r} needs a semantic reward model: "
                               "motif.checkpoint=FOLDER (written by `sensei distill`)")
-        self.info = prepare_run_dir(run_dir, cfg, kind, init_from, replay_sources)
+        self.info = check_run_dir(run_dir, cfg, kind, init_from, replay_sources)
         self.cfg = cfg
         self.run_dir = Path(run_dir)
         self.sem_view = "main"  # the annotation frame R_psi scores
@@ -138,8 +207,10 @@ class Trainer:
         if not self.cfg.motif.checkpoint:
             return None
         from sensei.motif import load_reward_model
+        from sensei.motif.model import check_env
 
         model = load_reward_model(self.cfg.motif.checkpoint, device=resolve_device(self.cfg.agent.device))
+        check_env(model, self.cfg.env.id, self.cfg.motif.allow_env_mismatch)
         self.sem_view = model.metadata.get("train_view", "main")
         return lambda frames, vector: model.score(frames, vector, normalize=self.cfg.motif.normalize)
 
@@ -151,10 +222,35 @@ class Trainer:
         vector = np.stack([obs["vector"] for obs in obs_list]) if "vector" in obs_list[0] else None
         return [float(r) for r in self.scorer(frames, vector)]
 
+    def _pin(self) -> None:
+        """Write config.yaml and run.json: the run has really started."""
+        save_config(self.cfg, self.run_dir / paths.CONFIG_FILE)
+        atomic_write_text(self.run_dir / paths.RUN_INFO_FILE, json.dumps(self.info, indent=1))
+
+    def _drop_after(self, state: dict[str, Any] | None) -> None:
+        """Delete the chunk files and log rows that ``state`` (the checkpoint resumed from) does not count."""
+        if state is not None and "chunks" not in state["replay"]:
+            return  # a checkpoint written before chunks were counted: keep everything
+        deleted, missing = prune(self.run_dir, None if state is None else state["replay"]["chunks"])
+        step = 0 if state is None else state["counters"]["env_steps"]
+        if deleted:
+            print(f"dropped {len(deleted)} replay chunk(s) written after "
+                  f"{'the checkpoint' if state else 'the start of a run that never checkpointed'}", flush=True)
+        if missing:
+            warn(f"{missing} replay chunk(s) counted by the checkpoint are missing (quarantined?); "
+                 "continuing without them")
+        for name in (paths.METRICS_FILE, paths.EPISODES_FILE):
+            truncate_jsonl(self.run_dir / name, "env_steps", step)
+
     # ------------------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
         """Train until ``run.steps`` env steps; returns the final counters."""
         cfg = self.cfg
+        state = read_checkpoint(self.run_dir)
+        if state is not None and state["counters"]["env_steps"] >= cfg.run.steps:
+            print(f"{self.run_dir} is complete at step {state['counters']['env_steps']} (run.steps = "
+                  f"{cfg.run.steps}); nothing to do", flush=True)
+            return dict(state["counters"])
         if cfg.agent.threads:
             torch.set_num_threads(cfg.agent.threads)
         seed_everything(cfg.run.seed)
@@ -162,32 +258,32 @@ class Trainer:
                                  **cfg.env.kwargs) for i in range(cfg.env.num_envs)]
         envs = VectorEnv(factories, parallel=cfg.env.parallel)
         try:
-            return self._loop(envs)
+            return self._loop(envs, state)
         finally:
             envs.close()
 
-    def _loop(self, envs: VectorEnv) -> dict[str, Any]:
+    def _loop(self, envs: VectorEnv, state: dict[str, Any] | None) -> dict[str, Any]:
         from sensei.agent import Agent
 
         cfg = self.cfg
         codec = ActionCodec(envs.action_space)
         agent = Agent(envs.observation_space, envs.action_space, cfg)
+        self._drop_after(state)
         replay = Replay(self.run_dir, cfg.replay, seed=cfg.run.seed, task=cfg.run.task,
                         sources=tuple(self.info.get("replay_sources") or ()))
         rng = np.random.default_rng(cfg.run.seed)
         counters = {"env_steps": 0, "updates": 0, "episodes": 0}
         totals: dict[str, int] = defaultdict(int)
-        resumed = self._load_checkpoint(agent, replay, counters, totals)
+        resumed = state is not None
         if resumed:
+            self._restore(state, agent, replay, counters, totals)
             rng = np.random.default_rng([cfg.run.seed, counters["env_steps"]])
-            for name in (paths.METRICS_FILE, paths.EPISODES_FILE):
-                truncate_jsonl(self.run_dir / name, "env_steps", counters["env_steps"])
         elif self.info.get("init_from"):
             load_world_model(agent, self.info["init_from"])
 
         metrics_log = JsonlWriter(self.run_dir / paths.METRICS_FILE)
         episode_log = JsonlWriter(self.run_dir / paths.EPISODES_FILE)
-        tb = _tensorboard(self.run_dir / paths.TB_DIR)
+        tb = _tensorboard(self.run_dir / paths.TB_DIR, purge_step=counters["env_steps"] + 1 if resumed else None)
         streams = [chunks.new_stream_id(i) for i in range(envs.num)]
         episodes = [_Episode(envs.interaction_names) for _ in range(envs.num)]
         zero_action = np.zeros(codec.dim, np.float32)
@@ -197,6 +293,7 @@ class Trainer:
             obs_list.append(obs)
             self._store(replay, streams[i], episodes[i], obs, zero_action, 0.0, True, False, False, info,
                         self._score([obs], [info])[0])
+        self._pin()
         is_first = np.ones(envs.num, bool)
         policy_state = agent.initial_state(envs.num)
         batch_steps = cfg.agent.batch_size * cfg.agent.batch_length
@@ -345,19 +442,15 @@ class Trainer:
 
     def _save_checkpoint(self, agent, replay: Replay, counters: dict, totals: dict) -> None:
         replay.flush()
-        state = {
+        write_checkpoint(self.run_dir, {
             "agent": agent.checkpoint_state(), "counters": dict(counters), "totals": dict(totals),
             "replay": replay.state(), "torch_rng": torch.get_rng_state(),
             "numpy_rng": np.random.get_state(), "python_rng": random.getstate(),
             "config": to_dict(self.cfg),
-        }
-        atomic_save(self.run_dir / CHECKPOINT, lambda path: torch.save(state, path))
+        })
 
-    def _load_checkpoint(self, agent, replay: Replay, counters: dict, totals: dict) -> bool:
-        path = self.run_dir / CHECKPOINT
-        if not path.exists():
-            return False
-        state = torch.load(path, map_location="cpu", weights_only=False)
+    @staticmethod
+    def _restore(state: dict[str, Any], agent, replay: Replay, counters: dict, totals: dict) -> None:
         agent.load_checkpoint_state(state["agent"])
         counters.update(state["counters"])
         totals.update(state.get("totals", {}))
@@ -365,7 +458,6 @@ class Trainer:
         torch.set_rng_state(state["torch_rng"])
         np.random.set_state(state["numpy_rng"])
         random.setstate(state["python_rng"])
-        return True
 
 
 def load_world_model(agent, run_dir: str | Path) -> None:
@@ -374,10 +466,10 @@ def load_world_model(agent, run_dir: str | Path) -> None:
     Heads the new agent does not have (e.g. ``r_sem`` when finetuning a SENSEI world model
     with a task-only behaviour) are left out; every other tensor must match in shape.
     """
-    path = Path(run_dir) / CHECKPOINT
-    if not path.exists():
-        raise SenseiError(f"{run_dir} has no checkpoint to initialise from (expected {path})")
-    nets = torch.load(path, map_location="cpu", weights_only=False)["agent"]["nets"]
+    state = read_checkpoint(run_dir)
+    if state is None:
+        raise SenseiError(f"{run_dir} has no checkpoint to initialise from (expected {Path(run_dir) / CHECKPOINT})")
+    nets = state["agent"]["nets"]
     prefix = "world_model."
     own = agent.world_model.state_dict()
     weights = {k[len(prefix):]: v for k, v in nets.items() if k.startswith(prefix) and k[len(prefix):] in own}
@@ -392,10 +484,8 @@ def load_world_model(agent, run_dir: str | Path) -> None:
 
 def read_checkpoint_counters(run_dir: str | Path) -> dict[str, int] | None:
     """The step counters of a run's latest checkpoint, or None when it has none."""
-    path = Path(run_dir) / CHECKPOINT
-    if not path.exists():
-        return None
-    return dict(torch.load(path, map_location="cpu", weights_only=False)["counters"])
+    state = read_checkpoint(run_dir, quiet=True)
+    return None if state is None else dict(state["counters"])
 
 
 def _status_text(record: dict) -> str:
@@ -412,9 +502,10 @@ class _NullWriter:
         pass
 
 
-def _tensorboard(path: Path):
+def _tensorboard(path: Path, purge_step: int | None = None):
+    """A TensorBoard writer; ``purge_step`` hides the events a resumed run logged after its checkpoint."""
     try:
         from torch.utils.tensorboard import SummaryWriter
     except ImportError:
         return _NullWriter()
-    return SummaryWriter(str(path))
+    return SummaryWriter(str(path), purge_step=purge_step)

@@ -22,6 +22,8 @@ def register(sub) -> None:
     explore.add_argument("--behavior", choices=SEMANTIC_BEHAVIORS, default="sensei",
                          help="sensei (Go-Explore switch), motif (beta = 0) or fixed (no switch)")
     explore.add_argument("--run-dir", required=True, help="run folder; re-running on it resumes")
+    explore.add_argument("--allow-env-mismatch", action="store_true",
+                         help="use a reward model distilled on another env (= motif.allow_env_mismatch)")
     add_config_arguments(explore)
     explore.set_defaults(func=_explore)
 
@@ -61,7 +63,8 @@ def _train(args) -> int:
 def _explore(args) -> int:
     from sensei.phases import explore
 
-    result = explore(config_from_args(args), args.run_dir, motif=args.motif, behavior=args.behavior)
+    extra = {"motif.allow_env_mismatch": True} if args.allow_env_mismatch else None
+    result = explore(config_from_args(args, extra), args.run_dir, motif=args.motif, behavior=args.behavior)
     print(f"explored {result.env_steps} steps ({result.episodes} episodes) -> {result.run_dir}")
     return 0
 

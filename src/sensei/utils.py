@@ -11,6 +11,8 @@ from typing import Any
 
 import numpy as np
 
+from sensei.errors import StorageError, os_error_message
+
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     """Write ``data`` to ``path`` so that a crash leaves either the old or the new file."""
@@ -22,21 +24,63 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     atomic_write_bytes(path, text.encode())
 
 
-def atomic_save(path: str | os.PathLike, writer) -> None:
-    """Call ``writer(tmp_path)`` then rename onto ``path`` (for savers that want a filename)."""
+def atomic_torch_save(path: str | os.PathLike, obj: Any) -> None:
+    """``torch.save`` atomically; serialised in memory first, so a full disk is an OSError, not a torch one."""
+    import io
+
+    import torch
+
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_FILE_MODE = 0o666 & ~_umask()  # what open() would give a new file
+
+
+def atomic_save(path: str | os.PathLike, writer, before_replace=None) -> None:
+    """Call ``writer(tmp_path)`` then rename onto ``path`` (for savers that want a filename);
+    ``before_replace()`` runs once the new file is complete, just before the rename.
+
+    The file gets the mode ``open()`` would give it (the umask's), not mkstemp's 0600. An OS error
+    (full disk, read-only, not a folder) becomes a :class:`StorageError` naming ``path``.
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
+    tmp = None
     try:
+        ensure_dir(path.parent)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        os.close(fd)
+        os.chmod(tmp, _FILE_MODE)
         writer(tmp)
         with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
+        if before_replace is not None:
+            before_replace()
         os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
+    except OSError as err:
+        raise StorageError(os_error_message(err, path)) from err
+    finally:
+        if tmp is not None and os.path.exists(tmp):
             os.unlink(tmp)
-        raise
+
+
+def ensure_dir(path: str | os.PathLike) -> Path:
+    """Create folder ``path`` (and its parents); a :class:`StorageError` naming it when that is impossible."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise StorageError(f"{path} is a file, not a folder; choose another path")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise StorageError(os_error_message(err, path)) from err
+    return path
 
 
 def clean_tmp_files(folder: str | os.PathLike) -> int:
@@ -53,8 +97,11 @@ class JsonlWriter:
 
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = open(self.path, "a", buffering=1)
+        ensure_dir(self.path.parent)
+        try:
+            self._fh = open(self.path, "a", buffering=1)
+        except OSError as err:
+            raise StorageError(os_error_message(err, self.path)) from err
 
     def write(self, record: dict[str, Any]) -> None:
         self._fh.write(json.dumps(record, default=_json_default) + "\n")

@@ -24,7 +24,6 @@ from pathlib import Path
 from typing import Callable, Mapping, Union
 
 import numpy as np
-import yaml
 
 from sensei.annotate.annotators import Annotator, Query
 from sensei.annotate.pairs import PairRef, index_steps, sample_pairs
@@ -70,6 +69,7 @@ class JobProgress:
     spent: float
     sent: int = 0
     failed: int = 0
+    last_error: str = ""  # why the last failed request failed
 
 
 def parse_models(text: str, views: tuple[str, ...]) -> dict[str, str]:
@@ -109,12 +109,12 @@ def per_view_text(values: Mapping[str, str]) -> str:
 
 
 def env_id_of(run_dir: str | os.PathLike) -> str:
-    """The env id recorded in the run's config.yaml, or '' if the run has none."""
+    """The env id recorded in the run's config.yaml, or '' if the run has none (a ConfigError naming the
+    file when it is unreadable)."""
+    from sensei.config import read_config
+
     path = Path(run_dir) / CONFIG_FILE
-    if not path.exists():
-        return ""
-    data = yaml.safe_load(path.read_text()) or {}
-    return str((data.get("env") or {}).get("id", ""))
+    return read_config(path).env.id if path.exists() else ""
 
 
 def job_meta(run_dir: str | os.PathLike, settings: JobSettings, annotator: Annotators,
@@ -259,6 +259,7 @@ class AnnotationJob:
             if answer.error is not None:  # retries spent: the pair stays pending for a re-run
                 self.store.record(pair.id, view, answer)
                 self.progress.failed += 1
+                self.progress.last_error = answer.error
                 return
             collected[view] = answer.answer
             final = _final_label(collected, self.views, pair.swapped)

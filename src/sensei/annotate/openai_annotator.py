@@ -6,7 +6,9 @@ key is read from an environment variable and is never logged or stored.
 
 The SDK's own retries are switched off so that every attempt is counted here: 408, 409, 429,
 5xx, timeouts and connection errors are retried with exponential backoff and jitter (honouring
-``Retry-After``); other HTTP errors stop the job with the server's message.
+``Retry-After``); other HTTP errors stop the job with the server's message. A connection error is
+recorded as the URL and the reason ("connection refused"); the key's value is registered with
+:func:`sensei.errors.redact`, so a server that echoes it never gets it printed or stored.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from sensei.annotate.annotators import Annotator, AnnotatorError, Answer, Comple
 from sensei.annotate.parse import parse_answer
 from sensei.annotate.pricing import PriceTable, load_prices
 from sensei.annotate.prompts import Message
-from sensei.errors import ConfigError
+from sensei.errors import ConfigError, redact, register_secret
 
 RETRYABLE_STATUS = (408, 409, 429)
 
@@ -91,6 +93,8 @@ class OpenAIAnnotator(Annotator):
                 raise ConfigError(f"set the API key in the environment variable {api_key_env} "
                                   "(or name another one with --api-key-env)")
             api_key = "not-needed"  # local servers (vLLM, Ollama, llama.cpp) accept any key
+        else:
+            register_secret(api_key)  # whatever a server echoes, the key's value is never printed or stored
         self._model = model
         self.base_url = base_url
         self.temperature = temperature
@@ -158,7 +162,7 @@ class OpenAIAnnotator(Annotator):
                 error = f"HTTP {err.status_code}"
                 delay = _retry_after(err)
             except (openai.APITimeoutError, openai.APIConnectionError) as err:
-                error = type(err).__name__
+                error = self._connection_problem(err)
                 delay = None
             if attempt <= self.retries:
                 self.retried += 1
@@ -166,6 +170,22 @@ class OpenAIAnnotator(Annotator):
                     delay = self.backoff * 2 ** (attempt - 1) * random.uniform(0.5, 1.0)
                 await asyncio.sleep(min(delay, self.max_backoff))
         return None, self.retries + 1, error
+
+    def _connection_problem(self, err: Exception) -> str:
+        """``"cannot reach URL: reason"`` for a timeout or a connection error (the cause's own words)."""
+        url = str(self._client.base_url).rstrip("/")
+        if isinstance(err, self._openai.APITimeoutError):
+            return f"no reply from {url} within {self.timeout:g} s (timeout)"
+        chain, cause = [], err.__cause__ or err.__context__
+        while cause is not None and len(chain) < 10:
+            chain.append(cause)
+            cause = cause.__cause__ or cause.__context__
+        coded = [c for c in chain if isinstance(c, OSError) and c.errno]  # e.g. ECONNREFUSED deep in the chain
+        if coded:
+            reason = os.strerror(coded[-1].errno).lower()
+        else:
+            reason = next((str(c) for c in reversed(chain) if str(c)), str(err))
+        return f"cannot reach {url}: {reason}"
 
     async def aclose(self) -> None:
         await self._client.close()
@@ -193,4 +213,4 @@ def _retry_after(err) -> float | None:
 
 
 def _short(err) -> str:
-    return str(getattr(err, "message", err))[:300]
+    return redact(getattr(err, "message", err))[:300]

@@ -18,7 +18,7 @@ from sensei.annotate.prompts import PromptTemplate, default_prompt, load_prompt
 from sensei.annotate.store import LabelStore, job_path
 from sensei.config import AnnotateConfig
 from sensei.data.reader import read_steps
-from sensei.errors import ConfigError, SenseiError
+from sensei.errors import ConfigError, SenseiError, redact
 from sensei.progress import ProgressBar
 
 
@@ -104,6 +104,8 @@ def run_annotation(run_dir: Path, cfg: AnnotateConfig, env_id: str | None = None
         store.close()
     log(f"done {counts['done']}, invalid {counts['invalid']}, pending {counts['pending']}; "
         f"{result.sent} requests sent, {result.failed} failed; spent ${result.spent:.4f}")
+    if result.failed:
+        log(redact(f"last failure: {result.last_error}"))
     if counts["pending"]:
         log("re-run the same command to label the pending pairs")
     return AnnotateResult(Path(store.path), counts["done"], counts["invalid"], counts["pending"],

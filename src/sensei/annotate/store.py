@@ -5,8 +5,9 @@ Path: ``RUN_DIR/annotations/<job>/labels.sqlite``. The tables ``meta``, ``pairs`
 :data:`SCHEMA`. Every answered request is committed on arrival, together with its pair's
 final label when it is the pair's last view, so a crash loses at most the requests in flight.
 
-Distillation opens the store read-only and reads meta ``run_dir`` and ``train_view`` and
-the done pairs (:meth:`LabelStore.done_pairs`); labels are canonical (0 = a more interesting,
+Distillation opens the store read-only and reads meta ``train_view`` and the done pairs
+(:meth:`LabelStore.done_pairs`) from the replay of the run folder the store lives in (meta
+``run_dir`` only for a store kept outside a run folder, so a copied run reads its own replay); labels are canonical (0 = a more interesting,
 1 = b, 2 = both/equal, 3 = no clue/unparseable). A pair ends ``invalid`` (label 3) when a reply
 was unparseable or two views disagreed. Meta ``models`` (JSON) is the model of each view.
 """
@@ -24,8 +25,10 @@ from typing import Iterable, Iterator
 
 from sensei.annotate.annotators import Answer
 from sensei.annotate.pairs import PairRef
-from sensei.errors import SenseiError
+from sensei.errors import SenseiError, redact
+from sensei.paths import ANNOTATIONS_DIR, QUARANTINE_DIR
 from sensei.paths import label_store_path as job_path  # noqa: F401 (re-exported)
+from sensei.utils import ensure_dir
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -62,24 +65,43 @@ class PendingPair:
 
 
 class LabelStore:
-    """The SQLite label store of one annotation job; ``readonly`` opens an existing one to read."""
+    """The SQLite label store of one annotation job; ``readonly`` opens an existing one to read.
+
+    A store whose file disappears or is replaced while it is open stops every later write with a
+    SenseiError (SQLite would go on writing into the deleted file, and the labels would be lost).
+    """
 
     def __init__(self, path: str | os.PathLike, readonly: bool = False):
         self.path = Path(path)
         if readonly:
             self.db = _connect_readonly(self.path)
+            self._identity = _identity(self.path)
             return
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        # Autocommit mode; multi-statement writes use explicit transactions (see _transaction).
-        self.db = sqlite3.connect(self.path, isolation_level=None, timeout=30)
-        self.db.execute("PRAGMA journal_mode=WAL")
-        self.db.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL survives a process kill
-        self.db.execute("PRAGMA foreign_keys=ON")
-        self.db.executescript(SCHEMA)
+        ensure_dir(self.path.parent)
+        try:
+            # Autocommit mode; multi-statement writes use explicit transactions (see _transaction).
+            self.db = sqlite3.connect(self.path, isolation_level=None, timeout=30)
+            self.db.execute("PRAGMA journal_mode=WAL")
+            self.db.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL survives a process kill
+            self.db.execute("PRAGMA foreign_keys=ON")
+            _check_integrity(self.db, self.path)
+            self.db.executescript(SCHEMA)
+        except sqlite3.DatabaseError as err:
+            raise SenseiError(_unreadable(self.path, err)) from err
+        self._identity = _identity(self.path)
 
     def close(self) -> None:
         """Close the connection."""
         self.db.close()
+
+    def check_file(self) -> None:
+        """A SenseiError when the store's file was deleted or replaced since it was opened."""
+        now = _identity(self.path)
+        if now != self._identity:
+            what = "was deleted" if now is None else "was replaced by another file"
+            raise SenseiError(f"label store {self.path} {what} while the job ran; the labels written since are "
+                              "lost with it. Restore the file (or remove the rest of its folder) and re-run the "
+                              "same command")
 
     def meta(self) -> dict[str, str]:
         """All meta entries."""
@@ -138,8 +160,9 @@ class LabelStore:
             self.db.execute(
                 "INSERT INTO requests (pair_id, view, answer, raw, prompt_tokens, completion_tokens, cost,"
                 " attempts, error, started, finished) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                (pair_id, view, answer.answer, answer.raw, answer.prompt_tokens, answer.completion_tokens,
-                 answer.cost, answer.attempts, error, answer.started, answer.finished))
+                (pair_id, view, answer.answer, redact(answer.raw), answer.prompt_tokens, answer.completion_tokens,
+                 answer.cost, answer.attempts, None if error is None else redact(error), answer.started,
+                 answer.finished))
             if final is not None:
                 self._finish(pair_id, *final)
 
@@ -233,7 +256,8 @@ class LabelStore:
 
     @contextlib.contextmanager
     def _transaction(self) -> Iterator[None]:
-        """BEGIN IMMEDIATE ... COMMIT, rolled back on error."""
+        """BEGIN IMMEDIATE ... COMMIT, rolled back on error; refused when the file is gone."""
+        self.check_file()
         self.db.execute("BEGIN IMMEDIATE")
         try:
             yield
@@ -249,8 +273,31 @@ def _connect_readonly(path: Path) -> sqlite3.Connection:
         raise SenseiError(f"label store {path} does not exist (written by `sensei annotate`)")
     try:
         db = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True, timeout=30)
+        _check_integrity(db, path)
         db.execute("SELECT 1 FROM pairs LIMIT 1")
         db.execute("SELECT 1 FROM meta LIMIT 1")
     except sqlite3.DatabaseError as err:
-        raise SenseiError(f"{path} is not a readable label store ({err})") from err
+        raise SenseiError(_unreadable(path, err)) from err
     return db
+
+
+def _check_integrity(db: sqlite3.Connection, path: Path) -> None:
+    """sqlite3.DatabaseError when the file is not an intact SQLite database (torn, garbled)."""
+    result = db.execute("PRAGMA quick_check").fetchone()[0]
+    if result != "ok":
+        raise sqlite3.DatabaseError(f"integrity check: {result}")
+
+
+def _unreadable(path: Path, err: Exception) -> str:
+    run_dir = path.parents[2] if path.parent.parent.name == ANNOTATIONS_DIR else None
+    fix = (f"`sensei doctor {run_dir} --fix` moves it to {run_dir / QUARANTINE_DIR}/ so that the job starts again, "
+           "or pass --job NEW_NAME" if run_dir else "restore it, or annotate into a new job (--job NEW_NAME)")
+    return f"label store {path} is not a readable SQLite label store ({err}); {fix}"
+
+
+def _identity(path: Path) -> tuple[int, int] | None:
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        return None
+    return (st.st_dev, st.st_ino)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import os
 import zipfile
+import zlib
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,8 +29,9 @@ from typing import Iterable, Iterator
 
 import numpy as np
 
-from sensei.data.chunks import StepRef, frame_rows, list_chunks, load_chunk, save_chunk
+from sensei.data.chunks import StepRef, frame_rows, list_chunks, save_chunk
 from sensei.errors import SenseiError
+from sensei.paths import QUARANTINE_DIR, REPLAY_DIR
 
 Keys = tuple[str, ...] | None
 
@@ -91,15 +93,29 @@ def _wanted(names: Iterable[str], keys: Keys, views: tuple[str, ...]) -> list[st
     return [n for n in names if n in chosen or n in frames or n == "frame_mask"]
 
 
-def _load(path: Path, keys: Keys, views: tuple[str, ...]) -> dict[str, np.ndarray]:
-    """The chosen arrays of one chunk file; StepReadError when it is missing or unreadable."""
+#: What reading a torn, garbled or empty chunk file raises.
+CHUNK_ERRORS = (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error)
+
+
+def _load(path: Path, keys: Keys, views: tuple[str, ...], whole: bool = False) -> dict[str, np.ndarray]:
+    """The chosen arrays of one chunk file (``whole``: every array); StepReadError when it is missing
+    or unreadable."""
     if not path.exists():
         raise StepReadError(f"replay chunk {path} is missing: was the run folder moved or pruned?")
     try:
         with np.load(path, allow_pickle=False) as npz:
-            return {name: npz[name] for name in _wanted(npz.files, keys, views)}
-    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as err:
-        raise StepReadError(f"replay chunk {path} is unreadable ({type(err).__name__}: {err})") from err
+            names = npz.files if whole else _wanted(npz.files, keys, views)
+            return {name: npz[name] for name in names}
+    except CHUNK_ERRORS as err:
+        raise StepReadError(unreadable_chunk(path, err)) from err
+
+
+def unreadable_chunk(path: Path, err: BaseException) -> str:
+    """The one-line message for a chunk file that cannot be read, naming the fix."""
+    run_dir = path.parents[2] if len(path.parents) > 2 and path.parent.parent.name == REPLAY_DIR else None
+    fix = (f"`sensei doctor {run_dir} --fix` moves it to {run_dir / QUARANTINE_DIR}/ so the rest can be used"
+           if run_dir is not None else "delete or replace it")
+    return f"replay chunk {path} is unreadable ({type(err).__name__}: {str(err)[:120]}); {fix}"
 
 
 def _length(chunk: dict[str, np.ndarray]) -> int:
@@ -204,6 +220,11 @@ def try_read_steps(run_dir: str | os.PathLike, refs: Iterable[str], keys: Keys =
     return ReplayReader(run_dir, keys, views, cache_chunks=1).try_steps(refs)
 
 
+def read_chunk_file(path: str | os.PathLike, keys: Keys = None, views: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """The chosen arrays of the chunk file at ``path`` (see the module docstring for ``keys``/``views``)."""
+    return _load(Path(path), keys, views)
+
+
 def chunk_names(run_dir: str | os.PathLike) -> list[str]:
     """The chunks of a run as paths relative to it (the CHUNK part of a step reference), in order."""
     run_dir = Path(run_dir)
@@ -224,7 +245,7 @@ def iter_chunks(run_dir: str | os.PathLike, keys: Keys = None, views: tuple[str,
 def add_step_key(run_dir: str | os.PathLike, name: str, key: str, values: np.ndarray) -> None:
     """Rewrite chunk ``name`` atomically with one more per-step array (``sensei relabel``'s r_sem)."""
     path = Path(run_dir) / name
-    chunk = load_chunk(path)
+    chunk = _load(path, None, (), whole=True)
     if len(values) != _length(chunk):
         raise ValueError(f"{key}: {len(values)} values for the {_length(chunk)} steps of {name}")
     chunk[key] = np.asarray(values)

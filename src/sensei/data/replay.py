@@ -5,6 +5,10 @@ sequence of ``T`` steps is one slice; everything a step carries (annotation fram
 interactions, oracle state) is buffered and written as an immutable chunk file every
 ``cfg.chunk`` steps and on :meth:`Replay.flush` (called before every checkpoint). On start
 the chunks already on disk are loaded back, so a resumed run samples from all its data.
+
+The checkpoint is the truth: :meth:`Replay.state` records the chunks each stream has written, and
+:func:`prune` (called before a resumed run opens its replay) deletes the chunk files written after
+that checkpoint, so a kill between a chunk and the next checkpoint leaves no steps it does not count.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import numpy as np
 
 from sensei.config import ReplayConfig
 from sensei.data import chunks
+from sensei.data.reader import read_chunk_file
 from sensei.errors import SenseiError
 
 #: Keys kept in memory and returned by :meth:`Replay.sample`.
@@ -76,7 +81,8 @@ class Replay:
     def _load(self, run_dir: Path, prefix: str = "") -> None:
         for stream, paths in chunks.streams(run_dir).items():
             for path in paths:
-                self._stream(prefix + stream).extend(self._train_arrays(chunks.load_chunk(path), path))
+                data = read_chunk_file(path, keys=(*TRAIN_KEYS, "task_reward/"))
+                self._stream(prefix + stream).extend(self._train_arrays(data, path))
             if not prefix:
                 self._next_seq[stream] = int(paths[-1].stem) + 1
         self._evict()
@@ -163,12 +169,36 @@ class Replay:
         return out
 
     def state(self) -> dict[str, Any]:
-        """Sampling RNG state, for checkpoints."""
-        return {"rng": self.rng.bit_generator.state}
+        """Sampling RNG state and the number of chunks each own stream has written, for checkpoints
+        (call :meth:`flush` first so that every stored step is in a counted chunk)."""
+        return {"rng": self.rng.bit_generator.state, "chunks": dict(self._next_seq)}
 
     def load_state(self, state: dict[str, Any]) -> None:
         """Restore what :meth:`state` returned."""
         self.rng.bit_generator.state = state["rng"]
+
+
+def prune(run_dir: str | os.PathLike, counted: dict[str, int] | None) -> tuple[list[Path], int]:
+    """Delete the chunk files of ``run_dir`` that a checkpoint does not count; returns (deleted, missing).
+
+    ``counted``: stream -> chunks written, from :meth:`Replay.state` (None: no checkpoint, so every
+    chunk goes). ``missing``: counted chunks no longer on disk (moved aside by ``sensei doctor --fix``).
+    """
+    deleted = []
+    present: dict[str, set[int]] = {}
+    for stream, paths in chunks.streams(run_dir).items():
+        for path in paths:
+            seq = int(path.stem)
+            if counted is None or seq >= counted.get(stream, 0):
+                path.unlink()
+                deleted.append(path)
+            else:
+                present.setdefault(stream, set()).add(seq)
+    missing = sum(n - len(present.get(stream, ())) for stream, n in (counted or {}).items())
+    for folder in {path.parent for path in deleted}:
+        if not any(folder.iterdir()):
+            folder.rmdir()
+    return deleted, missing
 
 
 def _collate(steps: list[dict[str, Any]]) -> dict[str, np.ndarray]:

@@ -38,6 +38,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--device", default="cpu")
     p.add_argument("--limit", type=int, help="relabel at most this many chunks in this call")
+    p.add_argument("--allow-env-mismatch", action="store_true",
+                   help="use a reward model distilled on another env than the run's")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_relabel)
 
@@ -69,7 +71,8 @@ def _relabel(args: argparse.Namespace) -> int:
 
     model = load_reward_model(args.motif, device=args.device)
     report = relabel(args.run_dir, model, normalize=not args.raw, batch_size=args.batch_size,
-                     limit=args.limit, checkpoint=str(args.motif.resolve()), progress=not args.no_progress)
+                     limit=args.limit, checkpoint=str(args.motif.resolve()), progress=not args.no_progress,
+                     allow_env_mismatch=args.allow_env_mismatch)
     print(f"relabelled {report.relabelled} chunks ({report.already_done} already done by this model, "
           f"{report.remaining} left; {report.from_frames} steps from kept frames, "
           f"{report.from_image} from the agent image)")

@@ -71,12 +71,13 @@ class PreferenceData:
 
 
 def _resolve_run_dir(meta: dict[str, str], db_path: Path, fallback: Path | None) -> Path:
-    """Where the refs are relative to: meta 'run_dir', else the run folder holding the store."""
+    """Where the refs are relative to: the run folder holding the store (so a copied or moved run reads
+    its own replay), else meta 'run_dir' (a store kept elsewhere), else ``fallback``."""
     candidates = []
+    if db_path.absolute().parent.parent.name == ANNOTATIONS_DIR:
+        candidates.append(db_path.absolute().parents[2])  # RUN_DIR/annotations/<job>/labels.sqlite
     if meta.get("run_dir"):
         candidates.append(Path(meta["run_dir"]))
-    if db_path.resolve().parent.parent.name == ANNOTATIONS_DIR:
-        candidates.append(db_path.resolve().parents[2])  # RUN_DIR/annotations/<job>/labels.sqlite
     if fallback is not None:
         candidates.append(Path(fallback))
     for run_dir in candidates:

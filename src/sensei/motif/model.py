@@ -19,7 +19,7 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from sensei.errors import SenseiError
+from sensei.errors import ConfigError, SenseiError
 from sensei.paths import MOTIF_METADATA_FILE as METADATA_FILE
 from sensei.paths import MOTIF_WEIGHTS_FILE as WEIGHTS_FILE
 from sensei.utils import atomic_save, atomic_write_text
@@ -131,7 +131,9 @@ def raw_rewards(net: RewardNet, frames: np.ndarray, vector: np.ndarray | None = 
 class RewardModel:
     """A loaded R_psi with its metadata: ``score`` gives r_sem for a batch of observations."""
 
-    def __init__(self, net: RewardNet, metadata: dict[str, Any], device: str | torch.device = "cpu"):
+    def __init__(self, net: RewardNet, metadata: dict[str, Any], device: str | torch.device = "cpu",
+                 folder: str | os.PathLike | None = None):
+        self.folder = Path(folder) if folder is not None else None  # where it was loaded from
         self.net = net.to(device).eval()
         self.metadata = metadata
         self.device = torch.device(device)
@@ -145,6 +147,11 @@ class RewardModel:
     @property
     def uses_vector(self) -> bool:
         return self.net.arch.vector_dim > 0
+
+    @property
+    def env(self) -> str:
+        """The env id of the run whose labels the model was distilled from ('' when unknown)."""
+        return str(self.metadata.get("env") or "")
 
     @property
     def fingerprint(self) -> str:
@@ -165,6 +172,16 @@ class RewardModel:
         if normalize:
             rewards = (rewards - self.stats.mean) / max(self.stats.std, 1e-8)
         return rewards.astype(np.float32)
+
+
+def check_env(model: RewardModel, env_id: str, allow_mismatch: bool = False) -> None:
+    """A ConfigError when ``model`` was distilled on another env than ``env_id`` (unless ``allow_mismatch``;
+    either id unknown passes)."""
+    if model.env and env_id and model.env != env_id and not allow_mismatch:
+        where = model.folder or "the reward model"
+        raise ConfigError(f"{where} was distilled on {model.env!r} but this run's env is {env_id!r}; use a reward "
+                          "model of this env, or pass --allow-env-mismatch (motif.allow_env_mismatch=true) "
+                          "to use it anyway")
 
 
 def _sha256(path: Path) -> str:
@@ -224,4 +241,4 @@ def load_reward_model(folder: str | os.PathLike, device: str | torch.device = "c
                           "re-run `sensei distill` on the same folder to repair it")
     net = RewardNet(Architecture.from_dict(metadata["architecture"]))
     net.load_state_dict(load_file(str(weights)))
-    return RewardModel(net, metadata, device)
+    return RewardModel(net, metadata, device, folder=folder)

@@ -2,8 +2,9 @@
 
 Each chunk is rewritten atomically with an ``r_sem`` key, then recorded in
 ``RUN_DIR/relabel.json`` under the model's key (weights hash + normalisation). A re-run skips
-the chunks already done by the same model and redoes those scored by another one, so an
-interrupted relabel resumes and swapping reward models redoes everything.
+the chunks already done by the same model and redoes those scored by another one (or changed since,
+by size and modification time), so an interrupted relabel resumes, swapping reward models redoes
+everything and a chunk damaged after it was relabelled is read again (and reported).
 """
 
 from __future__ import annotations
@@ -81,17 +82,30 @@ def model_inputs(steps: Steps, model: RewardModel) -> tuple[np.ndarray, np.ndarr
     return frames, vectors, sum(frame is not None for frame in kept)
 
 
+def _file_id(path: Path) -> list[int]:
+    """(size, mtime in ns) of a chunk file: a chunk changed after it was relabelled is relabelled again."""
+    st = path.stat()
+    return [st.st_size, st.st_mtime_ns]
+
+
 def relabel(run_dir: str | Path, model: RewardModel, normalize: bool = True, batch_size: int = 256,
-            limit: int | None = None, checkpoint: str | None = None, progress: bool = True) -> RelabelReport:
-    """Score every chunk of ``run_dir``'s replay not yet scored by ``model``; at most ``limit`` chunks."""
+            limit: int | None = None, checkpoint: str | None = None, progress: bool = True,
+            allow_env_mismatch: bool = False) -> RelabelReport:
+    """Score every chunk of ``run_dir``'s replay not yet scored by ``model`` (or changed since); at most
+    ``limit`` chunks. A model distilled on another env than the run's is refused unless ``allow_env_mismatch``."""
+    from sensei.annotate.job import env_id_of
+    from sensei.motif.model import check_env
+
     run_dir = Path(run_dir)
     names = chunk_names(run_dir)
     if not names:
         raise SenseiError(f"{run_dir} has no replay chunks under {run_dir / REPLAY_DIR}")
+    check_env(model, env_id_of(run_dir), allow_env_mismatch)
     key = model_key(model, normalize)
     manifest = read_manifest(run_dir)
     done = manifest.setdefault("chunks", {})
-    todo = [name for name in names if done.get(name, {}).get("model") != key]
+    todo = [name for name in names if done.get(name, {}).get("model") != key
+            or done[name].get("file", _file_id(run_dir / name)) != _file_id(run_dir / name)]
     if limit is not None:
         todo, rest = todo[:limit], todo[limit:]
     else:
@@ -104,7 +118,8 @@ def relabel(run_dir: str | Path, model: RewardModel, normalize: bool = True, bat
             frames, vectors, n_frames = model_inputs(steps, model)
             add_step_key(run_dir, name, "r_sem",
                          model.score(frames, vectors, normalize=normalize, batch_size=batch_size))
-            done[name] = {"model": key, "from_frames": n_frames, "from_image": len(frames) - n_frames}
+            done[name] = {"model": key, "from_frames": n_frames, "from_image": len(frames) - n_frames,
+                          "file": _file_id(run_dir / name)}
             atomic_write_text(run_dir / RELABEL_MANIFEST_FILE, json.dumps(manifest, indent=1) + "\n")
             from_frames += n_frames
             from_image += len(frames) - n_frames

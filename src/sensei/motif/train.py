@@ -28,7 +28,7 @@ from sensei.motif.data import (LABEL_A, LABEL_B, LABEL_TIE, PreferenceData, appl
 from sensei.motif.model import (Architecture, RewardNet, RewardStats, checkpoint_is_complete,
                                 raw_rewards, save_reward_model)
 from sensei.progress import ProgressBar
-from sensei.utils import atomic_save, atomic_write_text, resolve_device
+from sensei.utils import atomic_torch_save, atomic_write_text, resolve_device
 
 STATE_FILE = "state.pt"
 METRICS_FILE = "metrics.jsonl"
@@ -189,13 +189,18 @@ def train_reward_model(data: PreferenceData, out_dir: str | Path, cfg: DistillCo
     best = {"epoch": -1, "val_loss": float("inf"), "weights": None, "val": {}, "train": {}}
     state_path = out_dir / STATE_FILE
     if state_path.exists():
-        state = torch.load(state_path, map_location=device, weights_only=False)
+        try:
+            state = torch.load(state_path, map_location=device, weights_only=False)
+        except Exception as err:  # noqa: BLE001 - torch raises many kinds for a torn or garbled file
+            raise SenseiError(f"{state_path} is unreadable ({type(err).__name__}); delete it to train "
+                              f"{out_dir} again from epoch 0") from err
         if state["settings"] != _train_settings(cfg):
             raise SenseiError(f"{out_dir} holds a training with other settings {state['settings']}; "
                               "use a new --out, or the same settings to resume")
         net.load_state_dict(state["net"])
         optimizer.load_state_dict(state["optimizer"])
         history, best = state["history"], state["best"]
+        print(f"resumed {out_dir} after epoch {len(history)} of {cfg.epochs} (best epoch {best['epoch']})", flush=True)
         if best["weights"] is not None and not _checkpoint_matches(out_dir, best["epoch"]):
             best_net = RewardNet(arch).to(device)
             best_net.load_state_dict(best["weights"])
@@ -219,7 +224,7 @@ def train_reward_model(data: PreferenceData, out_dir: str | Path, cfg: DistillCo
             history.append(record)
             state = {"net": net.state_dict(), "optimizer": optimizer.state_dict(), "history": history,
                      "best": best, "settings": _train_settings(cfg)}
-            atomic_save(state_path, lambda tmp: torch.save(state, tmp))
+            atomic_torch_save(state_path, state)
             with open(out_dir / METRICS_FILE, "a") as fh:
                 fh.write(json.dumps(record) + "\n")
             bar.update(epoch=f"epoch {epoch + 1}/{cfg.epochs} val {val_metrics['loss']:.4f} "
