@@ -479,7 +479,8 @@ def _check_ranges(cfg: Config) -> None:
         for item in (value if isinstance(value, (list, tuple)) else [value]):
             if item is not None and not _in_range(item, spec):
                 what = "each value of " + key if isinstance(value, (list, tuple)) else key
-                raise ConfigError(f"{what} must be {spec}, got {item!r}; fix it with --set {key}=...")
+                rule = f"be {spec}" if spec.startswith(">") else f"lie in {spec}"
+                raise ConfigError(f"{what} must {rule}, got {item!r}; fix it with --set {key}=...")
 
 
 def validate(cfg: Config) -> Config:

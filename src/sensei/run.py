@@ -47,6 +47,7 @@ from sensei.utils import (JsonlWriter, atomic_save, atomic_write_text, clean_tmp
 
 CHECKPOINT = paths.CHECKPOINT_FILE
 PREVIOUS_CHECKPOINT = paths.PREVIOUS_CHECKPOINT_FILE
+_UNREAD = object()
 # Keys that may differ between the saved config of a run and the command resuming it.
 RESUMABLE_CHANGES = {"run.steps", "run.progress", "run.log_every", "run.checkpoint_every",
                      "run.eval_every", "agent.threads", "agent.device", "motif.allow_env_mismatch",
@@ -54,14 +55,15 @@ RESUMABLE_CHANGES = {"run.steps", "run.progress", "run.log_every", "run.checkpoi
 
 
 def check_run_dir(run_dir: str | Path, cfg: Config, kind: str = "train", init_from: str | Path | None = None,
-                  replay_sources: tuple = ()) -> dict[str, Any]:
-    """Create or reopen a run folder; a reopened one must have been started with the same config
-    (its config.yaml, or the checkpoint's when config.yaml is unreadable). Writes nothing but the
-    folder; returns what run.json holds (or will hold once the run starts)."""
+                  replay_sources: tuple = ()) -> tuple[dict[str, Any], dict[str, Any] | None]:
+    """Create or reopen a run folder; a reopened one must have been started with the same config (the
+    checkpoint's, else config.yaml's). Writes nothing but the folder; returns what run.json holds (or
+    will hold once the run starts) and the checkpoint state to resume from (None: a fresh start)."""
     run_dir = Path(run_dir)
     ensure_dir(run_dir)
     clean_tmp_files(run_dir)
-    saved = _saved_config(run_dir)
+    state = read_checkpoint(run_dir)
+    saved = _saved_config(run_dir, state)
     if saved is not None:
         changed = changed_keys(saved, cfg, sections=TRAINING_SECTIONS, allowed=RESUMABLE_CHANGES)
         if changed:
@@ -71,33 +73,38 @@ def check_run_dir(run_dir: str | Path, cfg: Config, kind: str = "train", init_fr
     info_path = run_dir / paths.RUN_INFO_FILE
     if info_path.exists():
         try:
-            return json.loads(info_path.read_text())
+            return json.loads(info_path.read_text()), state
         except ValueError:
             warn(f"{info_path} is unreadable; it is written again when the run continues")
     return {"kind": kind, "env": cfg.env.id, "behavior": cfg.behavior.name,
             "initial_dataset": bool(cfg.run.initial_dataset),
             "init_from": str(init_from) if init_from else None,
             "replay_sources": [str(p) for p in replay_sources],
-            "created": time.strftime("%Y-%m-%dT%H:%M:%S")}
+            "created": time.strftime("%Y-%m-%dT%H:%M:%S")}, state
 
 
-def _saved_config(run_dir: Path) -> Config | None:
-    """The config a run folder was started with: config.yaml, else the checkpoint's; None when new."""
+def _saved_config(run_dir: Path, state: dict[str, Any] | None) -> Config | None:
+    """The config a run folder was started with: the checkpoint's (the truth), else config.yaml's;
+    None for a new run. A damaged config.yaml is a warning: it is written again when the run goes on."""
     path = run_dir / paths.CONFIG_FILE
-    problem = None
-    if path.exists():
-        try:
-            return read_config(path)
-        except ConfigError as err:
-            problem = str(err).split("; restore it")[0]
-    state = read_checkpoint(run_dir, quiet=True)
-    if state is None or "config" not in state:
-        if problem:
-            warn(f"{problem}; the run has no checkpoint, so it starts afresh and writes it again")
+    if state is not None and "config" in state:
+        truth = from_dict(state["config"])
+        if path.exists():
+            try:
+                differ = changed_keys(read_config(path), truth, sections=TRAINING_SECTIONS, allowed=RESUMABLE_CHANGES)
+                problem = f"{path} differs from the checkpoint's config ({', '.join(differ[:4])})" if differ else ""
+            except ConfigError as err:
+                problem = str(err).split("; restore it")[0]
+            if problem:
+                warn(f"{problem}; the checkpoint's config is used (config.yaml is written again)")
+        return truth
+    if not path.exists():
         return None
-    if problem:
-        warn(f"{problem}; using the config stored in the checkpoint instead (config.yaml is written again)")
-    return from_dict(state["config"])
+    try:
+        return read_config(path)
+    except ConfigError as err:
+        warn(f"{str(err).split('; restore it')[0]}; the run has no checkpoint, so it starts afresh")
+        return None
 
 
 def read_checkpoint(run_dir: str | Path, quiet: bool = False) -> dict[str, Any] | None:
@@ -115,7 +122,8 @@ def read_checkpoint(run_dir: str | Path, quiet: bool = False) -> dict[str, Any] 
             if not isinstance(state, dict) or "counters" not in state:
                 raise ValueError("not a sensei checkpoint")
         except Exception as err:  # noqa: BLE001 - torch raises many kinds for a torn or garbled file
-            problems.append(f"{path} is unreadable ({type(err).__name__}: {str(err).splitlines()[0][:100]})")
+            first_line = (str(err).splitlines() or [""])[0][:100]
+            problems.append(f"{path} is unreadable ({type(err).__name__}: {first_line})")
             continue
         if problems and not quiet:
             warn(f"{problems[0]}; resuming from {path} (step {state['counters']['env_steps']})")
@@ -197,7 +205,7 @@ class Trainer:
         if scorer is None and not cfg.motif.checkpoint and behavior_spec(cfg.behavior.name).needs_motif:
             raise ConfigError(f"behavior {cfg.behavior.name!r} needs a semantic reward model: "
                               "motif.checkpoint=FOLDER (written by `sensei distill`)")
-        self.info = check_run_dir(run_dir, cfg, kind, init_from, replay_sources)
+        self.info, self._state = check_run_dir(run_dir, cfg, kind, init_from, replay_sources)
         self.cfg = cfg
         self.run_dir = Path(run_dir)
         self.sem_view = "main"  # the annotation frame R_psi scores
@@ -246,7 +254,9 @@ class Trainer:
     def run(self) -> dict[str, Any]:
         """Train until ``run.steps`` env steps; returns the final counters."""
         cfg = self.cfg
-        state = read_checkpoint(self.run_dir)
+        state, self._state = self._state, _UNREAD  # read when the folder was checked; again on a later call
+        if state is _UNREAD:
+            state = read_checkpoint(self.run_dir)
         if state is not None and state["counters"]["env_steps"] >= cfg.run.steps:
             print(f"{self.run_dir} is complete at step {state['counters']['env_steps']} (run.steps = "
                   f"{cfg.run.steps}); nothing to do", flush=True)

@@ -111,11 +111,11 @@ class JsonlWriter:
 
 
 def read_jsonl(path: str | os.PathLike) -> list[dict]:
-    """Read a JSONL file, skipping a torn last line left by a kill."""
+    """Read a JSONL file, skipping a torn last line left by a kill (and any other unreadable line)."""
     records = []
     if not Path(path).exists():
         return records
-    with open(path) as fh:
+    with open(path, errors="replace") as fh:
         for line in fh:
             line = line.strip()
             if not line:
