@@ -67,10 +67,13 @@ def test_a_damaged_run_file_then_resume(trained, tmp_path, capsys, name, mode):
     rc, out, err = _resume(run_dir, capsys)
     result = outcome(rc, err, damaged)
     if name == FIRST_CHUNK and mode != "delete":
-        assert result == "clean error" and "doctor" in err
+        # Resuming reads only the training keys: damage elsewhere (the frames) is found by doctor.
+        assert result == "recovered" or "doctor" in err
+        rc, out, err = cli(["doctor", run_dir], capsys)
+        assert rc == 1 and damaged.name in out, out + err
         rc, out, err = cli(["doctor", run_dir, "--fix"], capsys)
         assert rc == 0 and "fixed" in out, out + err
-        rc, out, err = _resume(run_dir, capsys)
+        rc, out, err = _resume(run_dir, capsys, steps=48)
         assert rc == 0 and "missing" in err, err  # resumes without the quarantined chunk, and says so
         assert (run_dir / "quarantine" / damaged.relative_to(run_dir)).exists()
         return

@@ -123,10 +123,10 @@ def check_run_dir(run_dir: Path) -> tuple[int, list[Finding]]:
 
 
 def _load_checkpoint(path: Path) -> dict | None:
-    import torch
+    from sensei.utils import verified_torch_load
 
     try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
+        state = verified_torch_load(path)
     except Exception:  # noqa: BLE001 - torch raises many kinds for a torn or garbled file
         return None
     return state if isinstance(state, dict) and "counters" in state else None
@@ -140,7 +140,7 @@ def _check_chunks(run_dir: Path) -> tuple[int, list[Finding]]:
     chunk_paths = list_chunks(run_dir)
     for path in chunk_paths:
         try:
-            data = read_chunk_file(path, keys=None, views=())
+            data = read_chunk_file(path, whole=True)
             if "is_first" not in data or "frame_mask" not in data:
                 raise StepReadError("it lacks is_first / frame_mask")
             if any(len(v) != len(data["is_first"]) for k, v in data.items() if not k.startswith("frames/")):

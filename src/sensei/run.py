@@ -43,7 +43,7 @@ from sensei.envs.vector import VectorEnv, stack_obs
 from sensei.errors import ConfigError, SenseiError, warn
 from sensei.progress import ProgressBar
 from sensei.utils import (JsonlWriter, atomic_save, atomic_write_text, clean_tmp_files, ensure_dir, resolve_device,
-                          seed_everything, truncate_jsonl)
+                          seed_everything, truncate_jsonl, verified_torch_load)
 
 CHECKPOINT = paths.CHECKPOINT_FILE
 PREVIOUS_CHECKPOINT = paths.PREVIOUS_CHECKPOINT_FILE
@@ -118,7 +118,7 @@ def read_checkpoint(run_dir: str | Path, quiet: bool = False) -> dict[str, Any] 
                 problems.append(f"{path} is missing (a kill while it was replaced?)")
             continue
         try:
-            state = torch.load(path, map_location="cpu", weights_only=False)
+            state = verified_torch_load(path)
             if not isinstance(state, dict) or "counters" not in state:
                 raise ValueError("not a sensei checkpoint")
         except Exception as err:  # noqa: BLE001 - torch raises many kinds for a torn or garbled file
@@ -127,6 +127,7 @@ def read_checkpoint(run_dir: str | Path, quiet: bool = False) -> dict[str, Any] 
             continue
         if problems and not quiet:
             warn(f"{problems[0]}; resuming from {path} (step {state['counters']['env_steps']})")
+        state["file"] = str(path)  # which of the two was read
         return state
     if problems and any("unreadable" in p for p in problems):
         raise SenseiError(f"{problems[-1]} and no earlier checkpoint is readable; `sensei doctor {run_dir} --fix` "
@@ -279,6 +280,10 @@ class Trainer:
         codec = ActionCodec(envs.action_space)
         agent = Agent(envs.observation_space, envs.action_space, cfg)
         self._drop_after(state)
+        if state is not None and Path(state["file"]).name != Path(CHECKPOINT).name and (self.run_dir / CHECKPOINT).exists():
+            from sensei.doctor import quarantine
+
+            warn(f"moved the unreadable {CHECKPOINT} to {quarantine(self.run_dir, self.run_dir / CHECKPOINT)}")
         replay = Replay(self.run_dir, cfg.replay, seed=cfg.run.seed, task=cfg.run.task,
                         sources=tuple(self.info.get("replay_sources") or ()))
         rng = np.random.default_rng(cfg.run.seed)

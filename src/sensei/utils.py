@@ -35,6 +35,24 @@ def atomic_torch_save(path: str | os.PathLike, obj: Any) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+def verified_torch_load(path: str | os.PathLike) -> Any:
+    """``torch.load`` (CPU) after checking the archive's CRCs: torch itself loads a garbled file silently.
+
+    Raises ValueError (or what torch raises) when the file is torn, garbled or not a torch file."""
+    import zipfile
+
+    import torch
+
+    try:
+        with zipfile.ZipFile(path) as archive:
+            bad = archive.testzip()
+    except zipfile.BadZipFile as err:
+        raise ValueError(f"not a complete torch file ({err})") from err
+    if bad is not None:
+        raise ValueError(f"checksum mismatch in {bad}")
+    return torch.load(path, map_location="cpu", weights_only=False)
+
+
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)

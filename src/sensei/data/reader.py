@@ -220,9 +220,11 @@ def try_read_steps(run_dir: str | os.PathLike, refs: Iterable[str], keys: Keys =
     return ReplayReader(run_dir, keys, views, cache_chunks=1).try_steps(refs)
 
 
-def read_chunk_file(path: str | os.PathLike, keys: Keys = None, views: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
-    """The chosen arrays of the chunk file at ``path`` (see the module docstring for ``keys``/``views``)."""
-    return _load(Path(path), keys, views)
+def read_chunk_file(path: str | os.PathLike, keys: Keys = None, views: tuple[str, ...] = (),
+                    whole: bool = False) -> dict[str, np.ndarray]:
+    """The chosen arrays of the chunk file at ``path`` (see the module docstring for ``keys``/``views``;
+    ``whole``: every array, the frames of every view included)."""
+    return _load(Path(path), keys, views, whole=whole)
 
 
 def chunk_names(run_dir: str | os.PathLike) -> list[str]:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import datetime as dt
 import json
+import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,7 +29,7 @@ from sensei.motif.data import (LABEL_A, LABEL_B, LABEL_TIE, PreferenceData, appl
 from sensei.motif.model import (Architecture, RewardNet, RewardStats, checkpoint_is_complete,
                                 raw_rewards, save_reward_model)
 from sensei.progress import ProgressBar
-from sensei.utils import atomic_torch_save, atomic_write_text, resolve_device
+from sensei.utils import atomic_torch_save, atomic_write_text, resolve_device, verified_torch_load
 
 STATE_FILE = "state.pt"
 METRICS_FILE = "metrics.jsonl"
@@ -162,11 +163,13 @@ def train_reward_model(data: PreferenceData, out_dir: str | Path, cfg: DistillCo
     out_dir.mkdir(parents=True, exist_ok=True)
     device = resolve_device(cfg.device)
     saved_split = load_split(out_dir)
+    # Label stores relative to the output folder, so that a copied or moved run folder resumes.
+    sources = [os.path.relpath(s["path"], out_dir.resolve()) for s in data.sources]
     if saved_split is None:
         saved_split = split or make_split(data.keys, cfg.val_fraction, cfg.seed)
-        saved_split["sources"] = [s["path"] for s in data.sources]
+        saved_split["sources"] = sources
         save_split(out_dir, saved_split)
-    elif saved_split.get("sources") != [s["path"] for s in data.sources]:
+    elif saved_split.get("sources") not in (sources, [s["path"] for s in data.sources]):
         raise SenseiError(f"{out_dir} was trained on other label stores ({saved_split.get('sources')}); "
                           "pass the same --labels or a new --out")
     train, val, unused = apply_split(data, saved_split)
@@ -190,7 +193,7 @@ def train_reward_model(data: PreferenceData, out_dir: str | Path, cfg: DistillCo
     state_path = out_dir / STATE_FILE
     if state_path.exists():
         try:
-            state = torch.load(state_path, map_location=device, weights_only=False)
+            state = verified_torch_load(state_path)
         except Exception as err:  # noqa: BLE001 - torch raises many kinds for a torn or garbled file
             raise SenseiError(f"{state_path} is unreadable ({type(err).__name__}); delete it to train "
                               f"{out_dir} again from epoch 0") from err
