@@ -29,7 +29,7 @@ from sensei.motif.data import (LABEL_A, LABEL_B, LABEL_TIE, PreferenceData, appl
 from sensei.motif.model import (Architecture, RewardNet, RewardStats, checkpoint_is_complete,
                                 raw_rewards, save_reward_model)
 from sensei.progress import ProgressBar
-from sensei.utils import atomic_torch_save, atomic_write_text, resolve_device, verified_torch_load
+from sensei.utils import atomic_torch_save, atomic_write_text, clean_tmp_files, resolve_device, verified_torch_load
 
 STATE_FILE = "state.pt"
 METRICS_FILE = "metrics.jsonl"
@@ -161,6 +161,7 @@ def train_reward_model(data: PreferenceData, out_dir: str | Path, cfg: DistillCo
     """Train R_psi into ``out_dir`` (resuming what is there); keeps the best-validation checkpoint."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    clean_tmp_files(out_dir)  # the leftovers of a kill during an atomic write
     device = resolve_device(cfg.device)
     saved_split = load_split(out_dir)
     # Label stores relative to the output folder, so that a copied or moved run folder resumes.
