@@ -96,11 +96,18 @@ def test_3_a_typo_in_the_env_id_leaves_the_run_folder_usable(tmp_path, capsys):
 
 
 def test_3_a_typo_in_a_pipeline_leaves_its_folder_usable(tmp_path, capsys):
+    from sensei.cli import build_parser
+    from sensei.config import config_from_args
+    from sensei.pipeline_cli import PIPELINE_DEFAULTS, PIPELINE_FLAGS
+
     root = tmp_path / "pipe"
     flags = ["--preset", "debug", "--no-progress", "--collect-steps", 8, "--set", "env.max_steps=30"]
     rc, _, err = cli(["pipeline", "--run-dir", root, "--env", "minigrid:NoSuch-9x9", *flags], capsys)
     error_line(rc, err, "NoSuch")
-    Pipeline(root, load_config("debug", [f"env.id={ENV}", "pipeline.collect_steps=8", "env.max_steps=30"]))
+    args = build_parser().parse_args(["pipeline", "--run-dir", str(root), "--env", ENV, *map(str, flags)])
+    corrected = config_from_args(args, {"run.progress": False, "annotate.progress": False}, flags=PIPELINE_FLAGS,
+                                 defaults=PIPELINE_DEFAULTS)  # what the corrected command resolves to
+    Pipeline(root, corrected)
 
 
 # 4. The pipeline cannot get stuck ----------------------------------------------------------------
