@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import datetime as dt
 import json
+import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,7 +30,7 @@ from sensei.motif.model import (Architecture, RewardNet, RewardStats, checkpoint
                                 raw_rewards, save_reward_model)
 from sensei.paths import METRICS_FILE, MOTIF_METADATA_FILE
 from sensei.progress import ProgressBar
-from sensei.utils import atomic_save, atomic_write_text, resolve_device
+from sensei.utils import atomic_torch_save, atomic_write_text, clean_tmp_files, resolve_device, verified_torch_load
 
 STATE_FILE = "state.pt"
 
@@ -160,13 +161,16 @@ def train_reward_model(data: PreferenceData, out_dir: str | Path, cfg: DistillCo
     """Train R_psi into ``out_dir`` (resuming what is there); keeps the best-validation checkpoint."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    clean_tmp_files(out_dir)  # the leftovers of a kill during an atomic write
     device = resolve_device(cfg.device)
     saved_split = load_split(out_dir)
+    # Label stores relative to the output folder, so that a copied or moved run folder resumes.
+    sources = [os.path.relpath(s["path"], out_dir.resolve()) for s in data.sources]
     if saved_split is None:
         saved_split = split or make_split(data.keys, cfg.val_fraction, cfg.seed)
-        saved_split["sources"] = [s["path"] for s in data.sources]
+        saved_split["sources"] = sources
         save_split(out_dir, saved_split)
-    elif saved_split.get("sources") != [s["path"] for s in data.sources]:
+    elif saved_split.get("sources") not in (sources, [s["path"] for s in data.sources]):
         raise SenseiError(f"{out_dir} was trained on other label stores ({saved_split.get('sources')}); "
                           "pass the same --labels or a new --out")
     train, val, unused = apply_split(data, saved_split)
@@ -189,13 +193,18 @@ def train_reward_model(data: PreferenceData, out_dir: str | Path, cfg: DistillCo
     best = {"epoch": -1, "val_loss": float("inf"), "weights": None, "val": {}, "train": {}}
     state_path = out_dir / STATE_FILE
     if state_path.exists():
-        state = torch.load(state_path, map_location=device, weights_only=False)
+        try:
+            state = verified_torch_load(state_path)
+        except Exception as err:  # noqa: BLE001 - torch raises many kinds for a torn or garbled file
+            raise SenseiError(f"{state_path} is unreadable ({type(err).__name__}); delete it to train "
+                              f"{out_dir} again from epoch 0") from err
         if state["settings"] != _train_settings(cfg):
             raise SenseiError(f"{out_dir} holds a training with other settings {state['settings']}; "
                               "use a new --out, or the same settings to resume")
         net.load_state_dict(state["net"])
         optimizer.load_state_dict(state["optimizer"])
         history, best = state["history"], state["best"]
+        print(f"resumed {out_dir} after epoch {len(history)} of {cfg.epochs} (best epoch {best['epoch']})", flush=True)
         if best["weights"] is not None and not _checkpoint_matches(out_dir, best["epoch"]):
             best_net = RewardNet(arch).to(device)
             best_net.load_state_dict(best["weights"])
@@ -219,7 +228,7 @@ def train_reward_model(data: PreferenceData, out_dir: str | Path, cfg: DistillCo
             history.append(record)
             state = {"net": net.state_dict(), "optimizer": optimizer.state_dict(), "history": history,
                      "best": best, "settings": _train_settings(cfg)}
-            atomic_save(state_path, lambda tmp: torch.save(state, tmp))
+            atomic_torch_save(state_path, state)
             with open(out_dir / METRICS_FILE, "a") as fh:
                 fh.write(json.dumps(record) + "\n")
             bar.update(epoch=f"epoch {epoch + 1}/{cfg.epochs} val {val_metrics['loss']:.4f} "

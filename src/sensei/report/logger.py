@@ -16,6 +16,7 @@ import numpy as np
 
 from sensei.config import Config, to_dict
 from sensei.errors import ConfigError
+from sensei.paths import TB_DIR
 from sensei.utils import atomic_write_text
 
 WANDB_ID_FILE = "wandb.json"
@@ -24,9 +25,11 @@ WANDB_ID_FILE = "wandb.json"
 class RunLogger:
     """``add_scalar`` / ``add_image`` / ``close`` over the configured backends (SummaryWriter-like)."""
 
-    def __init__(self, run_dir: str | Path, cfg: Config):
+    def __init__(self, run_dir: str | Path, cfg: Config, purge_step: int | None = None):
+        """``purge_step``: TensorBoard hides the events a resumed run logged after its checkpoint."""
         run_dir = Path(run_dir)
-        self._tb = _tensorboard(run_dir / "tb") if cfg.run.logger in ("tensorboard", "both") else None
+        self._tb = (_tensorboard(run_dir / TB_DIR, purge_step) if cfg.run.logger in ("tensorboard", "both")
+                    else None)
         self._wandb = _wandb_run(run_dir, cfg) if cfg.run.logger in ("wandb", "both") else None
         self._pending: dict[str, Any] = {}
         self._pending_step: int | None = None
@@ -69,12 +72,12 @@ class RunLogger:
             self._wandb = None
 
 
-def _tensorboard(path: Path):
+def _tensorboard(path: Path, purge_step: int | None = None):
     try:
         from torch.utils.tensorboard import SummaryWriter
     except ImportError:  # tensorboard is a core dependency; a broken install still trains
         return None
-    return SummaryWriter(str(path))
+    return SummaryWriter(str(path), purge_step=purge_step)
 
 
 def _wandb_run(run_dir: Path, cfg: Config):
