@@ -85,6 +85,12 @@ def check_run_dir(run_dir: str | Path, cfg: Config, kind: str = "train", init_fr
             "created": time.strftime("%Y-%m-%dT%H:%M:%S")}, state
 
 
+def pin_run_dir(run_dir: str | Path, cfg: Config, info: dict[str, Any]) -> None:
+    """Write config.yaml and run.json: the run has really started (env built, first step stored)."""
+    save_config(cfg, Path(run_dir) / paths.CONFIG_FILE)
+    atomic_write_text(Path(run_dir) / paths.RUN_INFO_FILE, json.dumps(info, indent=1))
+
+
 def _saved_config(run_dir: Path, state: dict[str, Any] | None) -> Config | None:
     """The config a run folder was started with: the checkpoint's (the truth), else config.yaml's;
     None for a new run. A damaged config.yaml is a warning: it is written again when the run goes on."""
@@ -236,9 +242,7 @@ class Trainer:
         return [float(r) for r in self.scorer(frames, vector)]
 
     def _pin(self) -> None:
-        """Write config.yaml and run.json: the run has really started."""
-        save_config(self.cfg, self.run_dir / paths.CONFIG_FILE)
-        atomic_write_text(self.run_dir / paths.RUN_INFO_FILE, json.dumps(self.info, indent=1))
+        pin_run_dir(self.run_dir, self.cfg, self.info)
 
     def _drop_after(self, state: dict[str, Any] | None) -> None:
         """Delete the chunk files and log rows that ``state`` (the checkpoint resumed from) does not count."""

@@ -33,7 +33,7 @@ from sensei.envs.base import ContractEnv, make_env
 from sensei.errors import ConfigError
 from sensei.paths import TB_DIR
 from sensei.progress import ProgressBar
-from sensei.run import CHECKPOINT, prepare_run_dir, status_text
+from sensei.run import CHECKPOINT, check_run_dir, pin_run_dir, status_text
 from sensei.utils import JsonlWriter, atomic_save, seed_everything, truncate_jsonl
 
 # Model attributes not worth saving: the current observations (a resumed run resets its envs)
@@ -207,7 +207,8 @@ class BaselineTrainer:
         _check(cfg)
         self.cfg = cfg
         self.run_dir = Path(run_dir)
-        self.info = prepare_run_dir(run_dir, cfg, kind)
+        self.info, _ = check_run_dir(run_dir, cfg, kind)
+        pin_run_dir(run_dir, cfg, self.info)
         self.rnd: RNDReward | None = None
 
     def updates(self, model: PPO) -> int:
