@@ -59,7 +59,7 @@ def test_r_psi_is_raw_and_clipped_for_authors_and_standardised_for_paper(tmp_pat
     net = RewardNet(Architecture(input_size=(24, 24), channels_max=8))
     with torch.no_grad():
         net.head[-1].bias.fill_(150.0)  # raw R_psi around 150, beyond the MiniHack clip of 100
-    save_reward_model(tmp_path / "motif", net, {"env": "test:env", "train_view": "main",
+    save_reward_model(tmp_path / "motif", net, {"env": "minigrid:DoorKey-5x5", "train_view": "main",
                                                 "reward_stats": {"mean": 150.0, "std": 10.0, "quantiles": {}}})
     frames = np.random.default_rng(0).integers(0, 256, (4, 24, 24, 3), dtype=np.uint8)
     with torch.no_grad():
