@@ -185,8 +185,7 @@ class Pipeline:
         collect(self._seeded(self.cfg.pipeline.seeds[0]), self.collect_dir, steps=self.cfg.pipeline.collect_steps)
 
     def _stage_annotate(self) -> None:
-        from sensei.annotate.store import LabelStore
-        from sensei.motif.distill import find_label_stores
+        from sensei.annotate.store import unlabelled_pairs
         from sensei.phases import annotate
 
         result = annotate(self.collect_dir, self.cfg)
@@ -194,15 +193,9 @@ class Pipeline:
             raise SenseiError(f"no pair of {self.collect_dir} was labelled ({result.invalid} invalid, {result.pending} "
                               "pending): collect more steps (--collect-steps) so that steps of different episodes can "
                               "be paired, or allow pairs within one episode (--set annotate.same_episode=true)")
-        for path in find_label_stores(self.collect_dir):
-            store = LabelStore(path)
-            try:
-                pending = store.counts()["pending"]
-            finally:
-                store.close()
-            if pending:
-                raise SenseiError(f"{pending} pairs of {path} are still unlabelled (requests failed); "
-                                  "re-run the pipeline to retry them")
+        for path, pending in unlabelled_pairs(self.collect_dir).items():
+            raise SenseiError(f"{pending} pairs of {path} are still unlabelled (requests failed); "
+                              "re-run the pipeline to retry them")
 
     def _stage_distill(self) -> None:
         from sensei.phases import distill

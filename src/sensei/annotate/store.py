@@ -301,3 +301,17 @@ def _identity(path: Path) -> tuple[int, int] | None:
     except FileNotFoundError:
         return None
     return (st.st_dev, st.st_ino)
+
+
+def unlabelled_pairs(run_dir: str | os.PathLike) -> dict[Path, int]:
+    """The pairs still pending (requests that failed) in each label store of a run folder; stores
+    with none pending are left out. A stage that needs every pair labelled refuses to go on."""
+    from sensei.paths import label_store_paths
+
+    out: dict[Path, int] = {}
+    for path in label_store_paths(run_dir):
+        with LabelStore(path) as store:
+            pending = store.counts()["pending"]
+        if pending:
+            out[path] = pending
+    return out

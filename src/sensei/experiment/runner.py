@@ -62,18 +62,11 @@ def _die_with_parent() -> None:
 
 
 def _check_labels(step: Step) -> None:
-    from sensei.annotate.store import LabelStore
-    from sensei.motif.distill import find_label_stores
+    from sensei.annotate.store import unlabelled_pairs
 
-    for path in find_label_stores(step.folder):
-        store = LabelStore(path)
-        try:
-            pending = store.counts()["pending"]
-        finally:
-            store.close()
-        if pending:
-            raise SenseiError(f"{pending} pairs of {path} are still unlabelled (requests failed); "
-                              "re-run the experiment to retry them")
+    for path, pending in unlabelled_pairs(step.folder).items():
+        raise SenseiError(f"{pending} pairs of {path} are still unlabelled (requests failed); "
+                          "re-run the experiment to retry them")
 
 
 def _describe(step: Step) -> str:
