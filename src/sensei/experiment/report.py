@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from sensei.report.plots import pyplot, save_figure, interaction_totals
+from sensei.report.plots import binned, interaction_totals, pyplot, save_figure
 from sensei.utils import atomic_write_text, read_jsonl
 
 BOOTSTRAP_REPS = 2000
@@ -49,22 +49,6 @@ def cumulative_counts(run_dir: Path, name: str, grid: np.ndarray) -> np.ndarray:
     steps = np.array([r["env_steps"] for r in records], float)
     counts = np.array([r.get(f"interactions/{name}", 0) for r in records], float)
     return np.array([counts[steps <= g].sum() for g in grid])
-
-
-def binned(run_dir: Path, key: str, grid: np.ndarray) -> np.ndarray:
-    """Mean of episode ``key`` over the episodes finished in each bin of ``grid``, carried forward
-    through bins where none finished (NaN before the first episode)."""
-    records = read_jsonl(Path(run_dir) / "episodes.jsonl")
-    steps = np.array([r["env_steps"] for r in records], float)
-    values = np.array([r.get(key, np.nan) for r in records], float)
-    edges = np.concatenate([[0.0], grid])
-    out, last = np.full(len(grid), np.nan), np.nan
-    for i in range(len(grid)):
-        sel = (steps > edges[i]) & (steps <= edges[i + 1])
-        if sel.any():
-            last = float(np.nanmean(values[sel]))
-        out[i] = last
-    return out
 
 
 def smooth(curve: np.ndarray, window: int = SMOOTH) -> np.ndarray:

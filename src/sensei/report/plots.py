@@ -74,13 +74,14 @@ def plot_interactions(runs: Runs, out: str | os.PathLike, title: str = "Interact
     return save_figure(fig, out)
 
 
-def _curve(run_dir: Path, grid: np.ndarray, key: str) -> np.ndarray:
-    records = read_jsonl(run_dir / paths.EPISODES_FILE)
+def binned(run_dir: str | os.PathLike, key: str, grid: np.ndarray) -> np.ndarray:
+    """Mean of episode ``key`` over the episodes finished in each bin of ``grid``, carried forward
+    through bins where none finished (NaN before the first episode)."""
+    records = read_jsonl(Path(run_dir) / paths.EPISODES_FILE)
     if not records:
         return np.full(len(grid), np.nan)
     steps = np.array([r["env_steps"] for r in records], dtype=float)
     values = np.array([r.get(key, np.nan) for r in records], dtype=float)
-    # Mean of the episodes finished in each bin; carried forward where a bin has none.
     edges = np.concatenate([[0.0], grid])
     out, last = np.full(len(grid), np.nan), np.nan
     for i in range(len(grid)):
@@ -101,7 +102,7 @@ def plot_curves(runs: Runs, out: str | os.PathLike, key: str = "return", bins: i
     fig, ax = plt.subplots(figsize=(6, 4))
     styles = ("-", "--", ":", "-.")  # lines that coincide (e.g. all at 0) stay visible
     for k, (method, dirs) in enumerate(runs.items()):
-        curves = np.array([_curve(Path(d), grid, key) for d in dirs])
+        curves = np.array([binned(d, key, grid) for d in dirs])
         with warnings.catch_warnings():  # bins before a seed's first episode are NaN
             warnings.simplefilter("ignore", RuntimeWarning)
             mean = np.nanmean(curves, 0) if len(curves) else grid * np.nan
