@@ -148,11 +148,8 @@ def finetune(run_dir: str | Path, steps: int, task: str = "reward", scratch: boo
 
 def _annotate_settings(cfg: Config | AnnotateConfig | None, settings: dict[str, Any]) -> AnnotateConfig:
     base = cfg.annotate if isinstance(cfg, Config) else cfg
-    out = copy.deepcopy(base) if base is not None else AnnotateConfig()
-    if settings:
-        wrapper = Config(annotate=out)
-        return load_config([], [f"annotate.{k}={_yaml_value(v)}" for k, v in settings.items()], base=wrapper).annotate
-    return load_config([], [], base=Config(annotate=out)).annotate
+    wrapper = Config(annotate=copy.deepcopy(base) if base is not None else AnnotateConfig())
+    return load_config([], [f"annotate.{k}={_yaml_value(v)}" for k, v in settings.items()], base=wrapper).annotate
 
 
 def annotate(run_dir: str | Path, cfg: Config | AnnotateConfig | None = None, env: str | None = None,
