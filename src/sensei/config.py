@@ -340,6 +340,15 @@ PRESETS["keychest-tiny"] = {**PRESETS["keychest"], **PRESETS["tiny"], "run.steps
 PRESETS["minigrid-tiny"] = {**PRESETS["keychest"], **PRESETS["tiny"], "env.id": "minigrid:DoorKey-5x5",
                             "env.max_steps": 100, "run.steps": 20_000}
 
+# Experiment-sized (issue 11, measured on the 2-core CPU; benchmarks/README.md "Experiment presets"):
+# the `tiny` model with a B8 x T32 batch in bf16 (AMX) at train ratio 12, sized so that a 20K-step
+# exploration run on minigrid:DoorKey-8x8 fits in 15 minutes on 2 cores; DreamerV3 still learns the
+# learning check (minigrid:Empty-5x5) at this config. Combine with an env preset or --env.
+PRESETS["cpu"] = {
+    **PRESETS["tiny"], "agent.batch_size": 8, "agent.batch_length": 32, "agent.train_ratio": 12,
+    "agent.precision": "bf16", "run.prefill": 1000, "run.log_every": 1000, "run.checkpoint_every": 2000,
+}
+
 # The paper's heavy envs (hyperparameter table). Robodesk's four variants, left to right: GPT-4
 # annotations of Plan2Explore data with two cameras, GPT-4 with the right camera only, the oracle
 # on Plan2Explore data, the oracle on CEE-US data; size M, 1M steps, 250 agent steps at action

@@ -158,11 +158,12 @@ class Agent:
         vector = torch.as_tensor(obs["vector"], device=self.device).float() if self.world_model.vector_dim else None
         keep = (~torch.as_tensor(is_first, device=self.device, dtype=torch.bool)).float().unsqueeze(-1)  # (N, 1)
         rssm = self.world_model.rssm
-        with self._autocast():
-            embed = self.world_model.embed(image, vector)
-            deter = rssm.dynamics(state["deter"] * keep, state["stoch"] * keep, state["action"] * keep)
-            stoch = rssm.sample(rssm.posterior(deter, embed))
-            action = self._policy_action(self.world_model.feat(deter, stoch), mode)
+        # Always fp32, also with agent.precision=bf16: a batch of a few envs is far too small for the
+        # matrix units, and autocast's casts of every weight made a step ~1.8x slower (benchmarks/README.md).
+        embed = self.world_model.embed(image, vector)
+        deter = rssm.dynamics(state["deter"] * keep, state["stoch"] * keep, state["action"] * keep)
+        stoch = rssm.sample(rssm.posterior(deter, embed))
+        action = self._policy_action(self.world_model.feat(deter, stoch), mode)
         return action.float().cpu().numpy(), {"deter": deter.float(), "stoch": stoch.float(), "action": action}
 
     # -- training -----------------------------------------------------------------------------
