@@ -342,8 +342,9 @@ PRESETS["minigrid-tiny"] = {**PRESETS["keychest"], **PRESETS["tiny"], "env.id": 
 
 # Experiment-sized (issue 11, measured on the 2-core CPU; benchmarks/README.md "Experiment presets"):
 # the `tiny` model with a B8 x T32 batch in bf16 (AMX) at train ratio 12, sized so that a 20K-step
-# exploration run on minigrid:DoorKey-8x8 fits in 15 minutes on 2 cores; DreamerV3 still learns the
-# learning check (minigrid:Empty-5x5) at this config. Combine with an env preset or --env.
+# exploration run on minigrid:DoorKey-8x8 fits in 15 minutes on 2 cores (measured: 11.6). An exploration
+# preset: DreamerV3 does NOT learn the learning check (minigrid:Empty-5x5) in 16K steps at this config;
+# downstream tasks on a CPU need the learning check's batch and ratio. Combine with an env preset or --env.
 PRESETS["cpu"] = {
     **PRESETS["tiny"], "agent.batch_size": 8, "agent.batch_length": 32, "agent.train_ratio": 12,
     "agent.precision": "bf16", "run.prefill": 1000, "run.log_every": 1000, "run.checkpoint_every": 2000,
