@@ -350,6 +350,13 @@ PRESETS["cpu"] = {
     "agent.precision": "bf16", "run.prefill": 1000, "run.log_every": 1000, "run.checkpoint_every": 2000,
 }
 
+# Its counterpart for learning a task on a CPU: the benchmarks' learning-check config (tiny, B16 x T32,
+# train ratio 128, bf16), measured to solve minigrid:Empty-5x5 from scratch by 6.3K steps (~35 min, 2 cores).
+PRESETS["cpu-task"] = {
+    **PRESETS["tiny"], "agent.batch_length": 32, "agent.train_ratio": 128, "agent.precision": "bf16",
+    "run.prefill": 500,
+}
+
 # The paper's heavy envs (hyperparameter table). Robodesk's four variants, left to right: GPT-4
 # annotations of Plan2Explore data with two cameras, GPT-4 with the right camera only, the oracle
 # on Plan2Explore data, the oracle on CEE-US data; size M, 1M steps, 250 agent steps at action
