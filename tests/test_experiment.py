@@ -244,3 +244,32 @@ def test_env_steps_of_a_folder_ignore_records_without_them(tmp_path):
     assert last_env_steps(tmp_path) is None
     (tmp_path / "metrics.jsonl").write_text('{"env_steps": 64}\n{"epoch": 1, "val_loss": 0.5}\n')
     assert last_env_steps(tmp_path) == 64  # a distill folder logs epochs, not env steps
+
+
+def test_report_of_a_running_experiment_counts_finished_trials_only(tmp_path):
+    from sensei.experiment.runner import SUMMARY, current_summary
+    from sensei.utils import atomic_write_text
+
+    spec_path = _write(tmp_path / "s.yaml", "envs: [minigrid:DoorKey-5x5]\nmethods: [p2e, random]\n"
+                                            "seeds: [0, 1]\nsteps: 200\n")
+    spec = load_spec(spec_path)
+    out = tmp_path / "s"
+    tasks = {t.id: t for t in build_tasks(spec, out)}
+    finished = tasks["minigrid:DoorKey-5x5/base/explore/p2e-s0"]
+    running = tasks["minigrid:DoorKey-5x5/base/explore/random-s0"]
+    for task, counts in ((finished, [3, 4]), (running, [50, 50])):
+        _episodes(task.run_dir, counts, [0.0, 0.0])
+    for step in finished.steps:  # the marker the worker writes when a step finishes
+        atomic_write_text(step.folder / f"experiment-{step.name}.json", json.dumps({"step": step.data()}))
+    atomic_write_text(out / SUMMARY, json.dumps({"tasks": [  # an earlier invocation's failure keeps its error
+        {"id": "minigrid:DoorKey-5x5/base/explore/p2e-s1", "status": "failed", "error": "boom: exit 2"}]}))
+
+    summary = current_summary(spec, out)
+    status = {row["id"]: row["status"] for row in summary["tasks"]}
+    assert status[finished.id] == "done" and status[running.id] == "pending"
+    assert status["minigrid:DoorKey-5x5/base/explore/p2e-s1"] == "failed"
+    assert summary["counts"] == {"done": 1, "failed": 1, "blocked": 0, "pending": 2}
+    report = write_experiment_report(summary, out).read_text()
+    assert "Trials: 1 done, 1 failed, 0 blocked, 2 not finished yet (left out below)." in report
+    assert "| minigrid:DoorKey-5x5/base/explore/p2e-s1 | failed | boom: exit 2 |" in report
+    assert "| p2e | 1 |" in report and "| random |" not in report  # the unfinished trial's 100 pickups are not counted

@@ -19,7 +19,7 @@ def register(sub) -> None:
 def _experiment(args) -> int:
     try:
         from sensei.experiment.report import write_experiment_report
-        from sensei.experiment.runner import print_summary, read_summary, run_experiment
+        from sensei.experiment.runner import current_summary, print_summary, run_experiment
     except ImportError as err:
         raise SenseiError(f"sensei experiment needs Ray Tune and rliable ({err.name} is missing): "
                           "pip install 'sensei[experiment]'") from err
@@ -27,10 +27,10 @@ def _experiment(args) -> int:
 
     spec = load_spec(args.spec)
     out = output_dir(spec, args.spec)
-    if args.report:
-        summary = read_summary(out)
-        if summary is None:
-            raise SenseiError(f"{out} has no summary.json yet; run `sensei experiment {args.spec}` first")
+    if args.report:  # what has finished so far, also while a run is going or after a stop
+        if not out.exists():
+            raise SenseiError(f"{out} does not exist yet; run `sensei experiment {args.spec}` first")
+        summary = current_summary(spec, out)
     else:
         summary = run_experiment(spec, out, address=args.address, num_cpus=args.num_cpus)
         print_summary(summary)

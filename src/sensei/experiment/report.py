@@ -171,7 +171,7 @@ def _fmt(mean: float, low: float, high: float, kind: str) -> str:
 def _groups(summary: dict[str, Any], kind: str) -> dict[tuple[str, str], dict[str, list[Path]]]:
     groups: dict[tuple[str, str], dict[str, list[Path]]] = {}
     for row in summary["tasks"]:
-        if row["kind"] == kind and (Path(row["run_dir"]) / "episodes.jsonl").exists():
+        if row["kind"] == kind and row["status"] != "pending" and (Path(row["run_dir"]) / "episodes.jsonl").exists():
             groups.setdefault((row["env"], row["variant"]), {}).setdefault(row["method"], []).append(
                 Path(row["run_dir"]))
     return groups
@@ -185,8 +185,9 @@ def write_experiment_report(summary: dict[str, Any], out: Path) -> Path:
     report_dir.mkdir(parents=True, exist_ok=True)
     counts = summary["counts"]
     lines = ["# sensei experiment report", "",
-             f"Trials: {counts['done']} done, {counts['failed']} failed, {counts['blocked']} blocked.", ""]
-    problems = [r for r in summary["tasks"] if r["status"] != "done"]
+             f"Trials: {counts['done']} done, {counts['failed']} failed, {counts['blocked']} blocked"
+             + (f", {counts['pending']} not finished yet (left out below)." if counts.get("pending") else "."), ""]
+    problems = [r for r in summary["tasks"] if r["status"] in ("failed", "blocked")]
     if problems:
         lines += ["| trial | status | error |", "|---|---|---|"]
         lines += [f"| {r['id']} | {r['status']} | {r['error'] or ''} |" for r in problems]

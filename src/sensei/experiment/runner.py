@@ -201,8 +201,29 @@ def _summary(tasks: list[Task], outcome: dict[str, tuple[str, str | None]], stat
                      "env_steps": last_env_steps(task.run_dir) if task.kind != "shared" else None,
                      "attempts": json.loads(attempts.read_text())["attempts"] if attempts.exists() else 0,
                      "error": error, "run_dir": str(task.run_dir)})
-    counts = {s: sum(r["status"] == s for r in rows) for s in ("done", "failed", "blocked")}
+    counts = {s: sum(r["status"] == s for r in rows) for s in ("done", "failed", "blocked", "pending")}
     return {"counts": counts, "tasks": rows}
+
+
+def current_summary(spec: ExperimentSpec, out: Path) -> dict[str, Any]:
+    """The summary as the folders stand now, for ``--report`` during a run or after a stop.
+
+    A trial whose steps all finished is ``done``; one the last completed invocation reported as
+    ``failed`` or ``blocked`` keeps that status and error; every other trial is ``pending``.
+    """
+    out = Path(out).resolve()
+    tasks = build_tasks(spec, out)
+    previous = {row["id"]: row for row in (read_summary(out) or {"tasks": []})["tasks"]}
+    outcome: dict[str, tuple[str, str | None]] = {}
+    for task in tasks:
+        before = previous.get(task.id, {})
+        if all(step_done(s) for s in task.steps):
+            outcome[task.id] = ("done", None)
+        elif before.get("status") in ("failed", "blocked"):
+            outcome[task.id] = (before["status"], before.get("error"))
+        else:
+            outcome[task.id] = ("pending", None)
+    return _summary(tasks, outcome, out / "status")
 
 
 def read_summary(out: Path) -> dict[str, Any] | None:
