@@ -203,7 +203,7 @@ def test_debug_experiment_killed_mid_run_resumes_to_the_same_summary(tmp_path):
     resumed = _experiment(spec)
     assert resumed.returncode == 0, resumed.stdout[-3000:] + resumed.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["counts"] == {"done": 4, "failed": 0, "blocked": 0}
+    assert summary["counts"] == {"done": 4, "failed": 0, "blocked": 0, "pending": 0}
     assert [(r["method"], r["seed"], r["env_steps"]) for r in summary["tasks"]] == [
         ("p2e", 0, 256), ("ppo", 0, 256), ("p2e", 1, 256), ("ppo", 1, 256)]
     logs = "".join(p.read_text() for p in runs.glob("*/experiment-explore.log"))
