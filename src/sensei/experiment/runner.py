@@ -47,6 +47,11 @@ def step_done(step: Step) -> bool:
     return path.exists() and json.loads(path.read_text()).get("step") == _plain(step.data())
 
 
+def task_done(task: Task) -> bool:
+    """Whether every step of ``task`` finished with exactly its current call."""
+    return all(step_done(s) for s in task.steps)
+
+
 def last_env_steps(folder: Path) -> int | None:
     """The env-step count of a run folder's newest metrics record (None before the first one)."""
     steps = [r["env_steps"] for r in read_jsonl(folder / "metrics.jsonl") if "env_steps" in r]
@@ -170,7 +175,7 @@ def run_experiment(spec: ExperimentSpec, out: Path, address: str | None = None,
         for k, wave in enumerate(waves(tasks)):
             todo = []
             for task in wave:
-                if all(step_done(s) for s in task.steps):
+                if task_done(task):
                     outcome[task.id] = ("done", None)
                     continue
                 failed = [d for d in task.deps if outcome[d][0] != "done"]
@@ -217,7 +222,7 @@ def current_summary(spec: ExperimentSpec, out: Path) -> dict[str, Any]:
     outcome: dict[str, tuple[str, str | None]] = {}
     for task in tasks:
         before = previous.get(task.id, {})
-        if all(step_done(s) for s in task.steps):
+        if task_done(task):
             outcome[task.id] = ("done", None)
         elif before.get("status") in ("failed", "blocked"):
             outcome[task.id] = (before["status"], before.get("error"))
