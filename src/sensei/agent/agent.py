@@ -159,7 +159,8 @@ class Agent:
         keep = (~torch.as_tensor(is_first, device=self.device, dtype=torch.bool)).float().unsqueeze(-1)  # (N, 1)
         rssm = self.world_model.rssm
         # Always fp32, also with agent.precision=bf16: a batch of a few envs is far too small for the
-        # matrix units, and autocast's casts of every weight made a step ~1.8x slower (loaded-machine A/B, benchmarks/README.md).
+        # matrix units, and autocast's casts of every weight made a step ~1.8x slower
+        # (an A/B on a loaded machine; benchmarks/README.md).
         embed = self.world_model.embed(image, vector)
         deter = rssm.dynamics(state["deter"] * keep, state["stoch"] * keep, state["action"] * keep)
         stoch = rssm.sample(rssm.posterior(deter, embed))
