@@ -164,3 +164,32 @@ def test_a_new_behaviour_is_one_table_entry(monkeypatch):
     agent = Agent(obs_space, gym.spaces.Discrete(3), cfg)
     assert agent.ensemble is not None and agent.expl_ac.sources == ("r_dis", "reward")
     assert agent.world_model.head_grads["reward"]  # the policy maximises r: its head shapes the representation
+
+
+def _switch_record(fraction, ret=-4.0, threshold=6.0):
+    return {"train/expl/sensei/explore_fraction": fraction, "train/expl/sensei/threshold": threshold,
+            "train/expl/return/r_sem": ret}
+
+
+def test_switch_watch_warns_once_after_patience_records_in_one_mode():
+    from sensei.agent.behaviors import SwitchWatch
+
+    watch = SwitchWatch("scale", patience=3)
+    assert watch.check({"train/wm/loss": 1.0}) is None  # no switch metrics: nothing to say
+    assert watch.check(_switch_record(0.0)) is None
+    assert watch.check(_switch_record(0.0)) is None
+    text = watch.check(_switch_record(0.0))
+    assert text is not None and "'go' mode" in text and "3 log intervals" in text
+    assert "-4" in text and "behavior.threshold=quantile" in text  # the numbers and the fix
+    assert watch.check(_switch_record(0.0)) is None  # once only
+
+
+def test_switch_watch_resets_when_the_switch_moves():
+    from sensei.agent.behaviors import SwitchWatch
+
+    watch = SwitchWatch("quantile", patience=2)
+    for fraction in (0.0, 0.1, 0.0, 1.0, 0.5, 1.0):  # never two stuck records of one mode in a row
+        assert watch.check(_switch_record(fraction)) is None
+    text = watch.check(_switch_record(1.0))
+    assert text is not None and "'explore' mode" in text
+    assert "behavior.threshold=quantile" not in text  # the hint is for the authors' scale threshold only

@@ -72,3 +72,16 @@ def test_r_psi_is_raw_and_clipped_for_authors_and_standardised_for_paper(tmp_pat
         scores[variant] = Trainer(cfg, tmp_path / variant).scorer(frames, None)
     np.testing.assert_allclose(scores["authors"], np.full(4, 100.0))
     np.testing.assert_allclose(scores["paper"], (raw - 150.0) / 10.0, rtol=1e-4, atol=1e-4)
+
+
+def test_a_switch_stuck_in_go_mode_is_warned_about(tmp_path, capsys):
+    # R_psi = -5 everywhere: the raw r_sem return never reaches the authors' threshold max(1, P90 - P5).
+    cfg = load_config("debug", ["env.id=minigrid:DoorKey-5x5", "env.max_steps=50", "behavior.name=sensei",
+                                "behavior.variant=authors", "run.steps=400", "run.prefill=64",
+                                "run.log_every=64", "agent.train_ratio=16", "run.progress=false"])
+    Trainer(cfg, tmp_path, scorer=lambda frames, vector: np.full(len(frames), -5.0)).run()
+    fractions = [r["train/expl/sensei/explore_fraction"] for r in read_jsonl(tmp_path / "metrics.jsonl")
+                 if "train/expl/sensei/explore_fraction" in r]
+    assert len(fractions) >= 3 and max(fractions) == 0.0
+    err = capsys.readouterr().err
+    assert err.count("stayed in 'go' mode") == 1 and "behavior.threshold=quantile" in err

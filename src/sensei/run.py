@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from sensei import paths
-from sensei.agent.behaviors import behavior_spec, resolve_variant, reward_sources
+from sensei.agent.behaviors import SwitchWatch, behavior_spec, resolve_variant, reward_sources
 from sensei.config import (TRAINING_SECTIONS, Config, changed_keys, describe_changes, from_dict, read_config,
                            save_config, to_dict)
 from sensei.data import chunks
@@ -322,6 +322,7 @@ class Trainer:
         batch_steps = cfg.agent.batch_size * cfg.agent.batch_length
         train_sums: dict[str, float] = defaultdict(float)
         train_count = 0
+        switch_watch = SwitchWatch(cfg.behavior.threshold)
         last_log = (time.time(), counters["env_steps"], counters["updates"])
         next_log = counters["env_steps"] + cfg.run.log_every
         next_ckpt = counters["env_steps"] + cfg.run.checkpoint_every
@@ -396,6 +397,8 @@ class Trainer:
                               **{f"train/{k}": v / train_count for k, v in train_sums.items()},
                               **{f"interactions_total/{k}": v for k, v in totals.items()}}
                     metrics_log.write(record)
+                    if (stuck := switch_watch.check(record)) is not None:
+                        warn(stuck)
                     for k, v in record.items():
                         if k != "env_steps":
                             tb.add_scalar(k, v, counters["env_steps"])

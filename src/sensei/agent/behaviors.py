@@ -293,3 +293,49 @@ class ExplorationReward(nn.Module):
         explore = s.detach() >= threshold
         weights = switch_weights(explore, self.explore_weights, self.go_weights)
         return weights, {"sensei/threshold": threshold.clone(), "sensei/explore_fraction": explore.float().mean()}
+
+
+class SwitchWatch:
+    """Warns once when SENSEI's go/explore switch stays in one mode for ``patience`` log records in a row.
+
+    Under ``behavior.threshold: scale`` (the authors' code) the switch compares the raw lambda-return
+    of the r_sem critic with max(1, P_k - P_5) of that same return, a spread. R_psi is learnt from
+    preferences only, so its offset is arbitrary, and with horizon 333 the offset dominates the
+    return: a negative offset keeps the agent in "go" mode, a large positive one in "explore" mode.
+    A public run of the authors' code on Robodesk had R_psi near +3 per step and sat in "explore"
+    on most imagined steps; our oracle-trained MiniGrid R_psi came out negative and never left "go".
+    """
+
+    PREFIX = "train/expl/sensei/"
+
+    def __init__(self, threshold_kind: str | None, patience: int = 3):
+        self.threshold_kind, self.patience = threshold_kind, patience
+        self.mode: str | None = None
+        self.count = 0
+        self.warned = False
+
+    def check(self, record: Mapping[str, Any]) -> str | None:
+        """Fold in one metrics record; the warning text the first time the switch counts as stuck."""
+        fraction = record.get(self.PREFIX + "explore_fraction")
+        if fraction is None or self.warned:
+            return None
+        mode = "go" if fraction <= 0.0 else "explore" if fraction >= 1.0 else None
+        self.count = self.count + 1 if mode is not None and mode == self.mode else int(mode is not None)
+        self.mode = mode
+        if self.count < self.patience:
+            return None
+        self.warned = True
+        ret, threshold = record.get("train/expl/return/r_sem"), record.get(self.PREFIX + "threshold")
+        text = (f"SENSEI's switch has stayed in {mode!r} mode on every imagined step for {self.count} log "
+                f"intervals (mean r_sem return {_fmt(ret)}, threshold {_fmt(threshold)}), so only the "
+                f"{mode} weights act")
+        if self.threshold_kind == "scale":
+            text += ("; behavior.threshold=scale (the authors' code) compares the raw r_sem return with "
+                     "max(1, P_k - P_5) of itself, so R_psi's arbitrary offset picks the mode: "
+                     "--set behavior.threshold=quantile uses the paper's Q_k, which sends a 1-k share of the "
+                     "imagined steps to 'explore' whatever the offset")
+        return text
+
+
+def _fmt(value: Any) -> str:
+    return "n/a" if value is None else f"{float(value):.3g}"
