@@ -273,3 +273,35 @@ def test_report_of_a_running_experiment_counts_finished_trials_only(tmp_path):
     assert "Trials: 1 done, 1 failed, 0 blocked, 2 not finished yet (left out below)." in report
     assert "| minigrid:DoorKey-5x5/base/explore/p2e-s1 | failed | boom: exit 2 |" in report
     assert "| p2e | 1 |" in report and "| random |" not in report  # the unfinished trial's 100 pickups are not counted
+
+
+def test_balance_table_averages_the_second_half_of_each_run_then_the_seeds(tmp_path):
+    from sensei.experiment.report import balance_table
+
+    runs = {}
+    for method, shares in (("sensei", [(0.5, 0.5), (0.1, 0.9)]), ("p2e", [(1.0, 1.0), (1.0, 1.0)])):
+        for seed, (early, late) in enumerate(shares):
+            run = tmp_path / f"{method}-s{seed}"
+            run.mkdir()
+            records = [{"env_steps": 0}]  # before training: no source metrics, left out
+            for share in (early, early, late, late):
+                record = {"env_steps": 1, "train/expl/adv_share/r_dis": share, "train/expl/return_scale/r_dis": 1.0,
+                          "train/expl/adv_abs/r_dis": 9.0}  # adv_abs is not a balance column
+                if method == "sensei":
+                    record.update({"train/expl/adv_share/r_sem": 1.0 - share, "train/expl/sensei/explore_fraction": 0.0,
+                                   "train/expl/sensei/threshold": 3.0})
+                records.append(record)
+            (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+            runs.setdefault(method, []).append(run)
+    runs["random"] = [tmp_path / "random-s0"]
+    (tmp_path / "random-s0").mkdir()
+    (tmp_path / "random-s0" / "metrics.jsonl").write_text(json.dumps({"env_steps": 5}) + "\n")
+    lines = balance_table(runs)
+    header = lines[2]
+    assert header == ("| method | `adv_share/r_dis` | `adv_share/r_sem` | `return_scale/r_dis` | "
+                      "`sensei/explore_fraction` |")
+    # sensei seed 0: second-half r_dis shares (0.5, 0.5) -> 0.5, seed 1: (0.9, 0.9) -> 0.9; mean 0.7.
+    assert "| sensei | 0.7 | 0.3 | 1 | 0 |" in lines
+    assert "| p2e | 1 | – | 1 | – |" in lines
+    assert not any(line.startswith("| random") for line in lines)  # no sources logged: no row
+    assert balance_table({"random": runs["random"]}) == []

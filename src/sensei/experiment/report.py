@@ -168,6 +168,38 @@ def _fmt(mean: float, low: float, high: float, kind: str) -> str:
     return f"{mean:.1f} [{low:.1f}, {high:.1f}]" if kind == "ci95" else f"{mean:.1f} ± {mean - low:.1f}"
 
 
+BALANCE_PREFIX = "train/expl/"
+
+
+def balance(run_dir: Path) -> dict[str, float]:
+    """A run's reward balance over the second half of its log records: the mean of each logged
+    ``train/expl/`` source metric that says whether a term acts (issue 10's "visible balance")."""
+    records = [r for r in read_jsonl(run_dir / "metrics.jsonl") if any(k.startswith(BALANCE_PREFIX) for k in r)]
+    records = records[len(records) // 2:]
+    keys = sorted({k[len(BALANCE_PREFIX):] for r in records for k in r if k.startswith(BALANCE_PREFIX)
+                   and k[len(BALANCE_PREFIX):].split("/")[0] in ("adv_share", "return_scale", "reward", "sensei")
+                   and not k.endswith("/threshold")})
+    return {k: float(np.mean([r[BALANCE_PREFIX + k] for r in records if BALANCE_PREFIX + k in r])) for k in keys}
+
+
+def balance_table(runs: dict[str, list[Path]]) -> list[str]:
+    """Markdown lines: per method, the mean over seeds of :func:`balance`; empty when nothing was logged."""
+    per_method = {m: [balance(d) for d in dirs if (d / "metrics.jsonl").exists()] for m, dirs in runs.items()}
+    per_method = {m: rows for m, rows in per_method.items() if any(rows)}  # random logs no sources
+    keys = sorted({k for rows in per_method.values() for row in rows for k in row})
+    if not keys:
+        return []
+    lines = ["Reward balance over the second half of exploration (mean over seeds of each run's mean): "
+             "`adv_share/<src>` is a source's share of |weight x normalised advantage|, `return_scale/<src>` "
+             "its S (1 = clamped), `reward/<src>` its raw imagined reward, `sensei/explore_fraction` the share "
+             "of imagined steps in explore mode.", "",
+             "| method | " + " | ".join(f"`{k}`" for k in keys) + " |", "|---|" + "---|" * len(keys)]
+    for method, rows in per_method.items():
+        cells = [f"{np.mean(vals):.3g}" if (vals := [r[k] for r in rows if k in r]) else "–" for k in keys]
+        lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
 def _groups(summary: dict[str, Any], kind: str) -> dict[tuple[str, str], dict[str, list[Path]]]:
     groups: dict[tuple[str, str], dict[str, list[Path]]] = {}
     for row in summary["tasks"]:
@@ -225,6 +257,7 @@ def write_experiment_report(summary: dict[str, Any], out: Path) -> Path:
                     cells.append(f"{p:.2f} [{lo:.2f}, {hi:.2f}]")
                 lines.append(f"| {other} | " + " | ".join(cells) + " |")
             lines.append("")
+        lines += balance_table(runs)
         shown = [n for n in names if any(finals[m][n][0] > 0 for m in runs)] or names[:3]
         if shown:
             curves = plot_interaction_curves(runs, shown, report_dir / f"interactions_{tag}.png",
