@@ -305,3 +305,32 @@ def test_balance_table_averages_the_second_half_of_each_run_then_the_seeds(tmp_p
     assert "| p2e | 1 | – | 1 | – |" in lines
     assert not any(line.startswith("| random") for line in lines)  # no sources logged: no row
     assert balance_table({"random": runs["random"]}) == []
+
+
+def test_a_changed_upstream_call_reruns_everything_that_consumed_it(tmp_path):
+    from sensei.experiment.runner import step_done, task_done
+    from sensei.utils import atomic_write_text
+
+    text = ("envs: [minigrid:DoorKey-5x5]\nmethods: [sensei, p2e]\nseeds: [0]\nsteps: 10\nfinetune_steps: 5\n"
+            "collect_steps: 8\npairs: {pairs}\n")
+    spec = load_spec(_write(tmp_path / "s.yaml", text.format(pairs=20)))
+    tasks = {t.id.rsplit("/", 2)[-2] + "/" + t.method: t for t in build_tasks(spec, tmp_path / "out")}
+    for task in tasks.values():  # every step finished with today's calls
+        for step in task.steps:
+            step.folder.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(step.folder / f"experiment-{step.name}.json",
+                              json.dumps({"step": step.data(), "after": step.after}))
+    assert all(task_done(t) for t in tasks.values())
+
+    spec = load_spec(_write(tmp_path / "s.yaml", text.format(pairs=30)))  # only the annotate call changes
+    again = {t.id.rsplit("/", 2)[-2] + "/" + t.method: t for t in build_tasks(spec, tmp_path / "out")}
+    collect, annotate, distill = again["minigrid:DoorKey-5x5/shared"].steps
+    assert step_done(collect) and not step_done(annotate)
+    assert not step_done(distill)  # same call, but after labels that change
+    assert not task_done(again["explore/sensei"]) and not task_done(again["finetune/sensei"])  # transitively
+    assert task_done(again["explore/p2e"]) and task_done(again["finetune/p2e"])  # consumed nothing that changed
+
+    # A marker written before fingerprints existed has no "after": it still counts as finished.
+    step = again["explore/p2e"].steps[0]
+    atomic_write_text(step.folder / "experiment-explore.json", json.dumps({"step": step.data()}))
+    assert step_done(step)

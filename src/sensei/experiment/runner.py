@@ -5,7 +5,9 @@ Each trial runs its steps (phase calls, see :mod:`sensei.experiment.tasks`) in a
 many Ray CPUs, so Ray never starts more trials than the cores hold; a step's call is
 ``experiment-<step>.step.json`` and its output ``experiment-<step>.log`` in the step's folder.
 A finished step leaves ``experiment-<step>.json`` there; re-running the experiment skips those
-and resumes the others from their run folders' checkpoints. Tune retries a failed trial
+and resumes the others from their run folders' checkpoints. A step whose call changed (a spec
+edit) runs again, and so does every step that consumed its output (the later steps of its task
+and the trials depending on it: the marker records an upstream fingerprint). Tune retries a failed trial
 ``retries`` times; a trial that still fails is reported in ``summary.json`` with its error (its
 dependents as ``blocked``), never dropped.
 Trials run in waves (shared stages and independent runs, then the runs needing R_psi, then
@@ -42,9 +44,14 @@ def _plain(data: dict[str, Any]) -> dict[str, Any]:
 
 
 def step_done(step: Step) -> bool:
-    """Whether ``step`` finished with exactly this call (a changed call runs again and resumes)."""
+    """Whether ``step`` finished with exactly this call, after exactly the upstream calls it consumed
+    (a changed call runs again and resumes; so does every step after it). A marker from before
+    upstream fingerprints existed counts as matching."""
     path = _marker(step)
-    return path.exists() and json.loads(path.read_text()).get("step") == _plain(step.data())
+    if not path.exists():
+        return False
+    marker = json.loads(path.read_text())
+    return marker.get("step") == _plain(step.data()) and marker.get("after", step.after) == step.after
 
 
 def task_done(task: Task) -> bool:
@@ -104,7 +111,7 @@ def run_step(step: Step, threads: int, report=None) -> None:
                           f"[log: {log_path}]")
     if step.name == "annotate":
         _check_labels(step)
-    atomic_write_text(_marker(step), json.dumps({"step": step.data()}))
+    atomic_write_text(_marker(step), json.dumps({"step": step.data(), "after": step.after}))
 
 
 def _attempts_path(status_dir: Path, task: Task) -> Path:

@@ -16,7 +16,9 @@ Layout under the experiment folder ``OUT``::
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import hashlib
+import json
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Optional
 
@@ -33,7 +35,9 @@ class Step:
 
     ``name`` names the step's marker and log; ``phase`` is the :mod:`sensei.phases` function called
     with ``kwargs``. ``error`` is set instead when the step's config did not resolve: running the
-    step then fails with it, so one bad trial is reported without stopping the others.
+    step then fails with it, so one bad trial is reported without stopping the others. ``after``
+    fingerprints what the step consumes (the calls of the steps before it in its task and of the
+    tasks it depends on, transitively): when one of those changes and runs again, so does this one.
     """
 
     name: str
@@ -42,6 +46,7 @@ class Step:
     folder: Path
     steps: Optional[int] = None
     error: Optional[str] = None
+    after: Optional[str] = None
 
     def data(self) -> dict[str, Any]:
         """What the worker runs (and what a finished step's marker records)."""
@@ -65,6 +70,23 @@ class Task:
     def run_dir(self) -> Path:
         """The folder of the task's last step (the run the report reads)."""
         return self.steps[-1].folder
+
+
+def _fingerprint(upstream: list[str], steps: tuple[Step, ...]) -> str:
+    text = json.dumps([upstream, [[s.data(), s.after] for s in steps]], sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def chain(tasks: list[Task]) -> list[Task]:
+    """``tasks`` (each after its dependencies) with every step's ``after`` set (see :class:`Step`)."""
+    done: dict[str, Task] = {}
+    for task in tasks:
+        upstream = [_fingerprint([], done[d].steps) for d in task.deps]
+        steps: list[Step] = []
+        for step in task.steps:
+            steps.append(replace(step, after=_fingerprint(upstream, tuple(steps))))
+        done[task.id] = replace(task, steps=tuple(steps))
+    return list(done.values())
 
 
 def env_slug(env_id: str) -> str:
@@ -130,7 +152,7 @@ def build_tasks(spec: ExperimentSpec, out: Path) -> list[Task]:
                     tasks.append(task)
             if spec.finetune_steps > 0:
                 tasks += _finetune_tasks(spec, base, env, variant, explore)
-    return tasks
+    return chain(tasks)
 
 
 def _finetune_tasks(spec: ExperimentSpec, base: Path, env: str, variant: str,
