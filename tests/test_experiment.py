@@ -330,6 +330,14 @@ def test_a_changed_upstream_call_reruns_everything_that_consumed_it(tmp_path):
     assert not task_done(again["explore/sensei"]) and not task_done(again["finetune/sensei"])  # transitively
     assert task_done(again["explore/p2e"]) and task_done(again["finetune/p2e"])  # consumed nothing that changed
 
+    # Re-running a stale step would resume its old folder: it stops with the two ways out instead.
+    from sensei.experiment.runner import run_step
+
+    with pytest.raises(SenseiError, match=r"distill in .* has changed since; move .* aside .* or delete "
+                                          r".*experiment-distill\.json"):
+        run_step(distill, threads=1)
+    assert not (distill.folder / "experiment-distill.log").exists()  # nothing was started
+
     # A marker written before fingerprints existed has no "after": it still counts as finished.
     step = again["explore/p2e"].steps[0]
     atomic_write_text(step.folder / "experiment-explore.json", json.dumps({"step": step.data()}))

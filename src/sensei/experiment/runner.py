@@ -6,8 +6,10 @@ many Ray CPUs, so Ray never starts more trials than the cores hold; a step's cal
 ``experiment-<step>.step.json`` and its output ``experiment-<step>.log`` in the step's folder.
 A finished step leaves ``experiment-<step>.json`` there; re-running the experiment skips those
 and resumes the others from their run folders' checkpoints. A step whose call changed (a spec
-edit) runs again, and so does every step that consumed its output (the later steps of its task
-and the trials depending on it: the marker records an upstream fingerprint). Tune retries a failed trial
+edit) runs again; a finished step that consumed its old output (a later step of its task, or a
+trial depending on it: the marker records an upstream fingerprint) is no longer done, and since
+its phase would only resume the old folder, it stops with an error naming the folder to move
+aside (or the marker to delete, keeping the old result). Tune retries a failed trial
 ``retries`` times; a trial that still fails is reported in ``summary.json`` with its error (its
 dependents as ``blocked``), never dropped.
 Trials run in waves (shared stages and independent runs, then the runs needing R_psi, then
@@ -44,14 +46,23 @@ def _plain(data: dict[str, Any]) -> dict[str, Any]:
 
 
 def step_done(step: Step) -> bool:
-    """Whether ``step`` finished with exactly this call, after exactly the upstream calls it consumed
-    (a changed call runs again and resumes; so does every step after it). A marker from before
-    upstream fingerprints existed counts as matching."""
+    """Whether ``step`` finished with exactly this call, on exactly the upstream calls it consumed
+    (a changed call runs again and resumes). A marker from before upstream fingerprints existed
+    counts as matching."""
     path = _marker(step)
     if not path.exists():
         return False
     marker = json.loads(path.read_text())
     return marker.get("step") == _plain(step.data()) and marker.get("after", step.after) == step.after
+
+
+def _stale(step: Step) -> bool:
+    """Whether ``step`` finished with this very call but on upstream output that has changed since."""
+    path = _marker(step)
+    if not path.exists():
+        return False
+    marker = json.loads(path.read_text())
+    return marker.get("step") == _plain(step.data()) and marker.get("after", step.after) != step.after
 
 
 def task_done(task: Task) -> bool:
@@ -91,6 +102,10 @@ def run_step(step: Step, threads: int, report=None) -> None:
     """Run one step's phase call in a worker subprocess (log: ``FOLDER/experiment-<step>.log``)."""
     if step.error is not None:
         raise SenseiError(f"{step.name}: {step.error}")
+    if _stale(step):  # its phase would resume the old folder and keep results built on the old input
+        raise SenseiError(f"{step.name} in {step.folder} finished on the output of an earlier stage that has "
+                          f"changed since; move {step.folder} aside to redo it on the new output, or delete "
+                          f"{_marker(step)} to keep the old result")
     step.folder.mkdir(parents=True, exist_ok=True)
     log_path = step.folder / f"experiment-{step.name}.log"
     step_path = step.folder / f"experiment-{step.name}.step.json"

@@ -37,7 +37,7 @@ class Step:
     with ``kwargs``. ``error`` is set instead when the step's config did not resolve: running the
     step then fails with it, so one bad trial is reported without stopping the others. ``after``
     fingerprints what the step consumes (the calls of the steps before it in its task and of the
-    tasks it depends on, transitively): when one of those changes and runs again, so does this one.
+    tasks it depends on, transitively): when one of those changes, this one is no longer done.
     """
 
     name: str
