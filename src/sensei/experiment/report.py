@@ -169,17 +169,18 @@ def _fmt(mean: float, low: float, high: float, kind: str) -> str:
 
 
 BALANCE_PREFIX = "train/expl/"
+BALANCE_KEYS = ("adv_share/", "return_scale/", "reward/", "sensei/explore_fraction")
 
 
 def balance(run_dir: Path) -> dict[str, float]:
     """A run's reward balance over the second half of its log records: the mean of each logged
     ``train/expl/`` source metric that says whether a term acts (issue 10's "visible balance")."""
-    records = [r for r in read_jsonl(run_dir / "metrics.jsonl") if any(k.startswith(BALANCE_PREFIX) for k in r)]
+    records = [{k[len(BALANCE_PREFIX):]: v for k, v in r.items() if k.startswith(BALANCE_PREFIX)}
+               for r in read_jsonl(run_dir / "metrics.jsonl")]
+    records = [r for r in records if r]
     records = records[len(records) // 2:]
-    keys = sorted({k[len(BALANCE_PREFIX):] for r in records for k in r if k.startswith(BALANCE_PREFIX)
-                   and k[len(BALANCE_PREFIX):].split("/")[0] in ("adv_share", "return_scale", "reward", "sensei")
-                   and not k.endswith("/threshold")})
-    return {k: float(np.mean([r[BALANCE_PREFIX + k] for r in records if BALANCE_PREFIX + k in r])) for k in keys}
+    keys = sorted({k for r in records for k in r if k.startswith(BALANCE_KEYS)})
+    return {k: float(np.mean([r[k] for r in records if k in r])) for k in keys}
 
 
 def balance_table(runs: dict[str, list[Path]]) -> list[str]:

@@ -45,24 +45,22 @@ def _plain(data: dict[str, Any]) -> dict[str, Any]:
     return json.loads(json.dumps(data))
 
 
+def _marker_state(step: Step) -> str:
+    """``missing``, ``changed`` (another call), ``stale`` (this call, on upstream output that has
+    changed since) or ``done``. A marker from before upstream fingerprints existed counts as matching."""
+    path = _marker(step)
+    if not path.exists():
+        return "missing"
+    marker = json.loads(path.read_text())
+    if marker.get("step") != _plain(step.data()):
+        return "changed"
+    return "done" if marker.get("after", step.after) == step.after else "stale"
+
+
 def step_done(step: Step) -> bool:
     """Whether ``step`` finished with exactly this call, on exactly the upstream calls it consumed
-    (a changed call runs again and resumes). A marker from before upstream fingerprints existed
-    counts as matching."""
-    path = _marker(step)
-    if not path.exists():
-        return False
-    marker = json.loads(path.read_text())
-    return marker.get("step") == _plain(step.data()) and marker.get("after", step.after) == step.after
-
-
-def _stale(step: Step) -> bool:
-    """Whether ``step`` finished with this very call but on upstream output that has changed since."""
-    path = _marker(step)
-    if not path.exists():
-        return False
-    marker = json.loads(path.read_text())
-    return marker.get("step") == _plain(step.data()) and marker.get("after", step.after) != step.after
+    (a changed call runs again and resumes)."""
+    return _marker_state(step) == "done"
 
 
 def task_done(task: Task) -> bool:
@@ -102,7 +100,7 @@ def run_step(step: Step, threads: int, report=None) -> None:
     """Run one step's phase call in a worker subprocess (log: ``FOLDER/experiment-<step>.log``)."""
     if step.error is not None:
         raise SenseiError(f"{step.name}: {step.error}")
-    if _stale(step):  # its phase would resume the old folder and keep results built on the old input
+    if _marker_state(step) == "stale":  # its phase would resume the old folder and keep results built on the old input
         raise SenseiError(f"{step.name} in {step.folder} finished on the output of an earlier stage that has "
                           f"changed since; move {step.folder} aside to redo it on the new output, or delete "
                           f"{_marker(step)} to keep the old result")
