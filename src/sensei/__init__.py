@@ -10,31 +10,56 @@ The public API (everything the CLI does is one of these calls)::
     reward = sensei.distill(data.run_dir, epochs=10)                  # R_psi -> runs/py/collect/motif
     run = sensei.explore(cfg, "runs/py/sensei", motif=reward.out_dir)  # SENSEI
     sensei.finetune(run.run_dir, steps=2000)                          # a downstream task
+    policy = sensei.load_policy(run.run_dir, which="explore")         # a trained policy, SB3-style
+    action, state = policy.predict(obs, state)                        # in the env's own action units
 
 Environments: :func:`make_env` (``family:name`` ids, see :func:`list_envs`); configuration:
 :class:`Config`, :func:`load_config` (presets + ``section.key=value`` overrides); the agent:
-:class:`Agent` (``act``, ``train_step``, ``save``/``load``); phases: :func:`collect`,
-:func:`annotate`, :func:`distill`, :func:`explore`, :func:`train`, :func:`finetune`,
-:func:`reannotate`, :func:`pipeline`, :func:`demo`. Every phase resumes when called again on the
-same folder.
+:class:`Agent` (``act``, ``train_step``, ``save``/``load``); a run's policy: :func:`load_policy`
+(:class:`Policy`, ``predict``); phases: :func:`collect`, :func:`annotate`, :func:`distill`,
+:func:`explore`, :func:`train`, :func:`finetune`, :func:`reannotate`, :func:`pipeline`,
+:func:`demo`. Every phase resumes when called again on the same folder.
+
+The names are imported on first use, so ``import sensei`` (and the ``sensei`` command's ``--help``)
+does not load torch.
 """
+
+from __future__ import annotations
+
+import importlib
 
 __version__ = "0.1.0"
 
-from sensei.agent import Agent
-from sensei.config import Config, load_config, read_config, save_config
-from sensei.envs import list_envs, make_env
-from sensei.errors import ConfigError, EnvError, SenseiError
-from sensei.phases import (AnnotateResult, ReannotateResult, RunResult, collect, demo, distill, explore, finetune,
-                           reannotate, train)
-
+# name -> the module that defines it; imported on first access (PEP 562).
+_LAZY = {
+    "Agent": "sensei.agent",
+    "Config": "sensei.config", "load_config": "sensei.config", "read_config": "sensei.config",
+    "save_config": "sensei.config",
+    "list_envs": "sensei.envs", "make_env": "sensei.envs",
+    "ConfigError": "sensei.errors", "EnvError": "sensei.errors", "SenseiError": "sensei.errors",
+    "Policy": "sensei.policy", "load_policy": "sensei.policy",
+    **{name: "sensei.phases" for name in ("AnnotateResult", "ReannotateResult", "RunResult", "collect", "demo",
+                                          "distill", "explore", "finetune", "reannotate", "train")},
+}
 # `sensei.annotate(...)` and `sensei.pipeline(...)` are phases too: the subpackage and the module of
 # those names are callable as sensei.phases.annotate / sensei.phases.pipeline (see their docstrings).
-from sensei import annotate, pipeline  # noqa: E402
+_SUBMODULES = ("annotate", "pipeline")
+
+__all__ = ["Agent", "AnnotateResult", "Config", "ConfigError", "EnvError", "Policy", "ReannotateResult",
+           "RunResult", "SenseiError", "annotate", "collect", "demo", "distill", "explore", "finetune",
+           "list_envs", "load_config", "load_policy", "make_env", "pipeline", "read_config", "reannotate",
+           "save_config", "train"]
 
 
+def __getattr__(name: str):
+    if name in _SUBMODULES:
+        return importlib.import_module(f"sensei.{name}")  # sets the (callable) submodule as the attribute
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'sensei' has no attribute {name!r}")
 
 
-__all__ = ["Agent", "AnnotateResult", "Config", "ConfigError", "EnvError", "ReannotateResult", "RunResult",
-           "SenseiError", "annotate", "collect", "demo", "distill", "explore", "finetune", "list_envs",
-           "load_config", "make_env", "pipeline", "read_config", "reannotate", "save_config", "train"]
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

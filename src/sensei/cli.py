@@ -43,12 +43,47 @@ def _version() -> str:
     return __version__
 
 
+# argparse dests that name a folder the command writes into.
+_OUTPUT_FOLDERS = ("run_dir", "out")
+
+
+def _run(args) -> int:
+    """``args.func(args)``; when it fails, a folder that this command created and left without a file
+    (e.g. ``sensei train --env foo:bar --run-dir r1``) is removed again."""
+    from pathlib import Path
+
+    fresh = []
+    for dest in _OUTPUT_FOLDERS:
+        value = getattr(args, dest, None)
+        if isinstance(value, (str, Path)) and str(value):
+            path = Path(value).absolute()
+            while not path.parent.exists():  # the topmost folder the command would create
+                path = path.parent
+            if not path.exists():
+                fresh.append(path)
+    try:
+        return int(args.func(args) or 0)
+    except BaseException:
+        for path in fresh:
+            _remove_if_empty(path)
+        raise
+
+
+def _remove_if_empty(folder) -> None:
+    """Delete ``folder`` when it holds nothing but empty folders and lock files."""
+    import shutil
+
+    if not folder.is_dir() or any(p.is_file() and p.name != ".lock" for p in folder.rglob("*")):
+        return
+    shutil.rmtree(folder, ignore_errors=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``sensei`` console script."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        return _run(args)
     except SenseiError as err:
         print(f"sensei: error: {err}", file=sys.stderr)
         return 2

@@ -28,10 +28,10 @@ from sensei.errors import ConfigError, did_you_mean
 class EnvConfig:
     """Which environment, how many copies, and what is stored per step."""
 
-    id: str = "minigrid:DoorKey-5x5"
-    num_envs: int = 1
+    id: str = "minigrid:DoorKey-5x5"  # family:name, e.g. minigrid:DoorKey-5x5 (`sensei envs` lists them)
+    num_envs: int = 1  # env copies stepped together (run.steps counts the steps of all of them)
     parallel: bool = False  # run each env copy in its own subprocess
-    seed: int = 0
+    seed: int = 0  # seed of the first env copy's first episode (copy i: seed + 1000 i)
     max_steps: Optional[int] = None  # episode length; None keeps the env's own default
     kwargs: dict = field(default_factory=dict)  # passed to the env family's constructor
 
@@ -40,43 +40,43 @@ class EnvConfig:
 class AgentConfig:
     """DreamerV3 world model, actor-critic and Plan2Explore ensemble (2023 spec)."""
 
-    size: Literal["debug", "tiny", "S", "M", "L"] = "debug"
+    size: Literal["debug", "tiny", "S", "M", "L"] = "debug"  # model size: fills the sizes left at null (SIZES)
     # Filled from ``size`` when left at None (see SIZES).
-    deter: Optional[int] = None
-    units: Optional[int] = None
-    layers: Optional[int] = None
-    cnn_depth: Optional[int] = None
-    stoch: int = 32
-    classes: int = 32
-    unimix: float = 0.01
-    bins: int = 255
-    free_nats: float = 1.0
-    dyn_scale: float = 0.5
-    rep_scale: float = 0.1
-    model_lr: float = 1e-4
-    model_eps: float = 1e-8
-    model_grad_clip: float = 1000.0
-    actor_lr: float = 3e-5
-    critic_lr: float = 3e-5
-    ac_eps: float = 1e-5
-    ac_grad_clip: float = 100.0
-    horizon: int = 15
+    deter: Optional[int] = None  # GRU state size of the RSSM (null: from agent.size)
+    units: Optional[int] = None  # hidden units of the MLPs (null: from agent.size)
+    layers: Optional[int] = None  # hidden layers of the MLPs (null: from agent.size)
+    cnn_depth: Optional[int] = None  # channels of the first conv layer, doubled per layer (null: from agent.size)
+    stoch: int = 32  # categorical latents of the RSSM's stochastic state
+    classes: int = 32  # classes per categorical latent
+    unimix: float = 0.01  # share of uniform mixed into every categorical (DreamerV3: 1%)
+    bins: int = 255  # bins of the twohot reward and value heads
+    free_nats: float = 1.0  # KL below this many nats is not penalised
+    dyn_scale: float = 0.5  # weight of the dynamics KL term (trains the prior)
+    rep_scale: float = 0.1  # weight of the representation KL term (trains the posterior)
+    model_lr: float = 1e-4  # world model learning rate (Adam)
+    model_eps: float = 1e-8  # world model Adam epsilon
+    model_grad_clip: float = 1000.0  # world model gradient-norm clip
+    actor_lr: float = 3e-5  # actor learning rate (Adam)
+    critic_lr: float = 3e-5  # critic learning rate (Adam)
+    ac_eps: float = 1e-5  # actor and critic Adam epsilon
+    ac_grad_clip: float = 100.0  # actor and critic gradient-norm clip
+    horizon: int = 15  # imagination steps per actor-critic update
     discount: float = 0.997  # 1 - 1/333, DreamerV3
-    lambda_: float = 0.95
-    entropy: float = 3e-4
-    slow_critic_fraction: float = 0.02
-    slow_critic_every: int = 1
-    retnorm_low: float = 5.0
-    retnorm_high: float = 95.0
-    retnorm_decay: float = 0.99
-    ensemble_size: int = 8
-    ensemble_units: Optional[int] = None
+    lambda_: float = 0.95  # lambda of the lambda-returns
+    entropy: float = 3e-4  # actor entropy bonus (scale of normalised returns)
+    slow_critic_fraction: float = 0.02  # EMA rate of the slow (target) critic
+    slow_critic_every: int = 1  # updates between slow-critic EMA steps
+    retnorm_low: float = 5.0  # lower percentile of the return normaliser's range
+    retnorm_high: float = 95.0  # upper percentile of the return normaliser's range
+    retnorm_decay: float = 0.99  # EMA decay of the return normaliser's percentiles
+    ensemble_size: int = 8  # Plan2Explore ensemble members (r_dis = their disagreement)
+    ensemble_units: Optional[int] = None  # hidden units of each ensemble member (null: from agent.size)
     ensemble_layers: Optional[int] = None  # hidden layers of each member; None: the model size's (authors' code)
     ensemble_lr: float = 1e-4  # the ensemble's Adam: DreamerV3's Plan2Explore expl_opt (lr 1e-4, eps 1e-5, clip 100)
-    ensemble_eps: float = 1e-5
-    ensemble_grad_clip: float = 100.0
-    batch_size: int = 16
-    batch_length: int = 64
+    ensemble_eps: float = 1e-5  # ensemble Adam epsilon
+    ensemble_grad_clip: float = 100.0  # ensemble gradient-norm clip
+    batch_size: int = 16  # sequences per training batch (B)
+    batch_length: int = 64  # steps per training sequence (T)
     train_ratio: float = 512.0  # replayed steps per policy step
     device: str = "auto"  # auto | cpu | cuda | cuda:N
     threads: Optional[int] = None  # torch intra-op threads; None keeps torch's default
@@ -102,12 +102,12 @@ class BehaviorConfig:
     name: str = "p2e"  # a behaviour of sensei.agent.behaviors.BEHAVIOR_TABLE (dreamer, p2e, sensei, ...)
     chi: float = 0.0  # weight of the task reward r in the exploration reward
     beta: float = 1.0  # p2e: weight of r_dis  (r_expl = chi * r + beta * r_dis)
-    alpha_explore: float = 0.3
-    beta_explore: float = 1.0
-    alpha_go: float = 1.0
-    beta_go: float = 0.1
+    alpha_explore: float = 0.3  # SENSEI explore mode: weight of r_sem
+    beta_explore: float = 1.0  # SENSEI explore mode: weight of r_dis
+    alpha_go: float = 1.0  # SENSEI go mode: weight of r_sem
+    beta_go: float = 0.1  # SENSEI go mode: weight of r_dis
     quantile: float = 0.9  # k of Q_k
-    quantile_ema: float = 0.99
+    quantile_ema: float = 0.99  # EMA decay of the switch's quantile threshold (threshold=quantile)
     task_policy: bool = False  # also train a task (dreamer) policy on the same world model
     # Where the paper's text and the authors' code differ (README "Exploration reward"): `variant`
     # fills every key below left at null; each can also be set on its own.
@@ -144,17 +144,17 @@ class RunConfig:
 
     steps: int = 1000  # environment steps (summed over parallel envs)
     prefill: int = 256  # random steps before training starts
-    log_every: int = 200
+    log_every: int = 200  # env steps between metrics records (metrics.jsonl, TensorBoard, the progress line)
     eval_every: int = 0  # 0 disables evaluation episodes
-    eval_episodes: int = 1
-    checkpoint_every: int = 500
-    seed: int = 0
-    progress: bool = True
+    eval_episodes: int = 1  # episodes per evaluation (run.eval_every)
+    checkpoint_every: int = 500  # env steps between checkpoints (what an interrupted run resumes from)
+    seed: int = 0  # seed of torch, numpy, replay sampling and random actions
+    progress: bool = True  # show a progress bar
     initial_dataset: bool = False  # marks the replay as D_init (set by `sensei collect`)
     task: str = "reward"  # the task reward: "reward" = the env's reward, else info["task_rewards"][task]
     report_every: int = 0  # env steps between open-loop world-model pictures in the logs; 0 disables
     logger: Literal["tensorboard", "wandb", "both"] = "tensorboard"  # wandb needs `pip install 'sensei[wandb]'`
-    wandb_project: str = "sensei"
+    wandb_project: str = "sensei"  # Weights & Biases project (run.logger=wandb or both)
 
 
 @dataclass
@@ -237,21 +237,21 @@ class BaselineConfig:
 
     n_steps: int = 128  # rollout length per env copy between PPO updates
     batch_size: int = 256  # PPO (and RND predictor) minibatch
-    n_epochs: int = 4
-    learning_rate: float = 2.5e-4
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_range: float = 0.1
-    ent_coef: float = 0.01
-    vf_coef: float = 0.5
-    max_grad_norm: float = 0.5
+    n_epochs: int = 4  # PPO passes over each rollout
+    learning_rate: float = 2.5e-4  # PPO learning rate (Adam)
+    gamma: float = 0.99  # PPO discount
+    gae_lambda: float = 0.95  # lambda of PPO's generalised advantage estimate
+    clip_range: float = 0.1  # PPO's policy-ratio clip
+    ent_coef: float = 0.01  # PPO entropy bonus
+    vf_coef: float = 0.5  # PPO value-loss weight
+    max_grad_norm: float = 0.5  # PPO gradient-norm clip
     cnn_features: int = 256  # output width of the policy's NatureCNN on the 64x64 image
     use_vector: bool = True  # also feed obs["vector"] (when the env has one) to the policy
     rnd_ext_coef: float = 0.0  # weight of the task reward r (RND paper: 2.0)
     rnd_int_coef: float = 1.0  # weight of the normalised intrinsic reward r_int
     rnd_gamma: float = 0.99  # discount of the intrinsic returns whose running std normalises r_int
     rnd_episodic: bool = False  # PPO sees episode ends (RND paper: the intrinsic return runs on across them)
-    rnd_lr: float = 1e-4
+    rnd_lr: float = 1e-4  # RND predictor learning rate (Adam)
     rnd_features: int = 512  # output width of the target and predictor nets
     rnd_update_proportion: float = 1.0  # share of each rollout's steps the predictor trains on
     rnd_obs_clip: float = 5.0  # whitened observations are clipped to +-this

@@ -230,8 +230,10 @@ def doctor(root: str | Path, fix: bool = False, log=print) -> list[Finding]:
 
 def register(sub) -> None:
     """Add ``sensei doctor``."""
+    import argparse
+
     p = sub.add_parser("doctor", help="check every file of a run or pipeline folder; --fix repairs or quarantines",
-                       description=__doc__.split("\n\n")[0])
+                       description=__doc__.replace("``", ""), formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("run_dir", type=Path, help="a run folder or a pipeline folder")
     p.add_argument("--fix", action="store_true", help="repair what can be: quarantine damaged files, restore "
                                                       "config.yaml from the checkpoint, drop torn log lines")

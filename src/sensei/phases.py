@@ -202,9 +202,11 @@ def pipeline(cfg: Config, root: str | Path):
     return Pipeline(root, cfg).run()
 
 
-def demo(root: str | Path = "runs/demo", progress: bool = True):
-    """The `demo` preset's pipeline (SENSEI vs Plan2Explore on MiniGrid DoorKey-5x5, oracle annotator)."""
-    cfg = load_config(["demo"], [f"run.progress={_yaml_value(progress)}", f"annotate.progress={_yaml_value(progress)}"])
+def demo(root: str | Path = "runs/demo", progress: bool = True, overrides: list[str] | None = None):
+    """The `demo` preset's pipeline (SENSEI vs Plan2Explore on MiniGrid DoorKey-5x5, oracle annotator);
+    ``overrides``: ``key=value`` strings applied on top of the preset (the CLI's ``--set``)."""
+    cfg = load_config(["demo"], [f"run.progress={_yaml_value(progress)}", f"annotate.progress={_yaml_value(progress)}",
+                                 *(overrides or [])])
     start = time.time()
     result = pipeline(cfg, root)
     result.seconds = time.time() - start

@@ -16,17 +16,24 @@ PIPELINE_FLAGS = {"annotator": "annotate.annotator", "pairs": "annotate.pairs", 
 def register(sub) -> None:
     """Add ``sensei pipeline``, ``sensei demo`` and ``sensei reannotate``."""
     r = sub.add_parser("reannotate", help="generation 2: annotate a SENSEI run's own data, retrain R_psi on "
-                                          "old + new labels, relabel, continue exploring")
+                                          "old + new labels, relabel, continue exploring",
+                       description="SENSEI's generation 2: label pairs of an exploration run's own replay, "
+                                   "distill R_psi again on the old and the new labels, relabel the replay and "
+                                   "explore --steps further with the new reward model. Resumable.")
     r.add_argument("run_dir", help="a SENSEI exploration run folder")
     r.add_argument("--steps", type=int, required=True, help="further exploration steps with the new R_psi")
     r.add_argument("--pairs", type=int, default=1000, help="new pairs to annotate")
     r.add_argument("--epochs", type=int, default=10, help="R_psi training epochs")
     r.add_argument("--set", dest="overrides", action="append", default=[], metavar="annotate.KEY=VALUE",
                    help="annotation setting for the new labels, e.g. --set annotate.base_url=URL (repeatable)")
-    r.add_argument("--no-progress", action="store_true")
+    r.add_argument("--no-progress", action="store_true", help="no progress bars")
     r.set_defaults(func=_reannotate)
 
-    p = sub.add_parser("pipeline", help="collect -> annotate -> distill -> explore -> finetune -> report, resumable")
+    p = sub.add_parser("pipeline", help="collect -> annotate -> distill -> explore -> finetune -> report, resumable",
+                       description="The whole method in one folder: collect D_init with Plan2Explore, annotate "
+                                   "pairs, distill R_psi, explore with SENSEI and the baselines, finetune a task "
+                                   "from each explored world model (and from scratch), write the report. Every "
+                                   "stage resumes; larger --*-steps on a finished folder extend it.")
     p.add_argument("--run-dir", required=True, help="pipeline folder; re-running on it resumes")
     p.add_argument("--annotator", choices=("oracle", "openai", "transformers"),
                    help="who labels the pairs (default oracle; = annotate.annotator; other annotation "
@@ -40,15 +47,24 @@ def register(sub) -> None:
                    help="comma-separated behaviours beside sensei, e.g. p2e,motif (= pipeline.baselines)")
     p.add_argument("--seeds", help="comma-separated seeds of the exploration runs (= pipeline.seeds)")
     p.add_argument("--task", help="downstream task for finetuning (= pipeline.task)")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
     add_config_arguments(p, steps=False, seed=False)
     p.set_defaults(func=_pipeline)
 
     d = sub.add_parser("demo", help="the whole pipeline on MiniGrid DoorKey-5x5 with the oracle, SENSEI vs "
-                                    "Plan2Explore, sized for a laptop CPU (about 12 minutes on 2 cores); "
-                                    "= sensei pipeline --preset demo --run-dir runs/demo")
+                                    "Plan2Explore, sized for a laptop CPU (about 13 minutes on 2 cores); "
+                                    "= sensei pipeline --preset demo --run-dir runs/demo",
+                       description="The whole pipeline at laptop size: on minigrid:DoorKey-5x5, collect D_init, "
+                                   "label 1500 pairs with the privileged oracle, distill R_psi, explore with "
+                                   "SENSEI and Plan2Explore, finetune a task from each world model (and from "
+                                   "scratch) and write RUN_DIR/report/report.md; about 13 minutes on 2 CPU "
+                                   "cores. Interrupt it and run it again: it resumes. = sensei pipeline "
+                                   "--preset demo --run-dir runs/demo.")
     d.add_argument("--run-dir", default="runs/demo", help="pipeline folder (default runs/demo); re-run resumes")
-    d.add_argument("--no-progress", action="store_true")
+    d.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a value of the demo preset, e.g. --set agent.threads=4 (repeatable; "
+                        "`sensei config --keys` lists every key)")
+    d.add_argument("--no-progress", action="store_true", help="no progress bars")
     d.set_defaults(func=_demo)
 
 
@@ -75,7 +91,7 @@ def _pipeline(args) -> int:
 def _demo(args) -> int:
     from sensei.phases import demo
 
-    result = demo(args.run_dir, progress=not args.no_progress)
+    result = demo(args.run_dir, progress=not args.no_progress, overrides=args.overrides)
     print(f"demo finished in {result.seconds / 60:.1f} min; report: {result.report}")
     return 0
 

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from sensei.errors import StorageError, os_error_message
+from sensei.lazy import make_module_callable  # noqa: F401  (kept importable from here)
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
@@ -189,23 +190,3 @@ def resolve_device(name: str):
     if device.type == "cuda" and not torch.cuda.is_available():
         raise ConfigError(f"device {name!r} asked for but CUDA is not available here; use cpu or auto")
     return device
-
-
-def make_module_callable(module_name: str, function_path: str) -> None:
-    """Make the module ``module_name`` callable as the function ``function_path`` ("pkg.mod:name").
-
-    ``sensei.annotate`` and ``sensei.pipeline`` are both a (sub)module and a phase function of the
-    public API; Python sets a submodule as an attribute of its parent on import, so the module
-    itself is made callable instead of letting the import replace the function.
-    """
-    import importlib
-    import sys
-    import types
-
-    module_path, name = function_path.split(":")
-
-    class _CallableModule(types.ModuleType):
-        def __call__(self, *args, **kwargs):
-            return getattr(importlib.import_module(module_path), name)(*args, **kwargs)
-
-    sys.modules[module_name].__class__ = _CallableModule

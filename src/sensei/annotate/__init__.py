@@ -1,13 +1,15 @@
 """Annotation: sample observation pairs from D_init, ask a VLM (or the oracle) which is more
 interesting, and keep the labels in a per-job SQLite store that ``sensei distill`` reads."""
 
-from sensei.annotate.annotators import Annotator, Answer, OracleAnnotator, Query
-from sensei.annotate.job import AnnotationJob, JobSettings, open_job, run_job
-from sensei.annotate.pairs import PairRef, index_steps, sample_pairs
-from sensei.annotate.parse import canonical_label, parse_answer
-from sensei.annotate.prompts import PromptTemplate, load_prompt
-from sensei.annotate.store import LabelStore, job_path
-from sensei.utils import make_module_callable
+from sensei.lazy import lazy_getattr, make_module_callable
+
+# Imported on first use (the CLI's --help loads none of them).
+_NAMES = {"Annotator": "annotators", "Answer": "annotators", "OracleAnnotator": "annotators", "Query": "annotators",
+          "AnnotationJob": "job", "JobSettings": "job", "open_job": "job", "run_job": "job",
+          "PairRef": "pairs", "index_steps": "pairs", "sample_pairs": "pairs",
+          "canonical_label": "parse", "parse_answer": "parse", "PromptTemplate": "prompts", "load_prompt": "prompts",
+          "LabelStore": "store", "job_path": "store"}
+__getattr__ = lazy_getattr(__name__, {name: f"sensei.annotate.{module}" for name, module in _NAMES.items()})
 
 __all__ = ["AnnotationJob", "Annotator", "Answer", "JobSettings", "LabelStore", "OracleAnnotator", "PairRef",
            "PromptTemplate", "Query", "canonical_label", "index_steps", "job_path", "load_prompt", "open_job",

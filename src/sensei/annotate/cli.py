@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from sensei.annotate.session import dry_run, print_report, run_annotation
 from sensei.config import add_config_arguments, config_from_args
 
 # argparse dest -> config key, for the flags that are config shortcuts.
@@ -73,6 +72,8 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run, dry-run or report one annotation job."""
+    from sensei.annotate.session import dry_run, print_report, run_annotation
+
     run_dir = Path(args.run_dir)
     extra = {"annotate.progress": False} if args.no_progress else {}
     if args.views is not None:

@@ -5,6 +5,12 @@ subprocess vector envs, ``list_envs()`` says which families and ids work here, a
 subclasses :class:`ContractEnv`.
 """
 
-from sensei.envs.base import ContractEnv, FamilyInfo, env_factory, list_envs, make_env
-
 __all__ = ["ContractEnv", "FamilyInfo", "env_factory", "list_envs", "make_env"]
+
+
+def __getattr__(name: str):  # imported on first use: `sensei envs --help` loads no gymnasium
+    if name in __all__:
+        from sensei.envs import base
+
+        return getattr(base, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -7,13 +7,9 @@ import time
 from collections import Counter
 from pathlib import Path
 
-import gymnasium as gym
-import numpy as np
-from rich.markup import escape
-
-from sensei.envs.base import check_contract, list_envs, make_env
 from sensei.errors import EnvError, SenseiError
-from sensei.progress import ProgressBar
+
+# gymnasium, numpy, rich and the env families are imported by the commands, not at parser build time.
 
 # How many evenly spaced steps ``env-check --out`` saves, besides each interaction's first step.
 SAMPLED_FRAMES = 5
@@ -38,8 +34,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     check.set_defaults(func=env_check)
 
 
-def describe_space(space: gym.Space) -> str:
+def describe_space(space) -> str:
     """A short human-readable form of an action or observation space."""
+    import gymnasium as gym
+
     if isinstance(space, gym.spaces.Discrete):
         return f"Discrete({space.n})"
     if isinstance(space, gym.spaces.Box):
@@ -50,15 +48,18 @@ def describe_space(space: gym.Space) -> str:
 def show_envs(args: argparse.Namespace) -> int:
     """Print a table per env family, building each listed env once to read its spaces."""
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
+
+    from sensei.envs.base import list_envs, make_env
 
     console = Console()
     console.print("Every env gives a 64x64x3 uint8 'image'; try one with `sensei env-check ID`.")
     for info in list_envs():
-        title = f"[bold]{info.family}[/bold]: {info.description}"
+        title = f"[bold]{escape(info.family)}[/bold]: {escape(info.description)}"
         if not info.available:
-            ids = f"\n  ids: {', '.join(info.ids)}" if info.ids else ""
-            console.print(f"{title}{ids}\n  missing: {'; '.join(info.missing)}", markup=False)
+            ids = f"\n  ids: {escape(', '.join(info.ids))}" if info.ids else ""
+            console.print(f"{title}{ids}\n  missing: {escape('; '.join(info.missing))}", highlight=False)
             continue
         table = Table(title=title, title_justify="left")
         for column in ("id", "vector", "actions", "frames"):
@@ -79,8 +80,12 @@ def show_envs(args: argparse.Namespace) -> int:
 
 def env_check(args: argparse.Namespace) -> int:
     """Take ``args.steps`` random steps in ``args.env``, checking the contract; report counts and speed."""
+    import numpy as np
     from rich.console import Console
     from rich.table import Table
+
+    from sensei.envs.base import make_env
+    from sensei.progress import ProgressBar
 
     if args.steps < 1:
         raise SenseiError(f"--steps must be at least 1, got {args.steps}")
@@ -149,6 +154,8 @@ def env_check(args: argparse.Namespace) -> int:
 
 
 def _check(env, obs: dict, info: dict, step: int) -> None:
+    from sensei.envs.base import check_contract
+
     try:
         check_contract(env, obs, info)
     except AssertionError as err:

@@ -4,9 +4,15 @@ Needs ``pip install 'sensei[experiment]'`` (Ray Tune, rliable). :func:`load_spec
 spec, :func:`run_experiment` runs (or resumes) it, :func:`write_experiment_report` aggregates.
 """
 
-from sensei.experiment.spec import ExperimentSpec, load_spec, output_dir
-
 __all__ = ["ExperimentSpec", "load_spec", "output_dir", "run_experiment", "write_experiment_report"]
+
+
+def __getattr__(name: str):  # imported on first use: the CLI's --help loads no torch
+    if name in ("ExperimentSpec", "load_spec", "output_dir"):
+        from sensei.experiment import spec
+
+        return getattr(spec, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def run_experiment(*args, **kwargs):

@@ -1,14 +1,48 @@
-"""``sensei experiment SPEC.yaml [--address ADDR] [--report]``."""
+"""``sensei experiment SPEC.yaml [--address ADDR] [--report]`` (``--example`` prints a spec)."""
 
 from __future__ import annotations
+
+import argparse
+from pathlib import Path
 
 from sensei.errors import SenseiError
 
 
+def spec_docs() -> tuple[str, str]:
+    """(the spec format in words, an example spec YAML), from :mod:`sensei.experiment.spec`'s docstring,
+    read without importing it (it imports the agent, hence torch: ``--help`` must not)."""
+    import ast
+    import textwrap
+
+    doc = ast.get_docstring(ast.parse((Path(__file__).with_name("spec.py")).read_text())) or ""
+    intro, _, rest = doc.partition("::\n")
+    lines = rest.splitlines()
+    block = []
+    for line in lines:
+        if line.strip() and not line.startswith(" "):
+            break
+        block.append(line)
+    after = "\n".join(lines[len(block):]).strip()
+    example = textwrap.dedent("\n".join(block)).strip() + "\n"
+    words = (intro.strip() + ":").replace("``", "`")
+    return words + "\n\n" + textwrap.indent(example, "    ") + "\n" + after.replace("``", "`"), example
+
+
 def register(sub) -> None:
     """Add ``sensei experiment``."""
-    p = sub.add_parser("experiment", help="methods x seeds x envs as Ray Tune trials (resumable), then the report")
-    p.add_argument("spec", help="experiment spec YAML (see sensei.experiment.spec)")
+    import textwrap
+
+    words, _ = spec_docs()
+    intro = textwrap.fill("Run every trial of an experiment spec (methods x seeds x envs x variants) on Ray Tune, "
+                          "resumably, then aggregate them into OUT/report/report.md (needs "
+                          "pip install 'sensei[experiment]').", 88)
+    p = sub.add_parser(
+        "experiment", help="methods x seeds x envs as Ray Tune trials (resumable), then the report",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=f"{intro}\n\n{words}\n\n`sensei experiment --example > my.yaml` writes this example to "
+                    "start from.")
+    p.add_argument("spec", nargs="?", help="experiment spec YAML (format above; --example prints one)")
+    p.add_argument("--example", action="store_true", help="print an example spec (every key, commented) and exit")
     p.add_argument("--address", help="an existing Ray cluster (e.g. HOST:6379); default: a local Ray. "
                                      "The experiment folder must be on storage every node sees")
     p.add_argument("--num-cpus", type=int, help="CPUs of the local Ray (default: all cores)")
@@ -17,6 +51,12 @@ def register(sub) -> None:
 
 
 def _experiment(args) -> int:
+    if args.example:
+        print(spec_docs()[1], end="")
+        return 0
+    if args.spec is None:
+        raise SenseiError("sensei experiment needs a spec YAML: sensei experiment SPEC.yaml "
+                          "(`sensei experiment --example > SPEC.yaml` writes one to start from)")
     try:
         from sensei.experiment.report import write_experiment_report
         from sensei.experiment.runner import current_summary, print_summary, run_experiment

@@ -31,22 +31,27 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_distill)
 
     p = subparsers.add_parser("relabel", help="write r_sem of a reward model into every step of a replay",
-                              description="Resumable: chunks done by the same model are skipped.")
-    p.add_argument("run_dir", type=Path)
+                              description="Score every stored step of RUN_DIR's replay with a reward model and "
+                                          "write it as the steps' r_sem (e.g. after distilling a new R_psi). "
+                                          "Resumable: chunks done by the same model are skipped.")
+    p.add_argument("run_dir", type=Path, help="run folder whose replay is relabelled")
     p.add_argument("--motif", type=Path, required=True, metavar="CKPT", help="checkpoint folder from `sensei distill`")
     p.add_argument("--raw", action="store_true", default=None,
                    help="store raw R_psi outputs (default: the run's motif.normalize, else standardised)")
     p.add_argument("--clip", type=float, help="clip r_sem to +-CLIP (default: the run's motif.clip, else none)")
-    p.add_argument("--batch-size", type=int, default=256)
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--batch-size", type=int, default=256, help="frames scored per forward pass (default 256)")
+    p.add_argument("--device", default="cpu", help="where R_psi runs: cpu | cuda | cuda:N (default cpu)")
     p.add_argument("--limit", type=int, help="relabel at most this many chunks in this call")
     p.add_argument("--allow-env-mismatch", action="store_true",
                    help="use a reward model distilled on another env than the run's")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_relabel)
 
-    p = subparsers.add_parser("plot-reward", help="plot r_sem over an episode with a strip of frames (PNG)")
-    p.add_argument("run_dir", type=Path)
+    p = subparsers.add_parser("plot-reward", help="plot r_sem over an episode with a strip of frames (PNG)",
+                              description="Plot r_sem over one stored episode of RUN_DIR (the stored values, or "
+                                          "a reward model's scores with --motif) with the frames at its peaks "
+                                          "(or at --steps) under the curve.")
+    p.add_argument("run_dir", type=Path, help="run folder whose replay holds the episode")
     p.add_argument("--episode", type=int, default=0, metavar="K", help="K-th episode of the replay (0-based)")
     p.add_argument("--motif", type=Path, metavar="CKPT", help="score with this checkpoint (default: stored r_sem)")
     p.add_argument("--steps", help="comma-separated steps to show as frames (default: peaks of r_sem)")

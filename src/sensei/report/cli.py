@@ -12,16 +12,23 @@ from sensei.errors import SenseiError
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``report`` and ``eval``."""
     p = sub.add_parser("report", help="markdown report of run folder(s): interactions, curves, open-loop "
-                                      "world-model predictions, coverage maps")
+                                      "world-model predictions, coverage maps",
+                       description="Write a markdown report of one or several run folders (FIRST_RUN/report/"
+                                   "report.md): what each run is (env steps, updates, model size, behaviour), "
+                                   "interaction counts, reward curves, the world model's open-loop predictions "
+                                   "and, for grid envs, coverage maps. Reads only what the checkpoints count.")
     p.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN", help="run folder(s); several are compared")
     p.add_argument("--out", type=Path, help="output folder (default FIRST_RUN/report)")
     p.add_argument("--sequences", type=int, default=4, help="open-loop sequences per run (default 4)")
     p.set_defaults(func=_report)
 
     e = sub.add_parser("eval", help="run a run's saved policy: returns and interaction counts as JSON, "
-                                    "optionally videos with r_sem, r_dis and the task reward under the frames")
+                                    "optionally videos with r_sem, r_dis and the task reward under the frames",
+                       description="Play episodes with a run's saved policy (its latest checkpoint) and write "
+                                   "RUN/eval/POLICY/eval.json: returns, lengths and interaction counts; with "
+                                   "--video one MP4 per episode. From Python: sensei.load_policy(RUN).")
     e.add_argument("run_dir", type=Path, metavar="RUN", help="a train/explore/finetune run folder")
-    e.add_argument("--episodes", type=int, default=1)
+    e.add_argument("--episodes", type=int, default=1, help="episodes to play (default 1)")
     e.add_argument("--policy", choices=("task", "explore"), default="task",
                    help="task: the task policy's mode (the exploration policy's where none is trained); "
                         "explore: the exploration policy, sampled")

@@ -1,0 +1,146 @@
+"""A trained run's policy as an object, in the style of Stable-Baselines3::
+
+    policy = sensei.load_policy("runs/demo/explore/sensei-s0", which="explore")
+    env = policy.make_env()
+    obs, info = env.reset(seed=0)
+    action, state = policy.predict(obs)                   # the env's own action (an int, or a Box array)
+    obs, reward, terminated, truncated, info = env.step(action)
+    action, state = policy.predict(obs, state)            # the world model's recurrent state carries over
+
+``predict`` takes one observation (a dict as the env returns it) or a batch of them (every array
+with a leading batch axis) and returns actions in the env's units, converted from the agent's
+normalised actions by :class:`sensei.run.ActionCodec`. ``state=None`` (or ``episode_start=True``
+for an env) starts a fresh episode. ``which="task"`` is the task policy (the exploration policy
+where the run trained none, as ``sensei eval --policy task`` does); ``which="explore"`` the
+exploration policy. ``deterministic=True`` takes the policy's mode, otherwise it is sampled.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sensei.errors import SenseiError
+
+WHICH = ("task", "explore")
+
+
+class Policy:
+    """A run's acting policy: :meth:`predict` maps observations to env actions (see the module docstring)."""
+
+    def __init__(self, agent, cfg, which: str = "task", run_dir: str | os.PathLike | None = None,
+                 counters: dict[str, int] | None = None):
+        from sensei.run import ActionCodec
+
+        if which not in WHICH:
+            raise SenseiError(f"which must be one of {', '.join(WHICH)}, got {which!r}")
+        self.agent, self.cfg, self.which = agent, cfg, which
+        self.run_dir = Path(run_dir) if run_dir is not None else None
+        self.counters = dict(counters or {})  # env_steps / updates / episodes of the checkpoint
+        self.observation_space, self.action_space = agent.obs_space, agent.act_space
+        self.codec = ActionCodec(agent.act_space)
+
+    @property
+    def has_task_policy(self) -> bool:
+        """Whether the run trained a task policy (else ``which="task"`` acts with the exploration one)."""
+        return self.agent.task_ac is not None
+
+    def make_env(self, **kwargs: Any):
+        """A fresh env of the run's config (``kwargs`` override its constructor arguments); close it after use."""
+        from sensei.envs import make_env
+
+        env = self.cfg.env
+        return make_env(env.id, **{"max_steps": env.max_steps, **env.kwargs, **kwargs})
+
+    def predict(self, observation: dict[str, np.ndarray], state: dict | None = None,
+                episode_start: bool | np.ndarray | None = None, deterministic: bool = True):
+        """``(action, state)`` for ``observation`` (one env's dict, or a batch); pass ``state`` back in on
+        the next step. ``state=None`` or ``episode_start`` true starts a new episode."""
+        import torch
+
+        image = np.asarray(observation["image"])
+        single = image.ndim == 3
+        obs = {k: np.array(v)[None] if single else np.array(v) for k, v in observation.items()}  # writable copies
+        n = obs["image"].shape[0]
+        if state is None:
+            state, first = self.agent.initial_state(n), np.ones(n, bool)
+        else:
+            first = np.zeros(n, bool) if episode_start is None else np.broadcast_to(
+                np.asarray(episode_start, bool), (n,)).copy()
+        if self.which == "task":
+            mode = "eval" if deterministic else "task"
+        else:
+            mode = "explore"
+        actions, state = self.agent.act(obs, first, state, mode=mode)
+        if self.which == "explore" and deterministic and self.agent.expl_ac is not None:
+            with torch.no_grad():  # the exploration policy's mode (the agent's "eval" mode is the task policy's)
+                feat = self.agent.world_model.feat(state["deter"], state["stoch"])
+                mode_action = self.agent.expl_ac.actor.mode(feat).float()
+            state = {**state, "action": mode_action}
+            actions = mode_action.cpu().numpy()
+        env_actions = [self.codec.to_env(a) for a in actions]
+        if single:
+            return env_actions[0], state
+        return (np.asarray(env_actions) if self.codec.discrete else np.stack(env_actions)), state
+
+    def __repr__(self) -> str:
+        steps = self.counters.get("env_steps")
+        where = f" of {self.run_dir}" if self.run_dir else ""
+        return (f"Policy({self.which}{where}: {self.cfg.behavior.name} on {self.cfg.env.id}, size {self.cfg.agent.size}"
+                + (f", {steps} env steps" if steps is not None else "") + ")")
+
+
+def load_policy(path: str | os.PathLike, which: str = "task", device: str | None = "auto") -> Policy:
+    """The policy of a trained run: ``path`` is a run folder (its latest readable checkpoint is read,
+    ``checkpoints/latest.pt`` else ``previous.pt``), a run's checkpoint file, or a file written by
+    :meth:`sensei.Agent.save`. ``device``: where the agent acts (auto: cuda when available; None: the
+    run's ``agent.device``)."""
+    from sensei.agent import Agent
+    from sensei.agent.agent import SAVE_FORMAT
+    from sensei.config import from_dict, read_config
+    from sensei.run import read_checkpoint
+    from sensei.utils import verified_torch_load
+
+    if which not in WHICH:
+        raise SenseiError(f"which must be one of {', '.join(WHICH)}, got {which!r}")
+    path = Path(path)
+    if path.is_dir():
+        run_dir, state = path, read_checkpoint(path)
+        if state is None:
+            raise SenseiError(f"{path} has no checkpoint yet (checkpoints/latest.pt); train it first, or pass a "
+                              "run folder of `sensei train/explore/finetune`")
+    elif path.is_file():
+        try:
+            state = verified_torch_load(path)
+        except Exception as err:  # noqa: BLE001 - torch raises many kinds for a file that is not its own
+            raise SenseiError(f"{path} is not a sensei checkpoint or saved agent ({type(err).__name__}: "
+                              f"{str(err).splitlines()[0][:100] if str(err) else ''})") from err
+        run_dir = path.parent.parent if path.parent.name == "checkpoints" else None
+        if isinstance(state, dict) and state.get("format") == SAVE_FORMAT:
+            agent = Agent.load(path, device=device)
+            return Policy(agent, agent.cfg, which, run_dir=None)
+    else:
+        raise SenseiError(f"{path} does not exist; pass a run folder (with checkpoints/latest.pt)")
+    if not isinstance(state, dict) or "agent" not in state or "counters" not in state:
+        raise SenseiError(f"{path} is not a sensei checkpoint (no agent state); pass a run folder of "
+                          "`sensei train/explore/finetune`")
+    if "config" in state:
+        cfg = from_dict(state["config"])
+    elif run_dir is not None and (run_dir / "config.yaml").exists():
+        cfg = read_config(run_dir / "config.yaml")
+    else:
+        raise SenseiError(f"{path} holds no config and has no config.yaml beside it")
+    if device is not None:
+        cfg.agent.device = device
+    from sensei.envs import make_env
+
+    env = make_env(cfg.env.id, max_steps=cfg.env.max_steps, **cfg.env.kwargs)  # for its spaces
+    try:
+        agent = Agent(env.observation_space, env.action_space, cfg)
+    finally:
+        env.close()
+    agent.load_checkpoint_state(state["agent"])
+    return Policy(agent, cfg, which, run_dir=run_dir, counters=state["counters"])

@@ -1,0 +1,234 @@
+"""The newcomer's path (issue 25): a CLI that answers at once with full help, an SB3-like policy API,
+a progress line that fits 80 columns, reports that say what their run is, docs written for users."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+ENV = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+
+
+def _python(code: str) -> str:
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=ENV, timeout=120,
+                          check=True).stdout
+
+
+def _subparsers():
+    from sensei.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return parser, sub.choices
+
+
+# ---- the CLI -----------------------------------------------------------------------------------
+def test_help_and_version_import_no_torch():
+    commands = [name for name in _subparsers()[1]]
+    out = _python(f"""
+import contextlib, io, sys
+from sensei.cli import build_parser, main
+build_parser()
+for argv in [["--help"], ["--version"]] + [[c, "--help"] for c in {commands!r}]:
+    with contextlib.redirect_stdout(io.StringIO()):
+        try:
+            main(argv)
+        except SystemExit:
+            pass
+print(sorted(m for m in ("torch", "gymnasium", "numpy") if m in sys.modules))
+""")
+    assert out.strip().splitlines()[-1] == "[]"
+
+
+def test_import_sensei_is_lazy_but_complete():
+    assert _python("import sys, sensei; print('torch' in sys.modules)").strip() == "False"
+    import sensei
+
+    for name in sensei.__all__:
+        assert getattr(sensei, name) is not None, name
+    assert callable(sensei.annotate) and callable(sensei.pipeline) and callable(sensei.load_policy)
+
+
+def test_every_command_has_a_description_and_every_flag_a_help_line():
+    _, commands = _subparsers()
+    for name, parser in commands.items():
+        assert parser.description, f"sensei {name} has no description"
+        assert "``" not in parser.description and ":class:" not in parser.description, name  # no raw RST
+        for action in parser._actions:
+            if not isinstance(action, argparse._HelpAction):
+                assert action.help, f"sensei {name} {action.option_strings or action.dest} has no help"
+
+
+def test_behaviour_flags_list_every_behaviour_and_check_the_name():
+    from sensei.agent.behaviors import BEHAVIORS
+    from sensei.cli import build_parser
+
+    _, commands = _subparsers()
+    help_text = next(a.help for a in commands["train"]._actions if a.dest == "behavior")
+    for name in BEHAVIORS:
+        assert re.search(rf"\b{name}\b", help_text), name
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["train", "--run-dir", "r", "--behavior", "sensi"])
+    assert build_parser().parse_args(["train", "--run-dir", "r", "--behavior", "p2e"]).behavior == "p2e"
+    with pytest.raises(SystemExit):  # explore takes the semantic behaviours only
+        build_parser().parse_args(["explore", "--motif", "m", "--run-dir", "r", "--behavior", "p2e"])
+
+
+def test_experiment_help_prints_the_spec_format_and_example_a_valid_spec(tmp_path, capsys):
+    from sensei.cli import main
+    from sensei.experiment.spec import load_spec
+
+    _, commands = _subparsers()
+    text = commands["experiment"].format_help()
+    for key in ("envs:", "methods:", "seeds:", "steps:", "method_overrides:", "cpus_per_trial:"):
+        assert key in text, key
+    assert "sensei.experiment.spec" not in text.split("positional arguments")[-1]
+    assert main(["experiment", "--example"]) == 0
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(capsys.readouterr().out)
+    assert load_spec(spec).steps == 50000
+
+
+def test_every_config_key_has_help_text():
+    from sensei.config import keys_help
+
+    assert [key for key, _, text in keys_help() if not text] == []
+
+
+def test_envs_renders_rich_markup(monkeypatch, capsys):
+    from sensei.envs import base
+    from sensei.envs.cli import show_envs
+
+    fake = base.FamilyInfo(family="fakefam", description="a family [not] installed", extra="fake",
+                           ids=("fakefam:x",), missing=("pip install fake",))
+    monkeypatch.setattr(base, "list_envs", lambda: [fake])
+    show_envs(argparse.Namespace())
+    out = capsys.readouterr().out
+    assert "fakefam: a family [not] installed" in out and "[bold]" not in out and "pip install fake" in out
+
+
+def test_demo_accepts_set(monkeypatch):
+    import sensei.phases
+    from sensei.cli import main
+
+    seen = {}
+
+    def fake_pipeline(cfg, root):
+        seen["cfg"] = cfg
+        return argparse.Namespace(report="r.md")
+
+    monkeypatch.setattr(sensei.phases, "pipeline", fake_pipeline)
+    assert main(["demo", "--run-dir", "d", "--no-progress", "--set", "agent.threads=1",
+                 "--set", "pipeline.explore_steps=10"]) == 0
+    assert seen["cfg"].agent.threads == 1 and seen["cfg"].pipeline.explore_steps == 10
+    assert seen["cfg"].env.id == "minigrid:DoorKey-5x5"  # still the demo preset
+
+
+def test_a_failed_command_leaves_no_empty_folder(tmp_path, monkeypatch, capsys):
+    from sensei.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["train", "--env", "foo:bar", "--run-dir", "r1"]) == 2
+    assert "unknown env family" in capsys.readouterr().err
+    assert not (tmp_path / "r1").exists()
+    assert main(["train", "--env", "foo:bar", "--run-dir", "runs/deep/r2"]) == 2
+    assert not (tmp_path / "runs").exists()
+    (tmp_path / "kept").mkdir()  # a folder that was there before is left alone
+    assert main(["train", "--env", "foo:bar", "--run-dir", "kept"]) == 2
+    assert (tmp_path / "kept").is_dir()
+
+
+# ---- the policy API ----------------------------------------------------------------------------
+def _tiny_run(run_dir: Path, env_id: str = "minigrid:DoorKey-5x5", steps: int = 96, **extra) -> Path:
+    import sensei
+
+    overrides = [f"env.id={env_id}", "env.max_steps=30", "run.prefill=48", "agent.train_ratio=8",
+                 "run.progress=false", "run.log_every=48", "run.checkpoint_every=48",
+                 *(f"{k}={v}" for k, v in extra.items())]
+    sensei.train(sensei.load_config("debug", overrides), run_dir, behavior="p2e", steps=steps)
+    return run_dir
+
+
+def _readme_block(tag: str) -> str:
+    match = re.search(rf"<!-- {tag} -->\s*```python\n(.*?)```", README.read_text(), re.S)
+    assert match, f"README.md lost its <!-- {tag} --> block"
+    return match.group(1)
+
+
+def test_the_readme_policy_example_plays_an_episode_from_a_run_folder(tmp_path, monkeypatch, capsys):
+    pytest.importorskip("minigrid")
+    monkeypatch.chdir(tmp_path)
+    _tiny_run(Path("runs/api/sensei"))
+    capsys.readouterr()
+    exec(compile("import sensei\n" + _readme_block("policy-example"), "README.md", "exec"), {})
+    out = capsys.readouterr().out.strip().splitlines()[-1]
+    assert out.startswith("Policy(explore of runs/api/sensei: p2e on minigrid:DoorKey-5x5")
+    assert "96 env steps" in out and float(out.split()[-1]) >= 0.0
+
+
+def test_predict_gives_env_actions_and_carries_the_state(tmp_path):
+    pytest.importorskip("minigrid")
+    import sensei
+    from sensei.errors import SenseiError
+
+    run = _tiny_run(tmp_path / "run")
+    policy = sensei.load_policy(run / "checkpoints" / "latest.pt", which="task")  # the loader reads a checkpoint
+    assert policy.counters["env_steps"] == 96 and policy.run_dir == run
+    env = policy.make_env()
+    obs, _ = env.reset(seed=3)
+    first, state = policy.predict(obs)
+    assert isinstance(first, int) and env.action_space.contains(first)
+    obs, *_ = env.step(first)
+    _, carried = policy.predict(obs, state)
+    _, fresh = policy.predict(obs, state, episode_start=True)
+    assert not (carried["deter"] == fresh["deter"]).all()  # the state was carried, not restarted
+    batch = {k: v[None].repeat(3, 0) for k, v in obs.items()}
+    actions, _ = policy.predict(batch, deterministic=False)
+    assert actions.shape == (3,) and all(env.action_space.contains(int(a)) for a in actions)
+    env.close()
+    sample, _ = sensei.load_policy(run, which="explore").predict(obs, deterministic=False)
+    assert env.action_space.contains(sample)
+    with pytest.raises(SenseiError, match="which must be one of"):
+        sensei.load_policy(run, which="greedy")
+    with pytest.raises(SenseiError, match="no checkpoint"):
+        (tmp_path / "empty").mkdir()
+        sensei.load_policy(tmp_path / "empty")
+
+
+def test_predict_converts_box_actions_to_env_units(tmp_path):
+    pytest.importorskip("pygame")
+    import sensei
+
+    run = _tiny_run(tmp_path / "pendulum", "gym:Pendulum-v1", steps=64)
+    policy = sensei.load_policy(run)
+    env = policy.make_env()
+    obs, _ = env.reset(seed=0)
+    for _ in range(5):
+        action, state = policy.predict(obs, None if _ == 0 else state, deterministic=False)
+        assert action.shape == env.action_space.shape and action.dtype == env.action_space.dtype
+        assert env.action_space.contains(action)
+        obs, *_ = env.step(action)
+    env.close()
+
+
+def test_load_policy_reads_a_saved_agent_too(tmp_path):
+    pytest.importorskip("minigrid")
+    import sensei
+
+    run = _tiny_run(tmp_path / "run")
+    saved = tmp_path / "agent.pt"
+    sensei.load_policy(run).agent.save(saved)
+    policy = sensei.load_policy(saved, which="explore")
+    env = policy.make_env()
+    obs, _ = env.reset(seed=0)
+    assert env.action_space.contains(policy.predict(obs)[0])
+    env.close()
