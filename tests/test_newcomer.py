@@ -232,3 +232,60 @@ def test_load_policy_reads_a_saved_agent_too(tmp_path):
     obs, _ = env.reset(seed=0)
     assert env.action_space.contains(policy.predict(obs)[0])
     env.close()
+
+
+# ---- the progress line -------------------------------------------------------------------------
+def test_the_progress_line_fits_80_columns_dropping_extras_first():
+    import io
+
+    from rich.console import Console
+
+    from sensei.progress import ProgressBar, fit_line
+    from sensei.run import status_parts
+
+    record = {"env_steps": 123456, "updates": 4000, "fps": 12.3, "updates_per_s": 0.75, "train/wm/loss": 1234.5678}
+    console = Console(file=io.StringIO(), width=80, force_terminal=True)
+    bar = ProgressBar(500000, "sensei minihack:KeyRoom-S15", done=123456, console=console,
+                      fields={"status": status_parts(record)}, eta_after=1000)
+    try:
+        line = bar.render(bar._bar.tasks[0], 80).plain
+    finally:
+        bar.close()
+    assert len(line) <= 79 and "123456/500000" in line and " eta " in line
+    assert "ups 0.75" in line  # the most telling extra stays, the later ones went first
+    label, width, shown = fit_line("sensei minihack:KeyRoom-S15", 123456, 500000, 65.0, 600.0,
+                                   status_parts(record), 80)
+    assert shown == status_parts(record)[:len(shown)] and len(shown) < 3 and width >= 6
+    _, _, everything = fit_line("p2e", 10, 100, 1.0, 2.0, status_parts(record), 200)
+    assert everything == status_parts(record)  # a wide terminal shows them all
+    label, width, shown = fit_line("a-very-long-label " * 5, 10**7, 10**8, 1e5, 1e5, ["x" * 50], 60)
+    assert shown == [] and len(label) == 12 and label.endswith("…") and width >= 3
+    assert len(label) + 1 + width + 1 + len(f"{10**7}/{10**8} 27:46:40 eta 27:46:40") <= 59
+
+
+def test_the_status_says_prefill_until_something_trains():
+    from sensei.run import status_parts, status_text
+
+    assert status_parts({"env_steps": 0, "updates": 0, "episodes": 0}) == ["prefill"]
+    assert status_text({"env_steps": 200, "updates": 0, "fps": 55.0, "updates_per_s": 0.0}) == "prefill fps 55"
+    assert status_text({"env_steps": 400, "updates": 3, "fps": 9.6, "updates_per_s": 0.5, "train/wm/loss": 2.0}) \
+        == "ups 0.50 fps 10 wm_loss 2"
+
+
+def test_the_eta_is_smoothed_and_skips_the_prefill():
+    from sensei.progress import _Rate
+
+    total, done, now = 100_000, 0, 0.0
+    rate = _Rate(done, start_after=1000)
+    while done < 1000:  # prefill: random steps at 500/s are not counted
+        now, done = now + 1.0, done + 500
+        rate.observe(done, now)
+    assert rate.eta(done, total) is None or rate.value < 50
+    etas = []
+    for second in range(1, 1201):  # training: 10 steps/s and 30 steps/s in alternating 20 s spells
+        now, done = now + 1.0, done + (10 if (second // 20) % 2 else 30)
+        rate.observe(done, now)
+        if second > 300:
+            etas.append(rate.eta(done, total) + (now - 300))  # the predicted finish time, as a wall-clock time
+    assert max(etas) / min(etas) < 1.25  # instantaneous rates differ 3x; the predicted finish barely moves
+    assert abs(rate.value - 20.0) < 3.0

@@ -329,7 +329,8 @@ class Trainer:
         next_eval = counters["env_steps"] + cfg.run.eval_every if cfg.run.eval_every else None
         next_report = counters["env_steps"] + cfg.run.report_every if cfg.run.report_every else None
         progress = ProgressBar(cfg.run.steps, f"{cfg.behavior.name} {cfg.env.id}", done=counters["env_steps"],
-                               enabled=cfg.run.progress, fields={"status": ""})
+                               enabled=cfg.run.progress, fields={"status": status_parts(counters)},
+                               eta_after=cfg.run.prefill)  # random prefill steps are far faster: not in the ETA
         if resumed:
             progress.print(f"resumed {self.run_dir} at step {counters['env_steps']} "
                            f"({counters['updates']} updates, {len(replay)} steps in replay)")
@@ -402,7 +403,7 @@ class Trainer:
                     for k, v in record.items():
                         if k != "env_steps":
                             tb.add_scalar(k, v, counters["env_steps"])
-                    progress.update(status=status_text(record))
+                    progress.update(status=status_parts(record))
                     train_sums.clear()
                     train_count = 0
                     last_log = (now, counters["env_steps"], counters["updates"])
@@ -520,8 +521,21 @@ def read_checkpoint_counters(run_dir: str | Path) -> dict[str, int] | None:
     return None if state is None else dict(state["counters"])
 
 
+def status_parts(record: dict) -> list[str]:
+    """The progress line's extras for a metrics record (or the counters), most telling first: the line
+    drops them from the end when it is short of room. "prefill" while nothing has been trained yet."""
+    parts = []
+    if not record.get("updates"):
+        parts.append("prefill")
+    elif "updates_per_s" in record:
+        parts.append(f"ups {record['updates_per_s']:.2f}")
+    if "fps" in record:
+        parts.append(f"fps {record['fps']:.0f}")
+    if record.get("train/wm/loss") is not None:
+        parts.append(f"wm_loss {record['train/wm/loss']:.3g}")
+    return parts
+
+
 def status_text(record: dict) -> str:
-    """The progress bar's status column of a metrics record."""
-    text = f"fps {record['fps']:.0f} ups {record['updates_per_s']:.2f}"
-    loss = record.get("train/wm/loss")
-    return text + (f" wm_loss {loss:.3g}" if loss is not None else "")
+    """The progress bar's status of a metrics record, as one string (see :func:`status_parts`)."""
+    return " ".join(status_parts(record))
