@@ -12,3 +12,14 @@ def _torch_threads():
 
     torch.set_num_threads(int(os.environ.get("SENSEI_TEST_THREADS", "2")))
     yield
+
+
+@pytest.fixture(autouse=True)
+def _forget_registered_secrets():
+    """A key a test registers for redaction is forgotten after it (redaction also removes pieces of a key,
+    so a leftover test key could redact parts of another test's text)."""
+    from sensei import errors
+
+    before = set(errors._SECRETS)
+    yield
+    errors._SECRETS.intersection_update(before)

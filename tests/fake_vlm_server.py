@@ -68,6 +68,8 @@ class ServerState:
 
     faults: Faults = field(default_factory=Faults)
     latency: float = 0.0
+    echo_key: bool = False  # every 200 reply echoes the API key, whole and without its sk- prefix
+    malformed_context: bool = False  # the context question gets a 200 whose body is not valid JSON
     log: list[dict] = field(default_factory=list)
     attempts: dict[tuple[int, int, int], int] = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock)
@@ -114,8 +116,12 @@ class _Handler(BaseHTTPRequestHandler):
         if api_key.startswith(("reject-me", "sk-reject")):  # echoes the key, as some servers do
             return self._send(401, {"error": {"message": f"Incorrect API key provided: {api_key}"}})
         images = _images(body)
+        echo = f"(your key: Bearer {api_key}, i.e. {api_key.removeprefix('sk-')})\n" if state.echo_key else ""
         if len(images) < 2:  # a context question: a free-text reply
-            return self._reply(body, "A simulated environment. Interesting: interactions with objects.",
+            if state.malformed_context:
+                self._log((-1, -1, -1), 200, body)
+                return self._send_raw(200, b'{"id": "chatcmpl-fake", "choices": [{"index": 0, "mess')
+            return self._reply(body, echo + "A simulated environment. Interesting: interactions with objects.",
                                key=(-1, -1, -1))
         (uid1, score1, view), (uid2, score2, _) = read_stamp(images[-2]), read_stamp(images[-1])
         key = (uid1, uid2, view)
@@ -132,7 +138,7 @@ class _Handler(BaseHTTPRequestHandler):
         if fault == "slow" and attempt == 1:
             time.sleep(state.faults.slow_s)
         text = "Hmm, image 1 vs image 2: hard to say." if fault == "malformed" else _oracle_answer(score1, score2)
-        self._reply(body, text, key)
+        self._reply(body, f"{echo}Answer: {text}" if echo else text, key)
 
     def _reply(self, body: dict, text: str, key: tuple[int, int, int]) -> None:
         self._log(key, 200, body)
@@ -151,7 +157,9 @@ class _Handler(BaseHTTPRequestHandler):
                                           "model": body.get("model")})
 
     def _send(self, status: int, payload: dict, headers: dict | None = None) -> None:
-        data = json.dumps(payload).encode()
+        self._send_raw(status, json.dumps(payload).encode(), headers)
+
+    def _send_raw(self, status: int, data: bytes, headers: dict | None = None) -> None:
         try:
             self.send_response(status)
             self.send_header("Content-Type", "application/json")
@@ -174,6 +182,15 @@ class FakeVLMServer(ThreadingHTTPServer):
         super().__init__(("127.0.0.1", 0), _Handler)
         self.state = state or ServerState()
         self._thread: threading.Thread | None = None
+
+    def handle_error(self, request, client_address) -> None:
+        """A client that hung up (a job cancelled mid-request resets its connections) is not an error; anything
+        else is printed as usual."""
+        import sys
+
+        if isinstance(sys.exc_info()[1], (ConnectionResetError, BrokenPipeError, ConnectionAbortedError)):
+            return
+        super().handle_error(request, client_address)
 
     @property
     def base_url(self) -> str:

@@ -91,7 +91,8 @@ def test_kill_annotate_at_a_random_moment(tmp_path, capsys, trial):
 
         def labelled() -> bool:
             try:
-                with sqlite3.connect(job_path(tmp_path, "openai")) as db:
+                # read-only: a plain connect would create an empty store file before the job does
+                with sqlite3.connect(f"{job_path(tmp_path, 'openai').as_uri()}?mode=ro", uri=True) as db:
                     return db.execute("SELECT COUNT(*) FROM pairs WHERE status != 'pending'").fetchone()[0] >= at
             except sqlite3.Error:
                 return False

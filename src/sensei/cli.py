@@ -1,7 +1,8 @@
 """The ``sensei`` command line. Each phase module registers its own subcommands.
 
 A failure a user can act on (a :class:`SenseiError`, or an OS error such as a full disk) is printed as one
-redacted line, exit status 2; Ctrl-C exits with 130 and the same command resumes.
+redacted line, exit status 2; Ctrl-C exits with 130, SIGTERM (handled the same way) with 143, and the same
+command resumes.
 """
 
 from __future__ import annotations
@@ -82,17 +83,21 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``sensei`` console script."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    from sensei.guard import TERMINATED_EXIT, Terminated, sigterm_as_interrupt
+
     try:
-        return _run(args)
+        with sigterm_as_interrupt():  # SIGTERM (schedulers, timeout, Docker) takes the Ctrl-C path
+            return _run(args)
     except SenseiError as err:
         print(f"sensei: error: {err}", file=sys.stderr)
         return 2
     except OSError as err:  # a full disk, a read-only folder, a path through a file: one line naming it
         print(f"sensei: error: {os_error_message(err)}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("sensei: interrupted; re-run the same command to resume", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as err:
+        what = "terminated (SIGTERM)" if isinstance(err, Terminated) else "interrupted"
+        print(f"sensei: {what}; re-run the same command to resume", file=sys.stderr)
+        return TERMINATED_EXIT if isinstance(err, Terminated) else 130
 
 
 if __name__ == "__main__":

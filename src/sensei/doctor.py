@@ -98,8 +98,13 @@ def check_run_dir(run_dir: Path) -> tuple[int, list[Finding]]:
             except (OSError, ValueError) as err:
                 findings.append(_quarantine_finding(run_dir, path, f"not valid JSON ({err})"))
 
-    n, more = _check_chunks(run_dir)
+    n, more, acted = _check_chunks(run_dir)
     checked, findings = checked + n, findings + more
+    name = next((n for n, s in states.items() if s is not None), None)
+    finding = _check_counters(run_dir, run_dir / name if name else None, states.get(name), acted,
+                              {f.path for f in more})
+    if finding is not None:
+        findings.append(finding)
     n, more = _check_label_stores(run_dir)
     checked, findings = checked + n, findings + more
     for name in (paths.METRICS_FILE, paths.EPISODES_FILE):
@@ -132,11 +137,12 @@ def _load_checkpoint(path: Path) -> dict | None:
     return state if isinstance(state, dict) and "counters" in state else None
 
 
-def _check_chunks(run_dir: Path) -> tuple[int, list[Finding]]:
+def _check_chunks(run_dir: Path) -> tuple[int, list[Finding], dict[Path, int]]:
+    """(chunks checked, findings, acted steps (not is_first) of each readable chunk)."""
     from sensei.data.chunks import list_chunks
     from sensei.data.reader import StepReadError, read_chunk_file
 
-    findings = []
+    findings, acted = [], {}
     chunk_paths = list_chunks(run_dir)
     for path in chunk_paths:
         try:
@@ -145,9 +151,39 @@ def _check_chunks(run_dir: Path) -> tuple[int, list[Finding]]:
                 raise StepReadError("it lacks is_first / frame_mask")
             if any(len(v) != len(data["is_first"]) for k, v in data.items() if not k.startswith("frames/")):
                 raise StepReadError("its arrays have different lengths")
+            acted[path] = int((~data["is_first"].astype(bool)).sum())
         except StepReadError as err:
             findings.append(_quarantine_finding(run_dir, path, str(err).split("; `sensei doctor")[0]))
-    return len(chunk_paths), findings
+    return len(chunk_paths), findings, acted
+
+
+def _check_counters(run_dir: Path, checkpoint: Path | None, state: dict | None, acted: dict[Path, int],
+                    damaged: set[Path]) -> Finding | None:
+    """The checkpoint's env steps against the replay. One writer leaves every chunk written before its
+    checkpoint counted by it (the chunks written after it are dropped when the run resumes: not a
+    problem); chunks the checkpoint does not count that are older than it were written by another
+    process on the same folder at the same time, and the replay no longer matches the training."""
+    from sensei.data.chunks import chunk_path
+
+    counted = ((state or {}).get("replay") or {}).get("chunks")
+    if checkpoint is None or not isinstance(counted, dict) or "counters" not in state:
+        return None  # no checkpoint, a model-free baseline's, or one written before chunks were counted
+    written = checkpoint.stat().st_mtime_ns
+    own = {chunk_path(run_dir, stream, seq) for stream, n in counted.items() for seq in range(int(n))}
+    held = sum(acted.get(path, 0) for path in own)
+    missing = [p for p in own if p not in acted and p not in damaged
+               and not (run_dir / paths.QUARANTINE_DIR / p.relative_to(run_dir)).exists()]
+    foreign = [p for p in acted if p not in own and p.stat().st_mtime_ns < written]
+    if not foreign:
+        return None
+    steps = int(state["counters"].get("env_steps", 0))
+    gone = f"; {len(missing)} chunk(s) it counts are missing" if missing else ""
+    return Finding(checkpoint,
+                   f"the checkpoint counts {steps} env steps (its chunks hold {held}), but the replay holds "
+                   f"{sum(acted[p] for p in foreign)} more steps in {len(foreign)} chunk(s) it does not count, "
+                   f"written before it{gone}: two processes ran in this folder at once (or it was copied without "
+                   "its file times), and its replay no longer matches its training; start again in a new "
+                   "--run-dir")
 
 
 def _check_label_stores(run_dir: Path) -> tuple[int, list[Finding]]:

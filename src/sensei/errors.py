@@ -1,7 +1,7 @@
 """Errors a user can act on. The CLI prints them as one line and exits with status 2.
 
-Every message goes through :func:`redact` (the API key's value and any ``sk-``-style token become
-``***``), so whatever a server echoes never reaches a terminal, a log or a label store.
+Every message goes through :func:`redact` (the API key's value, any piece of it of 8 characters or more,
+and any ``sk-``-style token become ``***``), so whatever a server echoes never reaches a terminal, a log or a label store.
 """
 
 from __future__ import annotations
@@ -22,12 +22,47 @@ def register_secret(value: str | None) -> None:
         _SECRETS.add(value)
 
 
+#: Any piece of a registered secret at least this long is redacted (a server may echo a key without its
+#: ``sk-`` prefix, or cut it).
+SECRET_PIECE = 8
+
+
 def redact(text: object) -> str:
-    """``text`` with every registered secret replaced by ``***`` and every sk- token by ``sk-***``."""
-    out = str(text)
+    """``text`` with every registered secret, and every piece of one of at least :data:`SECRET_PIECE`
+    characters, replaced by ``***``, and every sk- token by ``sk-***``."""
+    out = _TOKEN.sub("sk-***", str(text))
     for secret in sorted(_SECRETS, key=len, reverse=True):
         out = out.replace(secret, "***")
-    return _TOKEN.sub("sk-***", out)
+        if len(secret) > SECRET_PIECE:
+            out = _redact_pieces(out, secret)
+    return out
+
+
+def _redact_pieces(text: str, secret: str) -> str:
+    """``text`` with every run of characters covered by a SECRET_PIECE-long piece of ``secret`` as ``***``."""
+    covered: list[tuple[int, int]] = []
+    for i in range(len(secret) - SECRET_PIECE + 1):
+        piece = secret[i:i + SECRET_PIECE]
+        start = text.find(piece)
+        while start != -1:
+            covered.append((start, start + SECRET_PIECE))
+            start = text.find(piece, start + 1)
+    if not covered:
+        return text
+    covered.sort()
+    out, pos, run_start, run_end = [], 0, covered[0][0], covered[0][1]
+    for start, end in covered[1:] + [(len(text) + 1, len(text) + 1)]:
+        if start <= run_end:
+            run_end = max(run_end, end)
+            continue
+        out += [text[pos:run_start], "***"]
+        pos, run_start, run_end = run_end, start, end
+    return "".join(out) + text[pos:]
+
+
+def forget_secret(value: str) -> None:
+    """Stop redacting ``value`` (tests that register throwaway keys)."""
+    _SECRETS.discard(value)
 
 
 def warn(message: str) -> None:

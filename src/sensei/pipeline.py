@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from sensei import paths
+from sensei import guard, paths
 from sensei.config import Config, changed_keys, describe_changes, flat_dict, from_dict, to_dict
 from sensei.errors import ConfigError, SenseiError
 from sensei.utils import atomic_write_text, ensure_dir, make_module_callable
@@ -124,6 +124,7 @@ class Pipeline:
     def __init__(self, root: str | Path, cfg: Config):
         self.root = Path(root)
         self.cfg = cfg
+        guard.check_free(self.root, "pipeline folder")
         self.tracker = StageTracker(self.root / paths.PIPELINE_STATE_FILE, to_dict(cfg), "pipeline",
                                     compare=self._changes, extends=self._extends)
 
@@ -172,7 +173,8 @@ class Pipeline:
     def run(self) -> PipelineResult:
         """Run every stage not yet complete; returns the report's path and the run folders."""
         ensure_dir(self.root)
-        self.tracker.run([(name, getattr(self, f"_stage_{name}")) for name in STAGES])
+        with guard.hold(self.root, "pipeline folder"), guard.sigterm_as_interrupt():  # its stages lock their own
+            self.tracker.run([(name, getattr(self, f"_stage_{name}")) for name in STAGES])
         seeds = self.cfg.pipeline.seeds
         finetune = ({m: [self.finetune_dir(m, s) for s in seeds] for m in self.methods() + ["scratch"]}
                     if self.cfg.pipeline.finetune_steps > 0 else {})
@@ -337,7 +339,8 @@ def reannotate(run_dir: str | Path, steps: int, pairs: int, annotate_settings: d
         Trainer(cfg, run_dir, kind="explore").run()
 
     stages = dict(annotate=stage_annotate, distill=stage_distill, relabel=stage_relabel, explore=stage_explore)
-    tracker.run([(name, stages[name]) for name in GEN2_STAGES])
+    with guard.hold(run_dir), guard.sigterm_as_interrupt():  # the explore stage's trainer shares this lock
+        tracker.run([(name, stages[name]) for name in GEN2_STAGES])
     return gen2
 
 

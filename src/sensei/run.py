@@ -32,12 +32,12 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from sensei import paths
+from sensei import guard, paths
 from sensei.agent.behaviors import SwitchWatch, behavior_spec, resolve_variant, reward_sources
 from sensei.config import (TRAINING_SECTIONS, Config, changed_keys, describe_changes, from_dict, read_config,
                            save_config, to_dict)
 from sensei.data import chunks
-from sensei.data.replay import Replay, prune
+from sensei.data.replay import Replay, check_batch_length, prune
 from sensei.envs.base import env_factory
 from sensei.envs.vector import VectorEnv, stack_obs
 from sensei.errors import ConfigError, SenseiError, warn
@@ -63,6 +63,7 @@ def check_run_dir(run_dir: str | Path, cfg: Config, kind: str = "train", init_fr
     will hold once the run starts) and the checkpoint state to resume from (None: a fresh start)."""
     run_dir = Path(run_dir)
     ensure_dir(run_dir)
+    guard.check_free(run_dir)  # a second process on the folder is refused before it reads or cleans anything
     clean_tmp_files(run_dir)
     state = read_checkpoint(run_dir)
     saved = _saved_config(run_dir, state)
@@ -215,6 +216,7 @@ class Trainer:
             raise ConfigError(f"behavior {cfg.behavior.name!r} needs a semantic reward model: "
                               "motif.checkpoint=FOLDER (written by `sensei distill`)")
         cfg = resolve_variant(cfg)
+        check_batch_length(cfg, replay_sources)  # a batch no stream can hold: refused before any work
         self.info, self._state = check_run_dir(run_dir, cfg, kind, init_from, replay_sources)
         self.cfg = cfg
         self.run_dir = Path(run_dir)
@@ -261,7 +263,12 @@ class Trainer:
 
     # ------------------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
-        """Train until ``run.steps`` env steps; returns the final counters."""
+        """Train until ``run.steps`` env steps; returns the final counters. The run folder is locked
+        for the whole run (a second process is refused); SIGTERM is handled as Ctrl-C (checkpoint)."""
+        with guard.hold(self.run_dir), guard.sigterm_as_interrupt(defer=True):  # raised between two steps
+            return self._run()
+
+    def _run(self) -> dict[str, Any]:
         cfg = self.cfg
         state, self._state = self._state, _UNREAD  # read when the folder was checked; again on a later call
         if state is _UNREAD:
@@ -336,6 +343,7 @@ class Trainer:
                            f"({counters['updates']} updates, {len(replay)} steps in replay)")
         try:
             while counters["env_steps"] < cfg.run.steps:
+                guard.check_terminated()  # SIGTERM: checkpoint here, where every env's step is stored and counted
                 random_phase = counters["env_steps"] < cfg.run.prefill or not reward_sources(cfg.behavior)
                 if random_phase:
                     actions = codec.random(rng, envs.num)

@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import signal
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -26,12 +27,13 @@ from typing import Callable, Mapping, Union
 import numpy as np
 
 from sensei.annotate.annotators import Annotator, Query
-from sensei.annotate.pairs import PairRef, index_steps, sample_pairs
+from sensei.annotate.pairs import PairRef, count_pairs, index_steps, sample_pairs
 from sensei.annotate.parse import canonical_label
 from sensei.annotate.prompts import PromptTemplate, pick_context
 from sensei.annotate.store import LabelStore, PendingPair, job_path
 from sensei.data.reader import ReplayReader, StepData
-from sensei.errors import ConfigError, SenseiError
+from sensei.errors import ConfigError, SenseiError, redact
+from sensei.guard import Terminated
 from sensei.paths import CONFIG_FILE
 
 #: One annotator for every view, or one per view (view -> annotator).
@@ -39,6 +41,8 @@ Annotators = Union[Annotator, Mapping[str, Annotator]]
 #: The per-step values a query reads besides the frames.
 QUERY_KEYS = ("oracle_score", "vector")
 
+#: Seconds the requests in flight get to arrive (and be stored) after SIGTERM.
+STOP_GRACE_S = 8.0
 # Meta entries that must match when a job is resumed (otherwise labels would be mixed).
 FIXED_META = ("annotator", "model", "prompt", "prompt_version", "views", "train_view",
               "seed", "contrastive", "contrastive_threshold")
@@ -146,6 +150,15 @@ def plan_pairs(run_dir: str | os.PathLike, settings: JobSettings) -> list[PairRe
     if len(index) == 0:
         raise SenseiError(f"{run_dir} has no replay steps with annotation frames {list(views)}: "
                           "is it a collected run folder (RUN_DIR/replay/...)?")
+    if len(index) >= 2 and 0.0 <= settings.contrastive <= 1.0:
+        available = count_pairs(index, contrastive=settings.contrastive, threshold=settings.contrastive_threshold,
+                                same_episode=settings.same_episode)
+        if settings.num_pairs > available:
+            within = "" if settings.same_episode else ", from different episodes"
+            raise SenseiError(f"--pairs {settings.num_pairs}: the replay of {run_dir} holds only {available:,} "
+                              f"distinct pairs ({len(index):,} steps with annotation frames{within}); ask for at "
+                              f"most {available} pairs, or collect more steps"
+                              + ("" if settings.same_episode else " (or allow --same-episode pairs)"))
     return sample_pairs(index, settings.num_pairs, settings.seed, contrastive=settings.contrastive,
                         threshold=settings.contrastive_threshold, same_episode=settings.same_episode)
 
@@ -153,7 +166,9 @@ def plan_pairs(run_dir: str | os.PathLike, settings: JobSettings) -> list[PairRe
 def open_job(run_dir: str | os.PathLike, settings: JobSettings, annotator: Annotators,
              prompt: PromptTemplate | None, env_id: str = "") -> tuple[LabelStore, int]:
     """Create or resume the job's label store; returns it and the number of pairs added now."""
-    store = LabelStore(job_path(run_dir, settings.job))
+    path = job_path(run_dir, settings.job)
+    planned = None if path.exists() else plan_pairs(run_dir, settings)  # a new job's pairs: checked before its store
+    store = LabelStore(path)
     wanted = job_meta(run_dir, settings, annotator, prompt, env_id)
     existing = store.meta()
     if existing:
@@ -167,7 +182,11 @@ def open_job(run_dir: str | os.PathLike, settings: JobSettings, annotator: Annot
         store.set_meta({**wanted, "created": datetime.now(timezone.utc).isoformat()})
     added = 0
     if sum(store.counts().values()) < settings.num_pairs:
-        added = store.add_pairs(plan_pairs(run_dir, settings))
+        try:
+            added = store.add_pairs(planned if planned is not None else plan_pairs(run_dir, settings))
+        except BaseException:
+            store.close()
+            raise
     return store, added
 
 
@@ -197,22 +216,68 @@ class AnnotationJob:
                                     spent=store.spent() + float(store.meta().get("context_cost", 0)))
         self.context_answers: list[str] = []
         self.context_image: np.ndarray | None = None
+        self._stop, self._hurry = asyncio.Event(), asyncio.Event()  # SIGTERM: stop sending; stop waiting
 
     def _limit_reached(self) -> bool:
         return self.settings.limit is not None and self.progress.sent >= self.settings.limit
 
     async def run(self) -> JobProgress:
-        """Label every pending pair (or until ``limit`` requests were sent); returns the counters."""
+        """Label every pending pair (or until ``limit`` requests were sent); returns the counters.
+
+        On SIGTERM no new request is sent, the ones in flight are stored as they arrive (for at most
+        :data:`STOP_GRACE_S` seconds; a second SIGTERM stops at once) and :class:`Terminated` is raised.
+        """
+        restore = self._catch_sigterm()
+        try:
+            await self._run()
+        finally:
+            restore()
+        if self._stop.is_set():
+            raise Terminated()
+        return self.progress
+
+    def _catch_sigterm(self) -> Callable[[], None]:
+        """Route SIGTERM to a graceful stop while the event loop runs; returns the undo."""
+        loop = asyncio.get_running_loop()
+        try:
+            previous = signal.getsignal(signal.SIGTERM)
+            loop.add_signal_handler(signal.SIGTERM, self._request_stop)
+        except (ValueError, RuntimeError, NotImplementedError, OSError):  # not the main thread, or no signals
+            return lambda: None
+
+        def restore() -> None:
+            loop.remove_signal_handler(signal.SIGTERM)
+            signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
+
+        return restore
+
+    def _request_stop(self) -> None:
+        (self._hurry if self._stop.is_set() else self._stop).set()
+
+    async def _grace_over(self) -> None:
+        """Returns once a stop was requested and the requests in flight had their grace period."""
+        await self._stop.wait()
+        try:
+            await asyncio.wait_for(self._hurry.wait(), STOP_GRACE_S)
+        except asyncio.TimeoutError:
+            pass
+
+    def _stopping(self) -> bool:
+        return self._stop.is_set() or self._limit_reached()
+
+    async def _run(self) -> None:
         pending = self.store.pending()
         if self.prompt is not None and self.prompt.context is not None and pending:
             await self._ensure_context(pending[0])
+        if self._stop.is_set():
+            return
         answered = self.store.answered_views()
         queue: asyncio.Queue = asyncio.Queue(maxsize=2 * self.settings.concurrency)
         block = max(64, 2 * self.settings.concurrency)  # small: the first requests start early
 
         async def produce() -> None:
             for start in range(0, len(pending), block):
-                if self._limit_reached():
+                if self._stopping():
                     break
                 pairs = pending[start:start + block]
                 steps = await asyncio.to_thread(self.source.steps, [r for p in pairs for r in (p.ref_a, p.ref_b)])
@@ -227,18 +292,23 @@ class AnnotationJob:
 
         tasks = [asyncio.create_task(produce())] + [
             asyncio.create_task(work()) for _ in range(self.settings.concurrency)]
+        grace = asyncio.create_task(self._grace_over())
         try:
-            done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_EXCEPTION)
-            for task in done:
-                if task.exception() is not None:
-                    raise task.exception()
+            remaining = set(tasks)
+            while remaining:  # the first failure stops the job; a stop's grace period ends it
+                done, remaining = await asyncio.wait(remaining | {grace}, return_when=asyncio.FIRST_COMPLETED)
+                if grace in done:
+                    break
+                remaining.discard(grace)
+                for task in done:
+                    if task.exception() is not None:
+                        raise task.exception()
         finally:
-            for task in tasks:
+            for task in (*tasks, grace):
                 task.cancel()
-            await asyncio.gather(*tasks, return_exceptions=True)
+            await asyncio.gather(*tasks, grace, return_exceptions=True)
             for annotator in {id(a): a for a in self.annotators.values()}.values():
                 await annotator.aclose()
-        return self.progress
 
     async def _annotate_pair(self, pair: PendingPair, step_a: StepData, step_b: StepData,
                              answered: dict[str, int | None]) -> None:
@@ -251,7 +321,7 @@ class AnnotationJob:
                 break
             if view in collected:
                 continue
-            if self._limit_reached():
+            if self._stopping():
                 return
             self.progress.sent += 1
             answer = await self.annotators[view].annotate(self._query(pair, view, first, second))
@@ -303,7 +373,7 @@ class AnnotationJob:
         annotator = self.annotators[self.views[0]]
         completions = await asyncio.gather(*(annotator.complete(messages) for _ in range(spec.samples)))
         cost = sum(c.cost for c in completions)
-        self.context_answers = [c.text for c in completions]
+        self.context_answers = [redact(c.text) for c in completions]  # a server may echo the key
         self.progress.spent += cost
         self.store.set_meta({"context": self.context_answers, "context_image": image_ref,
                              "context_cost": str(cost),

@@ -9,7 +9,8 @@ from an environment variable and is never logged or stored.
 
 The SDK's own retries are switched off so that every attempt is counted here: 408, 409, 429,
 5xx, timeouts and connection errors are retried with exponential backoff and jitter (honouring
-``Retry-After``); other HTTP errors stop the job with the server's message. A connection error is
+``Retry-After``), and so is a reply whose body is not valid JSON; other HTTP errors stop the job with the
+server's message. A connection error is
 recorded as the URL and the reason ("connection refused"); the key's value is registered with
 :func:`sensei.errors.redact`, so a server that echoes it never gets it printed or stored.
 """
@@ -211,7 +212,8 @@ class OpenAIAnnotator(Annotator):
         response, _, error = await self._create(await to_openai_messages(messages, self.detail, self.encoder),
                                                 max_tokens)
         if response is None:
-            raise AnnotatorError(f"the context question failed after {self.retries + 1} attempts: {error}")
+            raise AnnotatorError(f"the context question failed after {self.retries + 1} attempts: {error}; check the "
+                                 "server and re-run the same command (the job resumes)")
         prompt_tokens, completion_tokens = _usage(response)
         return Completion(_reply_text(response), prompt_tokens, completion_tokens,
                           self.prices.cost(self._model, prompt_tokens, completion_tokens))
@@ -238,6 +240,10 @@ class OpenAIAnnotator(Annotator):
                 delay = _retry_after(err)
             except (openai.APITimeoutError, openai.APIConnectionError) as err:
                 error = self._connection_problem(err)
+                delay = None
+            except ValueError as err:  # a 200 whose body is not valid JSON (json.JSONDecodeError): a server hiccup
+                url = str(self._client.base_url).rstrip("/")
+                error = redact(f"{url} replied with malformed JSON ({str(err)[:120]})")
                 delay = None
             if attempt <= self.retries:
                 self.retried += 1

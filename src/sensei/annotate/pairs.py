@@ -67,6 +67,46 @@ def index_steps(run_dir: str | os.PathLike, views: tuple[str, ...] = ("main",)) 
                      np.asarray(scores, np.float32), hashes)
 
 
+def _within(groups: list[tuple]) -> int:
+    """Unordered pairs of the items whose keys are ``groups`` that differ in every key part that counts."""
+    from collections import Counter
+
+    def c2(n: int) -> int:
+        return n * (n - 1) // 2
+
+    n = len(groups)
+    same_hash = sum(c2(k) for k in Counter(g[1] for g in groups).values())
+    if groups and groups[0][0] is None:  # pairs within an episode allowed
+        return c2(n) - same_hash
+    same_episode = sum(c2(k) for k in Counter(g[0] for g in groups).values())
+    same_both = sum(c2(k) for k in Counter(groups).values())
+    return c2(n) - same_episode - same_hash + same_both
+
+
+def _between(a: list[tuple], b: list[tuple]) -> int:
+    """Pairs (one of ``a``, one of ``b``, disjoint) that differ in every key part that counts."""
+    from collections import Counter
+
+    def dot(x: Counter, y: Counter) -> int:
+        return sum(n * y[k] for k, n in x.items())
+
+    same_hash = dot(Counter(g[1] for g in a), Counter(g[1] for g in b))
+    if a and a[0][0] is None:
+        return len(a) * len(b) - same_hash
+    same_episode = dot(Counter(g[0] for g in a), Counter(g[0] for g in b))
+    return len(a) * len(b) - same_episode - same_hash + dot(Counter(a), Counter(b))
+
+
+def count_pairs(index: StepIndex, *, contrastive: float = 0.0, threshold: float = 0.0,
+                same_episode: bool = False) -> int:
+    """How many distinct pairs :func:`sample_pairs` can draw with these settings (counted, not drawn)."""
+    keys = [(None if same_episode else int(e), h) for e, h in zip(index.episodes, index.frame_hashes)]
+    if contrastive >= 1.0:  # every pair straddles the threshold
+        high = index.oracle_scores > threshold
+        return _between([k for k, up in zip(keys, high) if up], [k for k, up in zip(keys, high) if not up])
+    return _within(keys)
+
+
 def sample_pairs(index: StepIndex, num_pairs: int, seed: int = 0, *, contrastive: float = 0.0,
                  threshold: float = 0.0, same_episode: bool = False) -> list[PairRef]:
     """Draw up to ``num_pairs`` distinct pairs; fewer when the data has no more distinct pairs.
@@ -92,6 +132,9 @@ def sample_pairs(index: StepIndex, num_pairs: int, seed: int = 0, *, contrastive
     rng = np.random.default_rng(seed)
     seen: set[tuple[int, int]] = set()
     pairs: list[PairRef] = []
+    # Never more than exist (a huge request would otherwise spin through 50 attempts per missing pair).
+    num_pairs = min(num_pairs, count_pairs(index, contrastive=contrastive, threshold=threshold,
+                                           same_episode=same_episode))
     attempts_left = 50 * num_pairs + 1000
     while len(pairs) < num_pairs and attempts_left > 0:
         attempts_left -= 1

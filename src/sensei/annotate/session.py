@@ -9,7 +9,7 @@ import json
 import time
 from pathlib import Path
 
-from sensei import paths
+from sensei import guard, paths
 from sensei.annotate.annotators import Annotator, OracleAnnotator
 from sensei.annotate.job import (Annotators, JobProgress, JobSettings, env_id_of, open_job, parse_models, plan_pairs,
                                  run_job)
@@ -92,17 +92,19 @@ def run_annotation(run_dir: Path, cfg: AnnotateConfig, env_id: str | None = None
     prompt = _prompt(cfg, env_id)
     view_models(cfg)  # a per-view model list that does not fit the views fails before any work
     annotator = make_annotators(cfg, _max_tokens(cfg, prompt))
-    store, added = open_job(run_dir, settings, annotator, prompt, env_id)
-    try:
-        counts = store.counts()
-        total = sum(counts.values())
-        log(f"job {settings.job}: {total} pairs ({added} new, {counts['pending']} to label) -> {store.path}")
-        if total < cfg.pairs:
-            log(f"note: the replay holds only {total} distinct pairs for these settings")
-        result = _run_with_progress(run_dir, store, annotator, prompt, settings, counts, cfg.progress)
-        counts = store.counts()
-    finally:
-        store.close()
+    # One process per job (two would pay for the same pairs twice); SIGTERM commits what was answered.
+    with guard.hold(job_path(run_dir, settings.job).parent, "annotation job"), guard.sigterm_as_interrupt():
+        store, added = open_job(run_dir, settings, annotator, prompt, env_id)
+        try:
+            counts = store.counts()
+            total = sum(counts.values())
+            log(f"job {settings.job}: {total} pairs ({added} new, {counts['pending']} to label) -> {store.path}")
+            if total < cfg.pairs:
+                log(f"note: the replay holds only {total} distinct pairs for these settings")
+            result = _run_with_progress(run_dir, store, annotator, prompt, settings, counts, cfg.progress)
+            counts = store.counts()
+        finally:
+            store.close()
     log(f"done {counts['done']}, invalid {counts['invalid']}, pending {counts['pending']}; "
         f"{result.sent} requests sent, {result.failed} failed; spent ${result.spent:.4f}")
     if result.failed:

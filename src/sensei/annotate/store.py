@@ -25,7 +25,7 @@ from typing import Iterable, Iterator
 
 from sensei.annotate.annotators import Answer
 from sensei.annotate.pairs import PairRef
-from sensei.errors import SenseiError, redact
+from sensei.errors import SenseiError, StorageError, os_error_message, redact
 from sensei.paths import ANNOTATIONS_DIR, QUARANTINE_DIR
 from sensei.paths import label_store_path as job_path  # noqa: F401 (re-exported)
 from sensei.utils import ensure_dir
@@ -78,14 +78,28 @@ class LabelStore:
             self._identity = _identity(self.path)
             return
         ensure_dir(self.path.parent)
+        existed = self.path.exists()
+        if existed and self.path.stat().st_size == 0 and not _nonempty(self.path.with_name(self.path.name + "-wal")):
+            # SQLite would take it as a new empty store, and the labels it held would vanish without a word
+            raise SenseiError(_unreadable(self.path, "the file is empty (0 bytes)"))
         try:
+            if not existed:  # made whole aside, then renamed: a kill never leaves an empty or tableless store
+                _create(self.path)
             # Autocommit mode; multi-statement writes use explicit transactions (see _transaction).
             self.db = sqlite3.connect(self.path, isolation_level=None, timeout=30)
             self.db.execute("PRAGMA journal_mode=WAL")
             self.db.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL survives a process kill
             self.db.execute("PRAGMA foreign_keys=ON")
             _check_integrity(self.db, self.path)
+            if existed:
+                tables = {row[0] for row in self.db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+                if not {"meta", "pairs"} <= tables:
+                    raise sqlite3.DatabaseError(f"it has no label tables (tables: {sorted(tables) or 'none'})")
             self.db.executescript(SCHEMA)
+        except sqlite3.OperationalError as err:
+            if _is_full(err):
+                raise StorageError(_full(self.path)) from err
+            raise SenseiError(_unreadable(self.path, err)) from err
         except sqlite3.DatabaseError as err:
             raise SenseiError(_unreadable(self.path, err)) from err
         self._identity = _identity(self.path)
@@ -108,8 +122,8 @@ class LabelStore:
         return dict(self.db.execute("SELECT key, value FROM meta"))
 
     def set_meta(self, entries: dict[str, object]) -> None:
-        """Insert or replace meta entries; non-strings are stored as JSON."""
-        rows = [(k, v if isinstance(v, str) else json.dumps(v)) for k, v in entries.items()]
+        """Insert or replace meta entries; non-strings are stored as JSON (every text redacted)."""
+        rows = [(k, redact(v if isinstance(v, str) else json.dumps(v))) for k, v in entries.items()]
         with self._transaction():
             self.db.executemany("INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)", rows)
 
@@ -258,13 +272,50 @@ class LabelStore:
     def _transaction(self) -> Iterator[None]:
         """BEGIN IMMEDIATE ... COMMIT, rolled back on error; refused when the file is gone."""
         self.check_file()
-        self.db.execute("BEGIN IMMEDIATE")
         try:
-            yield
-        except BaseException:
-            self.db.execute("ROLLBACK")
+            self.db.execute("BEGIN IMMEDIATE")
+            try:
+                yield
+            except BaseException:
+                if self.db.in_transaction:  # SQLite has already rolled back after a full disk
+                    self.db.execute("ROLLBACK")
+                raise
+            self.db.execute("COMMIT")
+        except sqlite3.OperationalError as err:
+            if _is_full(err):
+                raise StorageError(_full(self.path)) from err
             raise
-        self.db.execute("COMMIT")
+
+
+def _create(path: Path) -> None:
+    """A new store with its tables at ``path``, written under a temporary name and renamed into place."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    for leftover in (tmp, *(tmp.with_name(tmp.name + suffix) for suffix in ("-journal", "-wal", "-shm"))):
+        leftover.unlink(missing_ok=True)
+    db = sqlite3.connect(tmp, isolation_level=None)
+    try:
+        db.executescript(SCHEMA)
+        db.execute("PRAGMA journal_mode=WAL")
+    finally:
+        db.close()
+    os.replace(tmp, path)
+
+
+def _is_full(err: sqlite3.Error) -> bool:
+    return "full" in str(err).lower()  # SQLITE_FULL: "database or disk is full"
+
+
+def _full(path: Path) -> str:
+    import errno
+
+    return os_error_message(OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)), path)
+
+
+def _nonempty(path: Path) -> bool:
+    try:
+        return path.stat().st_size > 0
+    except OSError:
+        return False
 
 
 def _connect_readonly(path: Path) -> sqlite3.Connection:

@@ -217,7 +217,13 @@ class BaselineTrainer:
         return int(model._n_updates) * minibatches
 
     def run(self) -> dict[str, Any]:
-        """Train until ``run.steps`` env steps; returns the final counters."""
+        """Train until ``run.steps`` env steps; returns the final counters (the folder locked, SIGTERM as Ctrl-C)."""
+        from sensei import guard
+
+        with guard.hold(self.run_dir), guard.sigterm_as_interrupt():
+            return self._run()
+
+    def _run(self) -> dict[str, Any]:
         from sensei.agent.agent import resolve_device
 
         cfg, b = self.cfg, self.cfg.baseline

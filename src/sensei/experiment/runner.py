@@ -175,11 +175,19 @@ def _error_text(error: BaseException) -> str:
 
 def run_experiment(spec: ExperimentSpec, out: Path, address: str | None = None,
                    num_cpus: int | None = None) -> dict[str, Any]:
-    """Run every unfinished trial of ``spec`` into ``out`` on Ray (local unless ``address``); returns the summary."""
-    import ray
+    """Run every unfinished trial of ``spec`` into ``out`` on Ray (local unless ``address``); returns the summary.
+    The experiment folder is locked for the run: a second ``sensei experiment`` on it is refused."""
+    from sensei import guard
 
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
+    with guard.hold(out, "experiment folder"):  # each trial's worker locks the run folder it drives
+        return _run_experiment(spec, out, address, num_cpus)
+
+
+def _run_experiment(spec: ExperimentSpec, out: Path, address: str | None, num_cpus: int | None) -> dict[str, Any]:
+    import ray
+
     status_dir = out / "status"
     tasks = build_tasks(spec, out)
     outcome: dict[str, tuple[str, str | None]] = {}

@@ -140,7 +140,22 @@ def _check(spec: ExperimentSpec) -> ExperimentSpec:
         raise ConfigError("spec: collect_steps and pairs must be >= 1 for sensei, motif or fixed")
     for section in _OWN_KEYS:
         stage_settings(spec, section)
+    _check_overrides(spec)
     return spec
+
+
+def _check_overrides(spec: ExperimentSpec) -> None:
+    """The presets and ``overrides`` every trial shares, resolved now: a bad value fails here, before any Ray work
+    (a method's or variant's own overrides fail that trial only, reported in the summary)."""
+    from sensei.config import load_config
+
+    if not all(isinstance(x, str) for x in [*spec.presets, *spec.overrides]):
+        raise ConfigError(f"spec: presets and overrides are lists of names and KEY=VALUE strings, got "
+                          f"{spec.presets} and {spec.overrides}")
+    try:
+        load_config(spec.presets, spec.overrides)
+    except ConfigError as err:
+        raise ConfigError(f"spec: presets/overrides: {err}") from err
 
 
 def load_spec(path: str | Path) -> ExperimentSpec:
@@ -148,7 +163,13 @@ def load_spec(path: str | Path) -> ExperimentSpec:
     path = Path(path)
     if not path.exists():
         raise ConfigError(f"experiment spec {path} does not exist")
-    data = yaml.safe_load(path.read_text()) or {}
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+        problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+        raise ConfigError(f"{path} is not valid YAML{where}: {problem}; fix the spec's syntax") from err
     if not isinstance(data, dict):
         raise ConfigError(f"{path} must be a YAML mapping (envs: [...], methods: [...], steps: N, ...)")
     names = [f.name for f in dataclasses.fields(ExperimentSpec)]

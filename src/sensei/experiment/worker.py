@@ -2,7 +2,8 @@
 
 ``STEP.json`` holds :meth:`sensei.experiment.tasks.Step.data`: a :mod:`sensei.phases` function
 name and its keyword arguments (a ``cfg`` mapping is rebuilt with :func:`sensei.config.from_dict`).
-Exit status: 0 done, 2 a sensei error (its message is the last line of the output), 130 interrupted.
+Exit status: 0 done, 2 a sensei error (its message is the last line of the output), 130 interrupted
+(143 on SIGTERM, handled like Ctrl-C).
 """
 
 from __future__ import annotations
@@ -34,14 +35,17 @@ def main(args: list[str]) -> int:
     if len(args) != 1:
         print("usage: python -m sensei.experiment.worker STEP.json", file=sys.stderr)
         return 2
+    from sensei.guard import TERMINATED_EXIT, Terminated, sigterm_as_interrupt
+
     try:
-        result = run_step_data(json.loads(Path(args[0]).read_text()))
+        with sigterm_as_interrupt():
+            result = run_step_data(json.loads(Path(args[0]).read_text()))
     except SenseiError as err:
         print(f"sensei: error: {err}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:
         print("sensei: interrupted; re-run the experiment to resume", file=sys.stderr)
-        return 130
+        return TERMINATED_EXIT if isinstance(err, Terminated) else 130
     print(f"done: {result}", flush=True)
     return 0
 

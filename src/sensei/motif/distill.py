@@ -30,7 +30,10 @@ def distill(run_dir: str | Path, label_paths: list[str | Path] | None = None, ou
     with warnings.catch_warnings():
         warnings.simplefilter("always")
         data = load_preferences(list(label_paths), run_dir=run_dir)
-    if grid:
-        best, _ = grid_search(data, out_dir, cfg, workers=workers, progress=progress)
-        return best
-    return train_reward_model(data, out_dir, cfg, progress=progress)
+    from sensei import guard
+
+    with guard.hold(out_dir, "reward model folder"), guard.sigterm_as_interrupt():  # one process per folder
+        if grid:
+            best, _ = grid_search(data, out_dir, cfg, workers=workers, progress=progress)
+            return best
+        return train_reward_model(data, out_dir, cfg, progress=progress)

@@ -115,7 +115,9 @@ def relabel(run_dir: str | Path, model: RewardModel, normalize: bool = True, bat
         rest = []
     manifest.update({"model": key, "checkpoint": checkpoint, "normalize": normalize})
     from_frames = from_image = 0
-    with ProgressBar(len(todo), "relabel", enabled=progress) as bar:
+    from sensei import guard
+
+    with guard.hold(run_dir), ProgressBar(len(todo), "relabel", enabled=progress) as bar:  # no trainer meanwhile
         for name in todo:
             steps = read_chunk(run_dir, name, keys=MODEL_KEYS, views=(model_view(model),))
             frames, vectors, n_frames = model_inputs(steps, model)
