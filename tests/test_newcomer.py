@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -289,3 +290,108 @@ def test_the_eta_is_smoothed_and_skips_the_prefill():
             etas.append(rate.eta(done, total) + (now - 300))  # the predicted finish time, as a wall-clock time
     assert max(etas) / min(etas) < 1.25  # instantaneous rates differ 3x; the predicted finish barely moves
     assert abs(rate.value - 20.0) < 3.0
+
+
+# ---- reports -----------------------------------------------------------------------------------
+def _run_with_steps_after_its_checkpoint(tmp_path) -> Path:
+    """A tiny run, then what a run still going (or killed) leaves: a chunk and episode rows the checkpoint
+    does not count."""
+    import shutil
+
+    from sensei.data import chunks
+
+    run = _tiny_run(tmp_path / "run", steps=96)
+    last = chunks.list_chunks(run)[-1]
+    shutil.copy(last, last.with_name(f"{int(last.stem) + 1:06d}.npz"))
+    records = [json.loads(line) for line in (run / "episodes.jsonl").read_text().splitlines()]
+    extra = {**records[-1], "env_steps": 500, "episode": 12345, "interactions/picked_up": 7}
+    with open(run / "episodes.jsonl", "a") as fh:
+        fh.write(json.dumps(extra) + "\n")
+    return run
+
+
+def test_reports_read_only_checkpointed_steps_and_open_with_what_was_run(tmp_path):
+    pytest.importorskip("minigrid")
+    from sensei.report.coverage import coverage
+    from sensei.report.markdown import write_report
+    from sensei.report.plots import interaction_totals
+    from sensei.run import read_checkpoint_counters
+
+    run = _run_with_steps_after_its_checkpoint(tmp_path)
+    counters = read_checkpoint_counters(run)
+    cov = coverage([run])
+    assert cov.steps == counters["env_steps"] == 96  # the checkpoint's steps, not the 96 + a chunk on disk
+    totals = interaction_totals(run)
+    for name, grid in cov.interactions.items():  # the map's legend counts what the table counts
+        assert int(grid.sum()) == totals.get(name, 0), name
+    text = write_report({"p2e": [run]}, tmp_path / "report", title="t").read_text()
+    body = text.split("## What was run", 1)[1]
+    row = next(line for line in body.splitlines() if line.startswith("| p2e | `run` |"))
+    cells = [c.strip() for c in row.split("|")[1:-1]]
+    assert cells[2:4] == ["p2e", "minigrid:DoorKey-5x5"] and cells[4].startswith("debug (deter 64")
+    assert cells[5:] == ["96", str(counters["updates"]), str(counters["episodes"])]
+    assert text.index("## What was run") < text.index("## Interactions")
+    assert "12345" not in text  # the row logged after the checkpoint is left out
+    assert f"| p2e | 1 | {counters['episodes']} |" in text
+
+
+def test_one_seed_shows_a_value_not_a_zero_spread(tmp_path):
+    from sensei.report.markdown import write_report
+
+    run = tmp_path / "p0"
+    run.mkdir()
+    (run / "episodes.jsonl").write_text(json.dumps({"env_steps": 100, "return": 1.0, "interactions/key": 3}) + "\n")
+    text = write_report({"p2e": [run]}, tmp_path / "report", title="t").read_text()
+    assert "| p2e | 1 | 1 | 3.0 |" in text and "± 0.0" not in text
+    pytest.importorskip("rliable")
+    from sensei.experiment.report import _fmt, interval
+
+    assert _fmt(*interval([5.0])) == "5.0" and _fmt(*interval([4.0, 6.0])) == "5.0 ± 1.0"
+
+
+def test_the_openloop_animation_labels_its_rows():
+    from sensei.report.openloop import GAP, LABEL_WIDTH, ROW_LABELS, OpenLoop, animation_frames
+
+    white = np.full((2, 10, 64, 64, 3), 255, np.uint8)
+    frames = animation_frames(OpenLoop(white, white.copy(), context=5))
+    for r in range(len(ROW_LABELS)):
+        band = frames[0, 4 + r * (64 + GAP):4 + r * (64 + GAP) + 64, :LABEL_WIDTH]
+        assert (band.min(axis=-1) < 100).sum() > 15, ROW_LABELS[r]  # text drawn in the margin of each row
+
+
+def test_the_r_sem_episode_plot_is_not_titled_by_a_hash(tmp_path, monkeypatch):
+    import matplotlib.figure
+
+    from sensei.motif.plot import Episode, plot_episode
+
+    titles = []
+    real = matplotlib.figure.Figure.suptitle
+    monkeypatch.setattr(matplotlib.figure.Figure, "suptitle",
+                        lambda self, t, **kw: titles.append(t) or real(self, t, **kw))
+    frames = [np.zeros((32, 32, 3), np.uint8)] * 8
+    episode = Episode(3111801906733814211, np.linspace(0, 1, 8).astype(np.float32), frames, {})
+    plot_episode(episode, tmp_path / "e.png", n_frames=2)
+    assert titles and "3111801906733814211" not in titles[0] and "8 steps" in titles[0]
+
+
+def test_experiment_warnings_reach_the_console_summary_and_the_report(tmp_path, capsys):
+    pytest.importorskip("rliable")
+    from sensei.experiment.report import write_experiment_report
+    from sensei.experiment.runner import current_summary, print_summary
+    from sensei.experiment.spec import load_spec
+    from sensei.experiment.tasks import build_tasks
+
+    spec_path = tmp_path / "s.yaml"
+    spec_path.write_text("envs: [minigrid:DoorKey-5x5]\nmethods: [p2e]\nseeds: [0]\nsteps: 200\n")
+    spec, out = load_spec(spec_path), tmp_path / "s"
+    task = build_tasks(spec, out)[0]
+    task.run_dir.mkdir(parents=True)
+    stuck = "SENSEI's switch has stayed in 'go' mode on every imagined step for 3 log intervals"
+    (task.run_dir / "experiment-explore.log").write_text(
+        f"$ sensei.phases.train(...)\nsensei: warning: {stuck}\nstep 200\nsensei: warning: {stuck}\n")
+    summary = current_summary(spec, out)
+    assert summary["tasks"][0]["warnings"] == [stuck]  # once, however often the log repeats it
+    print_summary(summary)
+    assert f"warning: {task.id}: {stuck}" in capsys.readouterr().out
+    report = write_experiment_report(summary, out).read_text()
+    assert "## Warnings from the trials" in report and stuck in report

@@ -21,7 +21,7 @@ def test_report_counts_and_plots(tmp_path):
     report = write_report(runs, tmp_path / "report", title="t")
     text = report.read_text()
     assert "| sensei | 2 | 6 | 2.5 ± 0.5 | 7.5 ± 1.5 |" in text
-    assert "| p2e | 1 | 3 | 0.0 ± 0.0 | 1.0 ± 0.0 |" in text
+    assert "| p2e | 1 | 3 | 0.0 | 1.0 |" in text  # one seed: no "± 0.0" spread
     for png in ("interactions.png", "task_reward.png"):
         data = (tmp_path / "report" / png).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000

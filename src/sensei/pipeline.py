@@ -270,7 +270,10 @@ class Pipeline:
         if not episodes:
             return None
         best = max(episodes, key=lambda r: sum(v for k, v in r.items() if k.startswith("interactions/")))
-        plot_episode(load_episode(run_dir, int(best["episode"])), out_png)
+        k = episodes.index(best)
+        plot_episode(load_episode(run_dir, int(best["episode"])), out_png,
+                     title=f"Semantic reward r_sem over SENSEI's episode {k + 1} of {len(episodes)} "
+                           f"({best['length']} steps, ending at env step {best['env_steps']}; the most interactions)")
         return out_png
 
 

@@ -79,9 +79,12 @@ def _bootstrap(score_dict: dict, func, seed: int):
 
 
 def interval(values: np.ndarray, seed: int = 0) -> tuple[float, float, float, str]:
-    """(mean, low, high, kind) over seeds: 95% bootstrap CI with >= 3 seeds, else ± one s.e."""
+    """(mean, low, high, kind) over seeds: 95% bootstrap CI with >= 3 seeds, else ± one s.e.; kind
+    ``one`` for a single seed (no spread at all)."""
     values = np.asarray(values, float)
     mean = float(values.mean())
+    if len(values) < 2:
+        return mean, mean, mean, "one"
     if len(values) >= MIN_SEEDS_FOR_CI:
         _, cis = _bootstrap({"m": values[:, None]}, lambda x: np.array([np.mean(x)]), seed)
         return mean, float(cis["m"][0, 0]), float(cis["m"][1, 0]), "ci95"
@@ -165,7 +168,32 @@ def plot_return_curves(runs: dict[str, list[Path]], out: Path, title: str, smoot
 
 
 def _fmt(mean: float, low: float, high: float, kind: str) -> str:
+    if kind == "one":  # one seed: a value, not an interval ("± 0.0" would claim a spread of zero)
+        return f"{mean:.1f}"
     return f"{mean:.1f} [{low:.1f}, {high:.1f}]" if kind == "ci95" else f"{mean:.1f} ± {mean - low:.1f}"
+
+
+WARNING_PREFIX = "sensei: warning: "
+
+
+def trial_warnings(folders) -> list[str]:
+    """The warnings a trial's steps printed (``sensei: warning: ...`` lines of their
+    ``experiment-*.log``, e.g. SENSEI's switch staying in one mode), each once, in order."""
+    seen: dict[str, None] = {}
+    for folder in folders:
+        for log in sorted(Path(folder).glob("experiment-*.log")):
+            for line in log.read_text(errors="replace").splitlines():
+                if line.startswith(WARNING_PREFIX):
+                    seen.setdefault(line[len(WARNING_PREFIX):].strip(), None)
+    return list(seen)
+
+
+def warning_lines(summary: dict[str, Any]) -> list[str]:
+    """Markdown lines listing each trial's warnings; empty when none printed any."""
+    rows = [(r["id"], w) for r in summary["tasks"] for w in r.get("warnings") or []]
+    if not rows:
+        return []
+    return ["## Warnings from the trials", "", *(f"- `{trial}`: {text}" for trial, text in rows), ""]
 
 
 BALANCE_PREFIX = "train/expl/"
@@ -225,6 +253,7 @@ def write_experiment_report(summary: dict[str, Any], out: Path) -> Path:
         lines += ["| trial | status | error |", "|---|---|---|"]
         lines += [f"| {r['id']} | {r['status']} | {r['error'] or ''} |" for r in problems]
         lines.append("")
+    lines += warning_lines(summary)
     finetune = _groups(summary, "finetune")
     for (env, variant), runs in _groups(summary, "explore").items():
         tag = f"{env_slug(env)}_{variant}"

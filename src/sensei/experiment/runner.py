@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from sensei.errors import SenseiError
+from sensei.experiment.report import trial_warnings
 from sensei.experiment.spec import ExperimentSpec
 from sensei.experiment.tasks import Step, Task, build_tasks, waves
 from sensei.utils import atomic_write_text, read_jsonl
@@ -233,7 +234,8 @@ def _summary(tasks: list[Task], outcome: dict[str, tuple[str, str | None]], stat
                      "method": task.method, "seed": task.seed, "status": status,
                      "env_steps": last_env_steps(task.run_dir) if task.kind != "shared" else None,
                      "attempts": json.loads(attempts.read_text())["attempts"] if attempts.exists() else 0,
-                     "error": error, "run_dir": str(task.run_dir)})
+                     "error": error, "run_dir": str(task.run_dir),
+                     "warnings": trial_warnings(dict.fromkeys(step.folder for step in task.steps))})
     counts = {s: sum(r["status"] == s for r in rows) for s in ("done", "failed", "blocked", "pending")}
     return {"counts": counts, "tasks": rows}
 
@@ -277,4 +279,7 @@ def print_summary(summary: dict[str, Any]) -> None:
         table.add_row(row["id"], row["status"], "" if row["env_steps"] is None else str(row["env_steps"]),
                       str(row["attempts"]), row["error"] or "")
     Console(width=max(120, Console().width)).print(table)
+    for row in summary["tasks"]:  # what the trials warned about (e.g. SENSEI's switch stuck in one mode)
+        for text in row.get("warnings") or []:
+            print(f"warning: {row['id']}: {text}", flush=True)
     print(", ".join(f"{n} {s}" for s, n in summary["counts"].items()), flush=True)

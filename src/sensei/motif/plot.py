@@ -104,7 +104,7 @@ def plot_episode(episode: Episode, out_png: str | Path, steps: list[int] | None 
     curve.set_ylabel("semantic reward $r^{sem}_t$")
     curve.grid(alpha=0.3)
     curve.legend(loc="upper left", fontsize=8)
-    fig.suptitle(title or f"Semantic reward over episode {episode.episode_id}", fontsize=11)
+    fig.suptitle(title or f"Semantic reward r_sem over one episode ({length} steps)", fontsize=11)
     out_png = Path(out_png)
     atomic_save(out_png, lambda tmp: fig.savefig(tmp, format="png", bbox_inches="tight"))
     plt.close(fig)

@@ -1,7 +1,8 @@
 """Coverage maps of grid envs (MiniGrid, MiniHack): where an exploration run spent its steps.
 
-Every stored step counts one visit of the agent's cell (the oracle keys ``agent_x`` /
-``agent_y``), and every interaction is placed at the cell where it happened. The heatmap is
+Every stored step the run's checkpoint counts is one visit of the agent's cell (the oracle keys
+``agent_x`` / ``agent_y``), and every interaction of a finished episode (those the report's table
+counts, from ``episodes.jsonl``) is placed at the cell where it happened. The heatmap is
 drawn over a rendering of the map. Both families draw a new level every episode, so the
 rendering is one level, the first episode's (``env.seed``): the fixed walls are exact, the
 parts that move between episodes (MiniGrid's dividing wall and door, MiniHack's subroom or
@@ -17,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from sensei.config import Config
-from sensei.report.replay_io import position_steps
+from sensei.report.replay_io import episode_records, position_steps
 from sensei.utils import atomic_save
 
 TILE_PX = 16
@@ -33,6 +34,7 @@ class Coverage:
 
     visits: np.ndarray  # (H, W) int
     interactions: dict[str, np.ndarray]  # name -> (H, W) int: steps where it happened there
+    steps: int = 0  # env steps (stored steps after an action: the checkpoint's env_steps)
 
     @property
     def cells_visited(self) -> int:
@@ -41,19 +43,29 @@ class Coverage:
 
 
 def coverage(run_dirs: list[str | os.PathLike], shape: tuple[int, int] | None = None) -> Coverage:
-    """Counts summed over the replays of ``run_dirs`` (the seeds of one method), at least ``shape`` (H, W)."""
+    """Counts summed over the replays of ``run_dirs`` (the seeds of one method), at least ``shape`` (H, W).
+
+    Interactions count in the finished episodes only when a run logs its episodes (so that they
+    equal the report's table), at every stored step otherwise."""
     steps = [position_steps(d) for d in run_dirs]
+    finished = []
+    for d in run_dirs:
+        records = episode_records(d)
+        finished.append({int(r["episode"]) for r in records if "episode" in r}
+                        if (Path(d) / "episodes.jsonl").exists() else None)
     height = max([int(s["y"].max()) + 1 for s in steps] + [shape[0] if shape else 0])
     width = max([int(s["x"].max()) + 1 for s in steps] + [shape[1] if shape else 0])
     visits = np.zeros((height, width), np.int64)
     interactions: dict[str, np.ndarray] = {}
-    for s in steps:
+    for s, done in zip(steps, finished):
         np.add.at(visits, (s["y"], s["x"]), 1)
+        counted = np.ones(len(s["x"]), bool) if done is None else np.isin(s["episode"], list(done))
         for key, flags in s.items():
             if key.startswith("interaction/"):
+                flags = flags & counted
                 grid = interactions.setdefault(key.split("/", 1)[1], np.zeros((height, width), np.int64))
                 np.add.at(grid, (s["y"][flags], s["x"][flags]), 1)
-    return Coverage(visits, interactions)
+    return Coverage(visits, interactions, steps=int(sum((~s["is_first"]).sum() for s in steps)))
 
 
 def map_image(cfg: Config, tile: int = TILE_PX) -> np.ndarray | None:
@@ -123,7 +135,7 @@ def plot_coverage(runs: dict[str, list[Path]], cfg: Config, out: str | os.PathLi
         ax.set_ylim(height - 0.5, -0.5)
         ax.set_xticks([])
         ax.set_yticks([])
-        ax.set_title(f"{method}: {int(cov.visits.sum())} steps, {cov.cells_visited} cells", fontsize=9)
+        ax.set_title(f"{method}: {cov.steps} env steps, {cov.cells_visited} cells", fontsize=9)
         if names:
             ax.legend(fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.01), ncol=2, frameon=False)
     fig.colorbar(image, ax=axes[0].tolist(), shrink=0.8, label="visits per cell (log)")

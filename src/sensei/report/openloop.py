@@ -4,7 +4,7 @@ For K replayed sequences the world model filters the first ``context`` frames wi
 posterior, then rolls its prior forward under the *replayed* actions and decodes every
 imagined state. The pictures: a strip with truth / prediction / |error| rows per sequence
 (context frames then every few imagined ones), the per-step image error, and the predicted
-r_sem and r_dis under them; an animated GIF of the same.
+r_sem and r_dis under them; an animated GIF of the same, its rows labelled at the left.
 """
 
 from __future__ import annotations
@@ -25,6 +25,8 @@ HORIZON = 45
 SEQUENCES = 4
 GAP = 2  # pixels between strip tiles
 MAX_COLUMNS = 14  # strip columns: the context frames, then evenly spaced imagined ones
+ROW_LABELS = ("truth", "pred", "error")  # the rows of each sequence, top to bottom
+LABEL_WIDTH = 36  # pixels left of the animation's tiles for the row labels
 
 
 @dataclass
@@ -158,7 +160,7 @@ def _strip_figure(result: OpenLoop, title: str):
     step = result.truth.shape[2] + GAP
     ax.set_xticks([j * step + step / 2 for j in range(len(columns))])
     ax.set_xticklabels([str(t) for t in columns], fontsize=7)
-    labels = [f"{name} {k}" for k in range(len(result.truth)) for name in ("truth", "pred", "error")]
+    labels = [f"{name} {k}" for k in range(len(result.truth)) for name in ROW_LABELS]
     ax.set_yticks([i * step + step / 2 for i in range(len(labels))])
     ax.set_yticklabels(labels, fontsize=7)
     ax.axvline(result.context * step - GAP / 2, color="red", linewidth=1.5)
@@ -179,15 +181,17 @@ def _strip_figure(result: OpenLoop, title: str):
 
 
 def animation_frames(result: OpenLoop) -> np.ndarray:
-    """(T, H, W, 3) frames: the K sequences side by side (truth / prediction / |error| rows), curves under."""
+    """(T, H, W, 3) frames: the K sequences side by side (truth / prediction / |error| rows, labelled at
+    the left), curves under."""
     from sensei.report.video import frames_with_curves
 
     tile, gap = result.truth.shape[2], GAP
     error = np.abs(result.truth.astype(np.int16) - result.prediction.astype(np.int16)).astype(np.uint8)
     count, length = result.truth.shape[:2]
-    grid = np.full((length, 3 * (tile + gap) + 4, count * (tile + gap) - gap, 3), 255, np.uint8)
+    grid = np.full((length, 3 * (tile + gap) + 4, LABEL_WIDTH + count * (tile + gap) - gap, 3), 255, np.uint8)
+    grid[:, 4:, :LABEL_WIDTH] = _row_labels(grid.shape[1] - 4, tile, gap)
     for k in range(count):
-        x = k * (tile + gap)
+        x = LABEL_WIDTH + k * (tile + gap)
         for r, rows in enumerate((result.truth, result.prediction, error)):
             grid[:, 4 + r * (tile + gap):4 + r * (tile + gap) + tile, x:x + tile] = rows[k]
     # A bar over the tiles: green while observing, red while imagining.
@@ -195,6 +199,17 @@ def animation_frames(result: OpenLoop) -> np.ndarray:
     grid[result.context:, :3] = (200, 40, 40)
     return frames_with_curves(grid, {"image MSE": result.error, **result.curves}, boundary=result.context,
                               min_width=2 * tile)
+
+
+def _row_labels(height: int, tile: int, gap: int) -> np.ndarray:
+    """(height, LABEL_WIDTH, 3) uint8: the names of the three rows, black on white, centred on each row."""
+    from PIL import Image, ImageDraw
+
+    image = Image.new("RGB", (LABEL_WIDTH, height), "white")
+    draw = ImageDraw.Draw(image)
+    for r, name in enumerate(ROW_LABELS):
+        draw.text((2, r * (tile + gap) + tile // 2 - 5), name, fill="black")
+    return np.asarray(image)
 
 
 def write_openloop(agent, run_dir: str | os.PathLike, out_dir: str | os.PathLike, count: int = SEQUENCES,

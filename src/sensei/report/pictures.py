@@ -24,7 +24,12 @@ def openloop_pictures(run_dir: str | os.PathLike, out_dir: str | os.PathLike, la
         return {}, [f"No open-loop pictures for {label}: its replay holds no {CONTEXT + HORIZON // 4} "
                     "steps of one episode in one chunk."]
     summary = json.loads(Path(paths["summary"]).read_text())
-    notes = [f"Open-loop world model of {label}: image MSE {summary['mse_context']:.4f} over the "
+    from sensei.report.replay_io import checkpoint_summary
+
+    counters = (checkpoint_summary(run_dir) or {}).get("counters") or {}
+    trained = (f" (after {counters['updates']} updates on {counters['env_steps']} env steps)"
+               if "updates" in counters and "env_steps" in counters else "")
+    notes = [f"Open-loop world model of {label}{trained}: image MSE {summary['mse_context']:.4f} over the "
              f"{CONTEXT} observed steps, {summary['mse_imagined']:.4f} over the {summary['imagined']} imagined ones "
              f"({summary['sequences']} sequences; pixels in [0, 1])."]
     return {f"Open-loop predictions of the {label} world model (truth / prediction / error)": paths["strip"],

@@ -1,7 +1,8 @@
 """Plots of run folders: interaction counts per method (with error bars) and task-reward curves.
 
 Runs are grouped by method (one method, several seeds): ``{"sensei": [dir1, dir2], "p2e": [...]}``.
-Everything is read from the run folders' ``episodes.jsonl``.
+Everything is read from the run folders' ``episodes.jsonl``, up to their checkpoint's env step
+(:func:`sensei.report.replay_io.episode_records`).
 """
 
 from __future__ import annotations
@@ -12,17 +13,15 @@ from pathlib import Path
 
 import numpy as np
 
-from sensei import paths
-
-from sensei.utils import read_jsonl
+from sensei.report.replay_io import episode_records
 
 Runs = dict[str, list[Path]]
 
 
 def interaction_totals(run_dir: str | os.PathLike) -> dict[str, int]:
-    """Summed interaction counts over every finished episode of a run."""
+    """Summed interaction counts over every finished episode of a run (up to its checkpoint)."""
     totals: dict[str, int] = {}
-    for record in read_jsonl(Path(run_dir) / paths.EPISODES_FILE):
+    for record in episode_records(run_dir):
         for key, value in record.items():
             if key.startswith("interactions/"):
                 name = key.split("/", 1)[1]
@@ -77,7 +76,7 @@ def plot_interactions(runs: Runs, out: str | os.PathLike, title: str = "Interact
 def binned(run_dir: str | os.PathLike, key: str, grid: np.ndarray) -> np.ndarray:
     """Mean of episode ``key`` over the episodes finished in each bin of ``grid``, carried forward
     through bins where none finished (NaN before the first episode)."""
-    records = read_jsonl(Path(run_dir) / paths.EPISODES_FILE)
+    records = episode_records(run_dir)
     if not records:
         return np.full(len(grid), np.nan)
     steps = np.array([r["env_steps"] for r in records], dtype=float)
@@ -96,8 +95,7 @@ def plot_curves(runs: Runs, out: str | os.PathLike, key: str = "return", bins: i
                 title: str = "Task reward per episode during exploration") -> Path:
     """Episode ``key`` against env steps, mean over seeds with a band of one std."""
     plt = pyplot()
-    max_step = max((r["env_steps"] for dirs in runs.values() for d in dirs
-                    for r in read_jsonl(Path(d) / paths.EPISODES_FILE)), default=1)
+    max_step = max((r["env_steps"] for dirs in runs.values() for d in dirs for r in episode_records(d)), default=1)
     grid = np.linspace(max_step / bins, max_step, bins)
     fig, ax = plt.subplots(figsize=(6, 4))
     styles = ("-", "--", ":", "-.")  # lines that coincide (e.g. all at 0) stay visible

@@ -1,17 +1,76 @@
-"""The report's two reads of a run's replay (through :mod:`sensei.data.reader` only).
+"""The report's reads of a run: its replay (through :mod:`sensei.data.reader` only) and what its
+checkpoint counts.
 
-Kept in one place so that a change of the replay reader touches these two functions only.
+Kept in one place so that a change of the replay reader touches these functions only. A report
+reads only what the run's latest checkpoint counts: replay chunks and log rows written after it
+(by a run still going, or one killed since) are left out, as a resumed run drops them. A folder
+without a checkpoint (e.g. one written by hand) is read whole.
 """
 
 from __future__ import annotations
 
+import functools
 import os
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from sensei.data import reader
-from sensei.paths import REPLAY_DIR
+from sensei.paths import CHECKPOINT_FILE, EPISODES_FILE, PREVIOUS_CHECKPOINT_FILE, REPLAY_DIR
 from sensei.errors import SenseiError
+
+
+@functools.lru_cache(maxsize=64)
+def _checkpoint(run_dir: str, stamp: tuple[int, int]) -> dict[str, Any] | None:
+    from sensei.run import read_checkpoint
+
+    try:
+        state = read_checkpoint(run_dir, quiet=True)
+    except SenseiError:
+        return None
+    if state is None:
+        return None
+    chunks = (state.get("replay") or {}).get("chunks")
+    return {"counters": dict(state.get("counters") or {}), "chunks": dict(chunks) if isinstance(chunks, dict) else None,
+            "config": state.get("config")}
+
+
+def checkpoint_summary(run_dir: str | os.PathLike) -> dict[str, Any] | None:
+    """``{"counters": {env_steps, updates, episodes}, "chunks": {stream: n} or None, "config": dict}`` of a
+    run's latest readable checkpoint; None when it has none (read once per checkpoint file)."""
+    run_dir = Path(run_dir)
+    stamp = tuple(p.stat().st_mtime_ns if p.exists() else 0
+                  for p in (run_dir / CHECKPOINT_FILE, run_dir / PREVIOUS_CHECKPOINT_FILE))
+    return _checkpoint(str(run_dir), stamp) if any(stamp) else None
+
+
+def counted_chunk_names(run_dir: str | os.PathLike) -> list[str]:
+    """The replay chunks the checkpoint counts (see :func:`reader.chunk_names`); every chunk on disk
+    when the folder has no checkpoint, or one from before chunks were counted."""
+    names = reader.chunk_names(run_dir)
+    summary = checkpoint_summary(run_dir)
+    if summary is None or summary["chunks"] is None:
+        return names
+    counted = summary["chunks"]
+
+    def kept(name: str) -> bool:
+        stream, seq = Path(name).parent.name, Path(name).stem
+        return seq.isdigit() and int(seq) < int(counted.get(stream, 0))
+
+    return [name for name in names if kept(name)]
+
+
+def episode_records(run_dir: str | os.PathLike) -> list[dict[str, Any]]:
+    """The finished episodes of ``episodes.jsonl`` up to the checkpoint's env step (all without one)."""
+    from sensei.utils import read_jsonl
+
+    records = read_jsonl(Path(run_dir) / EPISODES_FILE)
+    summary = checkpoint_summary(run_dir)
+    if summary is None or "env_steps" not in summary["counters"]:
+        return records
+    last = summary["counters"]["env_steps"]
+    return [r for r in records if r.get("env_steps", 0) <= last]
 
 #: Keys of a step that open-loop predictions read (those a chunk lacks are left out).
 SEQUENCE_KEYS = ("image", "vector", "action", "is_first", "r_sem")
@@ -26,7 +85,7 @@ def sequence_windows(run_dir: str | os.PathLike, count: int, length: int,
     ``{key: (length, ...)}`` over :data:`SEQUENCE_KEYS`; fewer than ``count`` come back when the
     replay holds fewer distinct windows (none while nothing has been written yet).
     """
-    names = reader.chunk_names(run_dir)
+    names = counted_chunk_names(run_dir)
     loaded: list[tuple[dict[str, np.ndarray], list[int]]] = []
     for index in rng.permutation(len(names)):
         chunk = reader.read_chunk(run_dir, names[int(index)], keys=SEQUENCE_KEYS).values
@@ -53,19 +112,24 @@ def sequence_windows(run_dir: str | os.PathLike, count: int, length: int,
 
 
 def position_steps(run_dir: str | os.PathLike) -> dict[str, np.ndarray]:
-    """The agent's cell of every stored step and that step's interactions, over the whole replay.
+    """The agent's cell of every stored step the checkpoint counts and that step's interactions.
 
-    Returns ``{"x": (N,) int, "y": (N,) int, "interaction/<name>": (N,) bool}`` from the
-    oracle keys ``agent_x`` / ``agent_y`` that the grid envs (MiniGrid, MiniHack) record.
+    Returns ``{"x": (N,) int, "y": (N,) int, "is_first": (N,) bool, "episode": (N,) int,
+    "interaction/<name>": (N,) bool}`` from the oracle keys ``agent_x`` / ``agent_y`` that the grid
+    envs (MiniGrid, MiniHack) record (``is_first``: an episode's first observation, before any action).
     """
     parts: dict[str, list[np.ndarray]] = {}
-    for steps in reader.iter_chunks(run_dir, keys=("oracle/agent_x", "oracle/agent_y", "interaction/")):
+    for name in counted_chunk_names(run_dir):
+        steps = reader.read_chunk(run_dir, name, keys=("oracle/agent_x", "oracle/agent_y", "interaction/",
+                                                       "is_first", "episode"))
         chunk = steps.values
         if "oracle/agent_x" not in chunk:
             raise SenseiError(f"{steps.refs[0].rsplit('#', 1)[0]} records no agent position (oracle/agent_x): coverage maps need a grid env "
                               "(minigrid:*, minihack:*) run with this version of sensei")
         parts.setdefault("x", []).append(chunk["oracle/agent_x"].astype(np.int64))
         parts.setdefault("y", []).append(chunk["oracle/agent_y"].astype(np.int64))
+        parts.setdefault("is_first", []).append(chunk["is_first"].astype(bool))
+        parts.setdefault("episode", []).append(chunk["episode"].astype(np.int64))
         for key in chunk:
             if key.startswith("interaction/"):
                 parts.setdefault(key, []).append(chunk[key].astype(bool))
