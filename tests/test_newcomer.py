@@ -395,3 +395,17 @@ def test_experiment_warnings_reach_the_console_summary_and_the_report(tmp_path, 
     assert f"warning: {task.id}: {stuck}" in capsys.readouterr().out
     report = write_experiment_report(summary, out).read_text()
     assert "## Warnings from the trials" in report and stuck in report
+
+
+# ---- docs --------------------------------------------------------------------------------------
+def test_the_readme_is_current_and_agrees_with_the_cli():
+    text = README.read_text()
+    assert "in progress" not in text.lower()  # the CPU reproduction has finished
+    assert "cpu-reproduction.md" in text and "null result" in text
+    gpu = text.split("## Running on a GPU", 1)[1].split("\n## ", 1)[0]
+    assert "estimate" in gpu and "benchmarks/gpu.py" in gpu and "GB" in gpu and "100K" in gpu
+    parser, commands = _subparsers()
+    demo_help = " ".join([parser.format_help(), commands["demo"].format_help()]).replace("\n", " ")
+    demo_help = re.sub(r"\s+", " ", demo_help)
+    said = set(re.findall(r"about (\d+)\s+minutes", text.split("## Python API")[0].replace("\n", " ")))
+    assert said and said == set(re.findall(r"about (\d+) minutes", demo_help))  # the same demo time
