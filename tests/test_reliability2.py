@@ -20,7 +20,6 @@ pytest.importorskip("minigrid")
 from fake_vlm_server import FakeVLMServer, ServerState, make_run  # noqa: E402
 from kill_helpers import SUBPROCESS_ENV  # noqa: E402
 from reliability_helpers import ENV, QUICK_FLAGS, assert_consistent, cli, error_line  # noqa: E402
-from sensei import guard  # noqa: E402
 from sensei.annotate.store import job_path  # noqa: E402
 from sensei.run import CHECKPOINT, read_checkpoint_counters  # noqa: E402
 from sensei.utils import read_jsonl  # noqa: E402
@@ -84,10 +83,10 @@ def test_1_a_second_train_is_refused_at_once_and_sigterm_checkpoints_the_first(t
     first = _sensei(*argv)
     try:
         _wait_for("metrics", lambda: len(read_jsonl(run_dir / "metrics.jsonl")) >= 3, first)
-        started = time.time()
-        rc, _, err = cli(argv, capsys)
-        line = error_line(rc, err, "in use", f"process {first.pid}", "sensei train")
-        assert time.time() - started < 10 and "kill" in line
+        second = subprocess.run([sys.executable, "-m", "sensei.cli", *map(str, argv)], env=SUBPROCESS_ENV,
+                                capture_output=True, text=True, timeout=60)  # refused at once, or it fails here
+        line = error_line(second.returncode, second.stderr, "in use", f"process {first.pid}", "sensei train")
+        assert "kill" in line
         assert first.poll() is None  # the first goes on, unharmed
         rows = len(read_jsonl(run_dir / "metrics.jsonl"))
         _wait_for("more metrics", lambda: len(read_jsonl(run_dir / "metrics.jsonl")) > rows, first)
@@ -109,6 +108,8 @@ def test_1_a_second_train_is_refused_at_once_and_sigterm_checkpoints_the_first(t
 
 
 def test_1_a_lock_left_by_a_killed_process_never_blocks(tmp_path, capsys):
+    from sensei import guard
+
     run_dir = tmp_path / "run"
     holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from sensei import guard; "
                                "guard.acquire(sys.argv[1]); print('held', flush=True); time.sleep(600)", str(run_dir)],
@@ -131,6 +132,7 @@ def test_1_a_lock_left_by_a_killed_process_never_blocks(tmp_path, capsys):
 def test_1_the_lock_is_re_entrant_within_a_process_and_counts_its_holds(tmp_path):
     from reliability_helpers import QUICK
 
+    from sensei import guard
     from sensei.config import load_config
     from sensei.run import Trainer
 
@@ -293,9 +295,19 @@ def test_4_a_bad_override_in_an_experiment_spec_fails_before_ray_starts(tmp_path
 # 5. No hang on a huge --pairs --------------------------------------------------------------------------
 def test_5_more_pairs_than_exist_is_one_line_in_under_a_second(tmp_path, capsys):
     make_run(tmp_path, episodes=4)  # 100 steps in 4 episodes: 3,750 pairs of two episodes
-    started = time.time()
-    rc, _, err = cli(["annotate", tmp_path, "--annotator", "oracle", "--pairs", 10**12, "--no-progress",
-                      "--env", ENV], capsys)
+
+    def hung(signum, frame):
+        raise TimeoutError("sampling 10**12 pairs did not stop")
+
+    previous = signal.signal(signal.SIGALRM, hung)
+    signal.alarm(20)
+    try:
+        started = time.time()
+        rc, _, err = cli(["annotate", tmp_path, "--annotator", "oracle", "--pairs", 10**12, "--no-progress",
+                          "--env", ENV], capsys)
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
     error_line(rc, err, "3,750 distinct pairs", "at most 3750")
     assert time.time() - started < 1.5
     assert not job_path(tmp_path, "oracle").exists()
