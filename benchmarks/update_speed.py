@@ -33,7 +33,7 @@ SHEEPRL_SCRIPT = HERE / "sheeprl_p2e_update.py"
 DEFAULT_SHEEPRL_PYTHON = "/work/sheeprl-venv/bin/python"
 DEFAULT_OUT = HERE / "results" / "update_speed.json"
 SIZES = ("debug", "tiny", "S", "M", "L")
-PRECISIONS = ("fp32", "bf16")
+PRECISIONS = ("fp32", "bf16", "auto")  # auto: what agent.precision=auto picks on this machine (ours; sheeprl: fp32)
 # (precision, size) -> ours / sheeprl updates/s to reach: SPEC.md "The number to beat", issue 11.
 TARGET_RATIO = {("fp32", "tiny"): 3.0, ("fp32", "S"): 1.5, ("bf16", "tiny"): 8.0}
 NUM_ACTIONS = 7  # MiniGrid's action space
@@ -249,7 +249,11 @@ def machine_info() -> dict:
             cpu = next(line.split(":", 1)[1].strip() for line in fh if line.startswith("model name"))
     except (OSError, StopIteration):
         pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__, "python": platform.python_version(),
+    from sensei.agent.precision import cpu_bf16_flags
+
+    flags = cpu_bf16_flags()
+    return {"cpu": cpu, "cpu_bf16": ", ".join(flags) if flags else "none (no amx_bf16 / avx512_bf16)",
+            "cores": os.cpu_count(), "torch": torch.__version__, "python": platform.python_version(),
             "loadavg_1m_start": os.getloadavg()[0]}
 
 
@@ -264,7 +268,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--batch-length", type=int, default=64)
     parser.add_argument("--ensemble-size", type=int, default=8)
     parser.add_argument("--precision", default="fp32",
-                        help="comma-separated from fp32, bf16 (bf16: autocast for ours, fabric bf16-mixed for sheeprl)")
+                        help="comma-separated from fp32, bf16, auto (bf16: autocast for ours, fabric bf16-mixed for "
+                             "sheeprl; auto: ours only, what agent.precision=auto picks here)")
     parser.add_argument("--flops", action=argparse.BooleanOptionalAction, default=True,
                         help="count each side's GFLOP per update on its first warm-up update")
     parser.add_argument("--channels-last", action=argparse.BooleanOptionalAction, default=None,
@@ -321,7 +326,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{tag} sensei ...", file=sys.stderr, flush=True)
             ours = run_child(ours_command(args, size, precision), args.threads, args.timeout)
             sheeprl = None
-            if run_sheeprl:
+            if run_sheeprl and precision != "auto":  # sheeprl has no auto; compare it at fp32 / bf16
                 print(f"{tag} sheeprl ...", file=sys.stderr, flush=True)
                 sheeprl = run_child(sheeprl_command(args, size, precision), args.threads, args.timeout)
             for name, result in (("sensei", ours), ("sheeprl", sheeprl)):
@@ -333,6 +338,7 @@ def main(argv: list[str] | None = None) -> int:
     if peak:
         print(f"matmul peak ({PEAK_SIZE}^3, {args.threads} threads): fp32 {peak['fp32_gflops']:.0f} GFLOP/s, "
               f"bf16 {peak['bf16_gflops']:.0f} GFLOP/s")
+    print(f"machine: {info['cpu']}, {info['cores']} cores, native bf16: {info['cpu_bf16']}, torch {info['torch']}")
     print(format_table(rows))
     if max(info["loadavg_1m_start"], info["loadavg_1m_end"]) > args.threads + 0.5:
         print(f"note: load average {info['loadavg_1m_start']:.1f} -> {info['loadavg_1m_end']:.1f} on "

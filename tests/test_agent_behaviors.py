@@ -129,7 +129,8 @@ def test_fixed_has_no_switch():
     assert explorer.threshold is None
     for scale in (1.0, 100.0):
         weights, metrics = explorer.weights({"r_sem": scale * rewards["r_sem"], "r_dis": rewards["r_dis"]}, returns)
-        assert weights == pytest.approx({"reward": 0.5, "r_sem": 0.1, "r_dis": 0.4}) and metrics == {}  # w / 2.0
+        assert weights == pytest.approx({"reward": 0.5, "r_sem": 0.1, "r_dis": 0.4})  # w / 2.0
+        assert set(metrics) == {"sensei/r_sem_spread"}  # no switch: only the head's spread is logged
 
 
 def test_table_answers_what_each_behaviour_needs():
@@ -188,7 +189,8 @@ def test_switch_watch_resets_when_the_switch_moves():
     from sensei.agent.behaviors import SwitchWatch
 
     watch = SwitchWatch("quantile", patience=2)
-    for fraction in (0.0, 0.1, 0.0, 1.0, 0.5, 1.0):  # never two stuck records of one mode in a row
+    # never two stuck records of one mode in a row, nor two outside [0.05, 0.4] (k = 0.9)
+    for fraction in (0.0, 0.1, 0.0, 0.2, 1.0, 0.1, 1.0):
         assert watch.check(_switch_record(fraction)) is None
     text = watch.check(_switch_record(1.0))
     assert text is not None and "'explore' mode" in text

@@ -62,15 +62,23 @@ def test_paper_hyperparameters_in_presets():
 
 
 def test_variant_fills_every_key_left_unset_and_keeps_the_ones_set():
-    authors = load_config("debug")
+    from sensei.variants import resolve_variant
+
+    cfg = load_config("debug")
+    assert cfg.behavior.variant == "offset_free" and cfg.behavior.threshold is None  # stored as given: follows
+    default = resolve_variant(cfg)
+    assert (default.behavior.r_dis, default.behavior.switch_on, default.behavior.threshold,
+            default.behavior.continuation, default.motif.normalize, default.motif.center, default.motif.clip) == (
+        "std", "reward", "quantile", "mode", False, True, 100.0)
+    authors = resolve_variant(load_config("debug", ["behavior.variant=authors"]))
     assert (authors.behavior.r_dis, authors.behavior.switch_on, authors.behavior.threshold,
-            authors.behavior.continuation, authors.motif.normalize, authors.motif.clip) == (
-        "std", "return", "scale", "mode", False, 100.0)
-    paper = load_config("debug", ["behavior.variant=paper"])
+            authors.behavior.continuation, authors.motif.normalize, authors.motif.center, authors.motif.clip) == (
+        "std", "return", "scale", "mode", False, False, 100.0)
+    paper = resolve_variant(load_config("debug", ["behavior.variant=paper"]))
     assert (paper.behavior.r_dis, paper.behavior.switch_on, paper.behavior.threshold,
             paper.behavior.continuation, paper.motif.normalize, paper.motif.clip) == (
         "variance", "reward", "quantile", "probability", True, None)
-    mixed = load_config("debug", ["behavior.variant=paper", "behavior.r_dis=std", "motif.clip=5"])
+    mixed = resolve_variant(load_config("debug", ["behavior.variant=paper", "behavior.r_dis=std", "motif.clip=5"]))
     assert (mixed.behavior.r_dis, mixed.behavior.threshold, mixed.motif.clip) == ("std", "quantile", 5.0)
     # The ensemble's optimiser is DreamerV3's Plan2Explore one in both; its depth follows the size.
     assert (paper.agent.ensemble_lr, paper.agent.ensemble_eps, paper.agent.ensemble_grad_clip) == (1e-4, 1e-5, 100.0)

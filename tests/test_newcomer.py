@@ -213,8 +213,9 @@ def test_predict_converts_box_actions_to_env_units(tmp_path):
     policy = sensei.load_policy(run)
     env = policy.make_env()
     obs, _ = env.reset(seed=0)
+    state = None
     for _ in range(5):
-        action, state = policy.predict(obs, None if _ == 0 else state, deterministic=False)
+        action, state = policy.predict(obs, state, deterministic=False)
         assert action.shape == env.action_space.shape and action.dtype == env.action_space.dtype
         assert env.action_space.contains(action)
         obs, *_ = env.step(action)

@@ -86,15 +86,16 @@ def finished(tmp_path_factory):
 
 
 def _stored_vs_scored(run_dir, model):
-    """r_sem as stored, and R_psi on the same frames at the run's scale (motif.normalize, motif.clip)."""
-    scale = read_config(run_dir / "config.yaml").motif
+    """r_sem as stored, and R_psi on the same frames at the run's scale (motif.normalize, center, clip)."""
+    from sensei.variants import reward_options
+
+    options = reward_options(read_config(run_dir / "config.yaml"))
     stored, scored = [], []
     for path in chunks.list_chunks(run_dir):
         chunk = chunks.load_chunk(path)
         mask = chunk["frame_mask"]
         stored.append(chunk["r_sem"][mask])
-        scored.append(model.score(chunk["frames/main"], chunk["vector"][mask], normalize=scale.normalize,
-                                  clip=scale.clip))
+        scored.append(model.score(chunk["frames/main"], chunk["vector"][mask], **options))
     return np.concatenate(stored), np.concatenate(scored)
 
 

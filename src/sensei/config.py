@@ -22,6 +22,7 @@ from typing import Any, Literal, Optional
 import yaml
 
 from sensei.errors import ConfigError, did_you_mean
+from sensei.variants import DEFAULT_VARIANT, describe_variant, resolve_variant, unresolve_variant
 
 
 @dataclass
@@ -80,8 +81,11 @@ class AgentConfig:
     train_ratio: float = 512.0  # replayed steps per policy step
     device: str = "auto"  # auto | cpu | cuda | cuda:N
     threads: Optional[int] = None  # torch intra-op threads; None keeps torch's default
-    precision: Literal["fp32", "bf16"] = "fp32"
-    compile: bool = False  # torch.compile the train step (GPU runs only; slow to compile on CPU)
+    # auto: bf16 where this machine multiplies bf16 natively (measured once per machine), else fp32
+    precision: Literal["auto", "fp32", "bf16"] = "fp32"  # fp32 | bf16 (autocast) | auto (bf16 only where native)
+    compile: bool = False  # torch.compile the train step's fixed-shape pieces (sensei.agent.compiled)
+    compile_pieces: list = field(default_factory=lambda: ["world_model", "ensemble", "imagine"])  # what agent.compile compiles
+    compile_cache: Optional[str] = None  # inductor's persistent cache; None: $SENSEI_CACHE_DIR/inductor
     channels_last: bool = True  # NHWC convolutions (about 12% faster on CPU)
     actor_grad_cont: Literal["backprop", "reinforce"] = "backprop"  # actor gradient for continuous actions
     task_heads: list = field(default_factory=list)  # extra twohot heads predicting batch[name] (stop-gradient)
@@ -109,13 +113,16 @@ class BehaviorConfig:
     quantile: float = 0.9  # k of Q_k
     quantile_ema: float = 0.99  # EMA decay of the switch's quantile threshold (threshold=quantile)
     task_policy: bool = False  # also train a task (dreamer) policy on the same world model
-    # Where the paper's text and the authors' code differ (README "Exploration reward"): `variant`
-    # fills every key below left at null; each can also be set on its own.
-    variant: Literal["authors", "paper"] = "authors"
+    # Where the paper's text and the authors' code differ (README "Exploration reward"): every key
+    # below left at null follows `variant` (sensei.variants); each can also be set on its own.
+    variant: Literal["offset_free", "authors", "paper"] = DEFAULT_VARIANT  # offset_free (default), authors, paper
     r_dis: Optional[Literal["std", "variance"]] = None  # across members; authors std, paper variance
     switch_on: Optional[Literal["reward", "return"]] = None  # s_t: authors the r_sem return, paper predicted r_sem
     threshold: Optional[Literal["scale", "quantile"]] = None  # authors max(1, P_k - P_5), paper EMA k-quantile
     continuation: Optional[Literal["mode", "probability"]] = None  # imagined discount: authors mode, paper prob.
+    # Early phase: while the r_sem head's spread across imagined states is below this fraction of
+    # R_psi's spread on its training data, SENSEI stays in "explore" (0 disables; threshold=quantile only).
+    min_spread: float = 0.05  # explore-only until the r_sem head's std across states >= this x R_psi's std on D_init
     normalize_weights: bool = True  # weights / sum(explore weights), in both variants
 
 
@@ -135,6 +142,9 @@ class MotifConfig:
     checkpoint: Optional[str] = None  # folder written by `sensei distill`
     normalize: Optional[bool] = None  # standardise R_psi with its training-set stats; null: paper yes, authors no
     clip: Optional[float] = None  # clip r_sem to +-clip; null: authors 100 (MiniHack), paper no clip
+    # Subtract R_psi's training-set mean before clipping: a Bradley-Terry R_psi is defined only up to
+    # an additive constant, which otherwise decides how much the agent likes staying alive.
+    center: Optional[bool] = None  # subtract R_psi's training-set mean; null: offset_free yes, authors/paper no
     allow_env_mismatch: bool = False  # use a reward model distilled on another env (its metadata's env)
 
 
@@ -341,19 +351,20 @@ PRESETS["minigrid-tiny"] = {**PRESETS["keychest"], **PRESETS["tiny"], "env.id": 
                             "env.max_steps": 100, "run.steps": 20_000}
 
 # Experiment-sized (issue 11, measured on the 2-core CPU; benchmarks/README.md "Experiment presets"):
-# the `tiny` model with a B8 x T32 batch in bf16 (AMX) at train ratio 12, sized so that a 20K-step
+# the `tiny` model with a B8 x T32 batch at train ratio 12, bf16 where the CPU multiplies it natively (AMX;
+# `auto` measures, else fp32), sized so that a 20K-step
 # exploration run on minigrid:DoorKey-8x8 fits in 15 minutes on 2 cores (measured: 11.6). An exploration
 # preset: DreamerV3 does NOT learn the learning check (minigrid:Empty-5x5) in 16K steps at this config;
 # downstream tasks on a CPU need the learning check's batch and ratio. Combine with an env preset or --env.
 PRESETS["cpu"] = {
     **PRESETS["tiny"], "agent.batch_size": 8, "agent.batch_length": 32, "agent.train_ratio": 12,
-    "agent.precision": "bf16", "run.prefill": 1000, "run.log_every": 1000, "run.checkpoint_every": 2000,
+    "agent.precision": "auto", "run.prefill": 1000, "run.log_every": 1000, "run.checkpoint_every": 2000,
 }
 
 # Its counterpart for learning a task on a CPU: the benchmarks' learning-check config (tiny, B16 x T32,
-# train ratio 128, bf16), measured to solve minigrid:Empty-5x5 from scratch by 6.3K steps (~35 min, 2 cores).
+# train ratio 128, bf16 where the CPU has it), measured to solve minigrid:Empty-5x5 from scratch by 6.3K steps (~35 min, 2 cores).
 PRESETS["cpu-task"] = {
-    **PRESETS["tiny"], "agent.batch_length": 32, "agent.train_ratio": 128, "agent.precision": "bf16",
+    **PRESETS["tiny"], "agent.batch_length": 32, "agent.train_ratio": 128, "agent.precision": "auto",
     "run.prefill": 500,
 }
 
@@ -489,7 +500,19 @@ def set_key(cfg: Config, key: str, value: Any) -> None:
         raise ConfigError(f"unknown config key {key!r}{hint}")
     section = getattr(cfg, parts[0])
     ftype = typing.get_type_hints(type(section))[parts[1]]
-    setattr(section, parts[1], coerce(value, ftype, key))
+    value = coerce(value, ftype, key)
+    derived = _derived(cfg)
+    if key == "agent.size" and value != cfg.agent.size:
+        for name in list(derived):  # the sizes filled from the old agent.size follow the new one
+            setattr(cfg.agent, name.split(".", 1)[1], None)
+            derived.discard(name)
+    derived.discard(key)  # set explicitly: no longer filled from agent.size
+    setattr(section, parts[1], value)
+
+
+def _derived(cfg: Config) -> set[str]:
+    """The keys :func:`resolve_sizes` filled in (not set by anyone): a change of agent.size refills them."""
+    return cfg.__dict__.setdefault("_derived_sizes", set())
 
 
 def parse_override(text: str) -> tuple[str, str]:
@@ -503,9 +526,11 @@ def parse_override(text: str) -> tuple[str, str]:
 def resolve_sizes(cfg: Config) -> Config:
     """Fill the model dimensions left at None from ``agent.size``."""
     preset = SIZES[cfg.agent.size]
+    derived = _derived(cfg)
     for name, value in preset.items():
         if getattr(cfg.agent, name) is None:
             setattr(cfg.agent, name, value)
+            derived.add(f"agent.{name}")
     return cfg
 
 
@@ -525,7 +550,7 @@ RANGES: dict[str, str] = {
     "agent.unimix": "[0, 1)", "agent.discount": "(0, 1]", "agent.lambda_": "[0, 1]",
     "agent.slow_critic_fraction": "(0, 1]", "agent.retnorm_decay": "[0, 1)",
     "agent.retnorm_low": "[0, 100]", "agent.retnorm_high": "[0, 100]",
-    "behavior.quantile": "(0, 1)", "behavior.quantile_ema": "[0, 1)",
+    "behavior.quantile": "(0, 1)", "behavior.quantile_ema": "[0, 1)", "behavior.min_spread": _NONNEG,
     "motif.clip": _POSITIVE,
     "replay.capacity": _COUNT, "replay.chunk": _COUNT, "replay.frame_every": _COUNT,
     "run.steps": _NONNEG, "run.prefill": _NONNEG, "run.log_every": _COUNT, "run.eval_every": _NONNEG,
@@ -566,11 +591,10 @@ def _check_ranges(cfg: Config) -> None:
 def validate(cfg: Config) -> Config:
     """Every value's range (:data:`RANGES`), every name (behaviours, baselines) and the cross-field checks,
     so that a bad setting fails before any work."""
-    from sensei.agent.behaviors import BEHAVIORS, behavior_spec, resolve_variant  # the behaviour table lives with the agent
+    from sensei.agent.behaviors import BEHAVIORS, behavior_spec  # the behaviour table lives with the agent
 
     a = cfg.agent
     behavior_spec(cfg.behavior.name)
-    resolve_variant(cfg)
     _check_ranges(cfg)
     if a.retnorm_low >= a.retnorm_high:
         raise ConfigError(f"agent.retnorm_low ({a.retnorm_low}) must be below agent.retnorm_high ({a.retnorm_high})")
@@ -616,7 +640,12 @@ def from_dict(data: dict) -> Config:
             raise ConfigError(f"unknown config section {section!r}")
         for key, value in (values or {}).items():
             set_key(cfg, f"{section}.{key}", value)
-    return validate(resolve_sizes(cfg))
+    for name, value in SIZES[cfg.agent.size].items():  # sizes equal to agent.size's follow it
+        if getattr(cfg.agent, name) == value:
+            _derived(cfg).add(f"agent.{name}")
+    # Configs written before variant keys were stored as null hold every key filled in: a value
+    # equal to its variant's follows the variant (sensei.variants.unresolve_variant).
+    return validate(resolve_sizes(unresolve_variant(cfg)))
 
 
 def flat_dict(cfg: Config) -> dict[str, Any]:
@@ -627,7 +656,7 @@ def flat_dict(cfg: Config) -> dict[str, Any]:
 def changed_keys(old: Config, new: Config, sections=None, allowed=()) -> list[str]:
     """The dotted keys whose values differ between ``old`` and ``new`` (within ``sections``,
     leaving out ``allowed``), sorted; a changed ``agent.size`` stands for the sizes it fills in."""
-    before, after = flat_dict(old), flat_dict(new)
+    before, after = flat_dict(resolve_variant(old)), flat_dict(resolve_variant(new))  # as the runs use them
     keys = sorted(k for k in after if after[k] != before.get(k) and k not in allowed
                   and (sections is None or k.split(".", 1)[0] in sections))
     if "agent.size" in keys:
@@ -639,7 +668,7 @@ def changed_keys(old: Config, new: Config, sections=None, allowed=()) -> list[st
 
 def describe_changes(old: Config, new: Config, keys: list[str], limit: int = 4) -> str:
     """``"a.b: 1 -> 2, ..."`` for the first ``limit`` of ``keys``."""
-    before, after = flat_dict(old), flat_dict(new)
+    before, after = flat_dict(resolve_variant(old)), flat_dict(resolve_variant(new))
     more = f" and {len(keys) - limit} more" if len(keys) > limit else ""
     return ", ".join(f"{k}: {before.get(k)!r} -> {after[k]!r}" for k in keys[:limit]) + more
 
@@ -672,11 +701,15 @@ def keys_help(cfg: Config | None = None) -> list[tuple[str, Any, str]]:
     return rows
 
 
-def save_config(cfg: Config, path: str | os.PathLike) -> None:
-    """Write the resolved config as YAML, atomically."""
+def save_config(cfg: Config, path: str | os.PathLike, notes: list[str] | tuple[str, ...] = ()) -> None:
+    """Write the config as YAML, atomically, headed by comments saying what its null variant keys
+    resolve to (and any ``notes``, e.g. the precision chosen); variant keys stay null so that the
+    stored ``behavior.variant`` keeps deciding them when the file is loaded and changed."""
     from sensei.utils import atomic_write_text
 
-    atomic_write_text(Path(path), yaml.safe_dump(to_dict(cfg), sort_keys=False))
+    header = [f"# {describe_variant(cfg)}", *(f"# {line}" for line in notes)]
+    text = "\n".join(header) + "\n" + yaml.safe_dump(to_dict(cfg), sort_keys=False)
+    atomic_write_text(Path(path), text)
 
 
 def read_config(path: str | os.PathLike) -> Config:
@@ -735,7 +768,12 @@ def config_from_args(args, extra: dict[str, Any] | None = None, flags: dict[str,
     Applied in order: ``defaults`` (the command's own defaults), the presets, ``flags`` (argparse
     dest -> dotted key, for the flags the user gave, i.e. not None), ``extra``, then ``--set``.
     """
-    base = load_config([], [f"{k}={_cli_value(v)}" for k, v in (defaults or {}).items()]) if defaults else None
+    # The command's defaults go under the presets unresolved: a preset's agent.size must still fill the sizes.
+    base = None
+    if defaults:
+        base = Config()
+        for key, value in defaults.items():
+            set_key(base, key, value)
     overrides = []
     for dest, key in (flags or {}).items():
         value = getattr(args, dest, None)

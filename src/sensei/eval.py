@@ -62,13 +62,15 @@ def _scorer(cfg: Config, device):
     if not cfg.motif.checkpoint:
         return None
     from sensei.motif import load_reward_model
+    from sensei.variants import reward_options
 
     model = load_reward_model(cfg.motif.checkpoint, device=device)
     view = model.metadata.get("train_view", "main")
+    options = reward_options(cfg)
 
     def score(info: dict, obs: dict) -> float:
         vector = obs["vector"][None] if "vector" in obs else None
-        return float(model.score(info["frames"][view][None], vector, normalize=cfg.motif.normalize)[0])
+        return float(model.score(info["frames"][view][None], vector, **options)[0])
 
     return score
 

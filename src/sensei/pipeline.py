@@ -331,8 +331,10 @@ def reannotate(run_dir: str | Path, steps: int, pairs: int, annotate_settings: d
         from sensei.motif.model import load_reward_model
         from sensei.motif.relabel import relabel
 
-        relabel(run_dir, load_reward_model(gen2), normalize=cfg.motif.normalize, clip=cfg.motif.clip,
-                checkpoint=str(gen2.resolve()), progress=progress)
+        from sensei.variants import reward_options
+
+        relabel(run_dir, load_reward_model(gen2), **reward_options(cfg), checkpoint=str(gen2.resolve()),
+                progress=progress)
 
     def stage_explore() -> None:
         from sensei.run import Trainer

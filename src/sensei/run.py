@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from sensei import guard, paths
-from sensei.agent.behaviors import SwitchWatch, behavior_spec, resolve_variant, reward_sources
+from sensei.agent.behaviors import SwitchWatch, behavior_spec, reward_sources
 from sensei.config import (TRAINING_SECTIONS, Config, changed_keys, describe_changes, from_dict, read_config,
                            save_config, to_dict)
 from sensei.data import chunks
@@ -43,6 +43,7 @@ from sensei.envs.vector import VectorEnv, stack_obs
 from sensei.errors import ConfigError, SenseiError, warn
 from sensei.progress import ProgressBar
 from sensei.report.logger import RunLogger
+from sensei.variants import describe_variant, resolve_variant, reward_options
 from sensei.utils import (JsonlWriter, atomic_save, atomic_write_text, clean_tmp_files, ensure_dir, resolve_device,
                           seed_everything, truncate_jsonl, verified_torch_load)
 
@@ -52,6 +53,8 @@ _UNREAD = object()
 # Keys that may differ between the saved config of a run and the command resuming it.
 RESUMABLE_CHANGES = {"run.steps", "run.progress", "run.log_every", "run.checkpoint_every",
                      "run.eval_every", "run.report_every", "run.logger", "agent.threads", "agent.device",
+                     "agent.precision", "agent.compile", "agent.compile_pieces", "agent.compile_cache",
+                     # how the same update is computed; re-chosen per machine
                      "motif.allow_env_mismatch",
                      "motif.checkpoint"}  # generation 2 swaps the reward model and continues
 
@@ -88,7 +91,8 @@ def check_run_dir(run_dir: str | Path, cfg: Config, kind: str = "train", init_fr
 
 def pin_run_dir(run_dir: str | Path, cfg: Config, info: dict[str, Any]) -> None:
     """Write config.yaml and run.json: the run has really started (env built, first step stored)."""
-    save_config(cfg, Path(run_dir) / paths.CONFIG_FILE)
+    precision = (info.get("precision") or {}).get("reason")
+    save_config(cfg, Path(run_dir) / paths.CONFIG_FILE, notes=[f"this start: {precision}"] if precision else [])
     atomic_write_text(Path(run_dir) / paths.RUN_INFO_FILE, json.dumps(info, indent=1))
 
 
@@ -160,6 +164,11 @@ def write_checkpoint(run_dir: str | Path, state: dict[str, Any]) -> None:
     atomic_save(latest, lambda tmp: Path(tmp).write_bytes(buf.getvalue()), before_replace=rotate)
 
 
+def spec_switch(cfg: Config) -> bool:
+    """Whether the run's behaviour has SENSEI's switch (its variant is worth a log line)."""
+    return behavior_spec(cfg.behavior.name).switch
+
+
 class ActionCodec:
     """The one conversion from the policy's normalised actions (what the replay stores) to env units.
 
@@ -215,12 +224,14 @@ class Trainer:
         if scorer is None and not cfg.motif.checkpoint and behavior_spec(cfg.behavior.name).needs_motif:
             raise ConfigError(f"behavior {cfg.behavior.name!r} needs a semantic reward model: "
                               "motif.checkpoint=FOLDER (written by `sensei distill`)")
-        cfg = resolve_variant(cfg)
         check_batch_length(cfg, replay_sources)  # a batch no stream can hold: refused before any work
         self.info, self._state = check_run_dir(run_dir, cfg, kind, init_from, replay_sources)
-        self.cfg = cfg
+        self.cfg = cfg  # as given: variant keys left at null follow behavior.variant (saved so)
+        self.resolved = resolve_variant(cfg)  # what the run uses (sensei.variants)
         self.run_dir = Path(run_dir)
         self.sem_view = "main"  # the annotation frame R_psi scores
+        # R_psi's std on its training data in the units the replay stores (the switch's early phase)
+        self.reference_spread: float | None = getattr(scorer, "reference_spread", None)
         self.scorer = scorer if scorer is not None else self._load_scorer()
 
     def _load_scorer(self):
@@ -232,8 +243,9 @@ class Trainer:
         model = load_reward_model(self.cfg.motif.checkpoint, device=resolve_device(self.cfg.agent.device))
         check_env(model, self.cfg.env.id, self.cfg.motif.allow_env_mismatch)
         self.sem_view = model.metadata.get("train_view", "main")
-        normalize, clip = self.cfg.motif.normalize, self.cfg.motif.clip
-        return lambda frames, vector: model.score(frames, vector, normalize=normalize, clip=clip)
+        options = reward_options(self.resolved)
+        self.reference_spread = 1.0 if options["normalize"] else float(model.stats.std)
+        return lambda frames, vector: model.score(frames, vector, **options)
 
     def _score(self, obs_list: list[dict], infos: list[dict]) -> list[float | None]:
         """r_sem of each env's current frame, in one batched call of R_psi (None without one)."""
@@ -294,6 +306,8 @@ class Trainer:
         cfg = self.cfg
         codec = ActionCodec(envs.action_space)
         agent = Agent(envs.observation_space, envs.action_space, cfg)
+        agent.exploration_reward.reference_spread = self.reference_spread
+        self.info["precision"] = {"chosen": agent.precision.precision, "reason": agent.precision.reason}
         self._drop_after(state)
         if state is not None and Path(state["file"]).name != Path(CHECKPOINT).name and (self.run_dir / CHECKPOINT).exists():
             from sensei.doctor import quarantine
@@ -329,7 +343,7 @@ class Trainer:
         batch_steps = cfg.agent.batch_size * cfg.agent.batch_length
         train_sums: dict[str, float] = defaultdict(float)
         train_count = 0
-        switch_watch = SwitchWatch(cfg.behavior.threshold)
+        switch_watch = SwitchWatch(self.resolved.behavior.threshold, quantile=cfg.behavior.quantile)
         last_log = (time.time(), counters["env_steps"], counters["updates"])
         next_log = counters["env_steps"] + cfg.run.log_every
         next_ckpt = counters["env_steps"] + cfg.run.checkpoint_every
@@ -338,6 +352,8 @@ class Trainer:
         progress = ProgressBar(cfg.run.steps, f"{cfg.behavior.name} {cfg.env.id}", done=counters["env_steps"],
                                enabled=cfg.run.progress, fields={"status": status_parts(counters)},
                                eta_after=cfg.run.prefill)  # random prefill steps are far faster: not in the ETA
+        progress.print(f"{agent.precision.reason}; {describe_variant(cfg)}" if spec_switch(cfg)
+                       else agent.precision.reason)
         if resumed:
             progress.print(f"resumed {self.run_dir} at step {counters['env_steps']} "
                            f"({counters['updates']} updates, {len(replay)} steps in replay)")

@@ -18,6 +18,7 @@ from sensei.agent.behaviors import (ExplorationReward, behavior_spec, imagined_r
                                     reward_head_gradient, reward_sources)
 from sensei.agent.ensemble import Ensemble, transition_pairs
 from sensei.agent.optim import Optimizer
+from sensei.agent.precision import choose_precision
 from sensei.agent.world_model import WorldModel
 from sensei.config import Config, from_dict, resolve_sizes, to_dict
 from sensei.errors import SenseiError
@@ -53,6 +54,7 @@ class Agent:
         self.device = resolve_device(agent_cfg.device)
         if agent_cfg.threads is not None:
             torch.set_num_threads(agent_cfg.threads)
+        self.precision = choose_precision(agent_cfg.precision, self.device)  # auto -> fp32 | bf16, with why
         self._check_obs_space(obs_space)
         self.obs_space, self.act_space = obs_space, act_space
         self.discrete, self.action_dim = self._action_layout(act_space)
@@ -93,7 +95,12 @@ class Agent:
             if ac is not None:
                 self.optimizers.update({f"{name}.{part}": opt for part, opt in ac.optimizers().items()})
         self.train_steps = 0
-        self._update = torch.compile(self._update_impl) if agent_cfg.compile else self._update_impl
+        self.compiled: tuple[str, ...] = ()
+        if agent_cfg.compile:
+            from sensei.agent.compiled import compile_agent
+
+            self.compiled = compile_agent(self, tuple(agent_cfg.compile_pieces), agent_cfg.compile_cache)
+        self._update = self._update_impl
 
     # -- spaces -------------------------------------------------------------------------------
     @staticmethod
@@ -118,7 +125,7 @@ class Agent:
         return tuple(self.world_model.heads.keys())
 
     def _autocast(self) -> contextlib.AbstractContextManager:
-        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.cfg.agent.precision == "bf16")
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.precision.precision == "bf16")
 
     # -- acting -------------------------------------------------------------------------------
     def initial_state(self, batch_size: int) -> dict[str, Tensor]:

@@ -19,8 +19,9 @@ behaviour (the authors' code; the paper: "to compute this normalization for the 
 policy we use alpha_explore and beta_explore of the high percentile region"), so explore and go
 see the same normalised advantages re-weighted.
 
-Where the paper's text and the authors' code differ, :data:`VARIANTS` holds both and
-``behavior.variant`` picks one (:func:`resolve_variant`); README "Exploration reward" lists them.
+Where the paper's text and the authors' code differ, :data:`sensei.variants.VARIANTS` holds both
+(and the offset-free default) and ``behavior.variant`` picks one (:func:`resolve_variant`); README
+"Exploration reward" lists them.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from torch import Tensor, nn
 
 from sensei.agent.actor_critic import ReturnNormalizer
 from sensei.agent.nets import LatentFeat
-from sensei.config import BehaviorConfig, Config
+from sensei.config import BehaviorConfig
 from sensei.errors import ConfigError, did_you_mean
 
 if TYPE_CHECKING:
@@ -126,28 +127,8 @@ def reward_head_gradient(cfg: BehaviorConfig) -> bool:
     return "reward" in reward_sources(cfg)
 
 
-# -- the two faithful variants ------------------------------------------------------------------
-VARIANTS: dict[str, dict[str, Any]] = {
-    # The authors' public code: Plan2Explore's std of one-hot sample predictions, the switch on the
-    # r_sem critic's return against a percentile normaliser's scale, raw R_psi clipped per env
-    # (MiniHack 100; the Robodesk presets set 200), the continue head's mode in imagination.
-    "authors": {"behavior.r_dis": "std", "behavior.switch_on": "return", "behavior.threshold": "scale",
-                "behavior.continuation": "mode", "motif.normalize": False, "motif.clip": 100.0},
-    # The paper's text: the variance of its r^dis equation, s_t the predicted r_sem of the next
-    # state, Q_k an EMA of the batch k-quantile, R_psi standardised; on the continuation it is
-    # silent, so DreamerV3's default (the probability).
-    "paper": {"behavior.r_dis": "variance", "behavior.switch_on": "reward", "behavior.threshold": "quantile",
-              "behavior.continuation": "probability", "motif.normalize": True, "motif.clip": None},
-}
-
-
-def resolve_variant(cfg: Config) -> Config:
-    """Fill every variant-dependent key left at None from ``cfg.behavior.variant`` (in place; returns cfg)."""
-    for key, value in VARIANTS[cfg.behavior.variant].items():
-        section, name = key.split(".")
-        if getattr(getattr(cfg, section), name) is None:
-            setattr(getattr(cfg, section), name, value)
-    return cfg
+# -- the variants: data in sensei.variants (torch-free, read by the config) -------------------------
+from sensei.variants import VARIANTS, resolve_variant  # noqa: E402,F401  (re-exported)
 
 
 # -- reward sources -------------------------------------------------------------------------------
@@ -213,7 +194,8 @@ def switch_weights(explore: Tensor, explore_weights: dict[str, float], go_weight
 class QuantileEMA(nn.Module):
     """Q_k as an EMA of the batch k-th quantile (paper Suppl. "Quantile estimation"; ``threshold: quantile``).
 
-    The first batch sets the estimate; later ones fold in with ``value <- decay * value + (1 - decay) * q``.
+    The first batch (after SENSEI's early phase, see :class:`ExplorationReward`) sets the estimate;
+    later ones fold in with ``value <- decay * value + (1 - decay) * q``.
     """
 
     def __init__(self, k: float, decay: float):
@@ -253,6 +235,17 @@ class ExplorationReward(nn.Module):
     """The source weights of the exploration policy for the configured behaviour (and the switch's state).
 
     ``cfg`` must be resolved (:func:`resolve_variant`) when the behaviour has a switch.
+
+    The early phase (``behavior.min_spread``, quantile thresholds only): while the r_sem head still
+    predicts nearly one value for every imagined state, a quantile of its predictions splits the
+    states on noise, and an EMA of it seeded then lags the head for hundreds of updates once it
+    learns. Until the head's std across the batch's imagined states reaches ``min_spread`` x
+    :attr:`reference_spread` (R_psi's std on its training data, in the units the replay stores; set
+    by the trainer), every step is in "explore": with nothing known to be interesting there is
+    nowhere to "go", so the agent explores by disagreement (Plan2Explore-like), which also widens
+    the data the head learns from. Logged as ``sensei/early_explore``; the quantile EMA is seeded by
+    the first batch after it. The head's spread is logged as ``sensei/r_sem_spread`` whenever r_sem
+    is a source, so a reader sees when the head has learnt.
     """
 
     def __init__(self, cfg: BehaviorConfig):
@@ -269,6 +262,7 @@ class ExplorationReward(nn.Module):
         self.explore_weights = {name: w / norm for name, w in explore.items()}
         self.go_weights = {name: w / norm for name, w in source_weights(cfg, "go").items()}
         self.threshold: QuantileEMA | PercentileScale | None = None
+        self.reference_spread: float | None = None  # R_psi's std on D_init (stored units); None: unknown
         if self.spec.switch:
             if cfg.threshold is None or cfg.switch_on is None:
                 raise ConfigError("behavior.threshold / behavior.switch_on are unset; build the config with "
@@ -286,17 +280,40 @@ class ExplorationReward(nn.Module):
         interesting the next state is, the second how interesting the future reachable from s_t
         is, which is smoother and switches to "explore" already on the way to an interesting state.
         """
+        metrics: dict[str, Tensor] = {}
+        spread = None
+        if "r_sem" in rewards:
+            spread = rewards["r_sem"].detach().float().std()
+            metrics["sensei/r_sem_spread"] = spread
+            if self.reference_spread:
+                metrics["sensei/r_sem_spread_ratio"] = spread / self.reference_spread
         if self.threshold is None:
-            return dict(self.explore_weights), {}
+            return dict(self.explore_weights), metrics
         s = rewards["r_sem"] if self.cfg.switch_on == "reward" else returns["r_sem"][0]
-        threshold = self.threshold.update(s)
-        explore = s.detach() >= threshold
+        early = (self.cfg.threshold == "quantile" and self.cfg.min_spread > 0 and bool(self.reference_spread)
+                 and bool(spread < self.cfg.min_spread * self.reference_spread))
+        if early:  # all "explore"; the quantile EMA is seeded by the first batch after the early phase
+            assert isinstance(self.threshold, QuantileEMA)
+            threshold = self.threshold.value
+            explore = torch.ones_like(s, dtype=torch.bool)
+        else:
+            threshold = self.threshold.update(s)
+            explore = s.detach() >= threshold
+        if self.cfg.threshold == "quantile" and self.cfg.min_spread > 0 and self.reference_spread:
+            metrics["sensei/early_explore"] = torch.tensor(float(early))
         weights = switch_weights(explore, self.explore_weights, self.go_weights)
-        return weights, {"sensei/threshold": threshold.clone(), "sensei/explore_fraction": explore.float().mean()}
+        metrics.update({"sensei/threshold": threshold.clone(), "sensei/explore_fraction": explore.float().mean()})
+        return weights, metrics
 
 
 class SwitchWatch:
-    """Warns once when SENSEI's go/explore switch stays in one mode for ``patience`` log records in a row.
+    """Warns when SENSEI's go/explore share sits where it should not for ``patience`` log records in a row.
+
+    Two conditions, each warned once, with its likely cause:
+
+    - **stuck**: every imagined step in one mode (share 0 or 1);
+    - **off target**: the share outside [0.5 (1-k), min(1, 2 (1-k) + 0.2)], far from the 1-k that a
+      quantile threshold aims at.
 
     Under ``behavior.threshold: scale`` (the authors' code) the switch compares the raw lambda-return
     of the r_sem critic with max(1, P_k - P_5) of that same return, a spread. R_psi is learnt from
@@ -304,37 +321,62 @@ class SwitchWatch:
     return: a negative offset keeps the agent in "go" mode, a large positive one in "explore" mode.
     A public run of the authors' code on Robodesk had R_psi near +3 per step and sat in "explore"
     on most imagined steps; our oracle-trained MiniGrid R_psi came out negative and never left "go".
+    Under ``quantile`` the causes are the early phase (the r_sem head not yet spread out, see
+    :class:`ExplorationReward`) or the EMA of the quantile lagging predictions that drift.
     """
 
     PREFIX = "train/expl/sensei/"
 
-    def __init__(self, threshold_kind: str | None, patience: int = 3):
-        self.threshold_kind, self.patience = threshold_kind, patience
+    def __init__(self, threshold_kind: str | None, patience: int = 3, quantile: float = 0.9):
+        self.threshold_kind, self.patience, self.k = threshold_kind, patience, quantile
+        self.low, self.high = 0.5 * (1.0 - quantile), min(1.0, 2.0 * (1.0 - quantile) + 0.2)
         self.mode: str | None = None
         self.count = 0
-        self.warned = False
+        self.off_count = 0
+        self.warned = False  # the stuck warning was given
+        self.warned_off = False  # the off-target warning was given
 
     def check(self, record: Mapping[str, Any]) -> str | None:
-        """Fold in one metrics record; the warning text the first time the switch counts as stuck."""
+        """Fold in one metrics record; a warning text the first time a condition holds ``patience`` times."""
         fraction = record.get(self.PREFIX + "explore_fraction")
-        if fraction is None or self.warned:
+        if fraction is None:
             return None
+        fraction = float(fraction)
         mode = "go" if fraction <= 0.0 else "explore" if fraction >= 1.0 else None
         self.count = self.count + 1 if mode is not None and mode == self.mode else int(mode is not None)
         self.mode = mode
-        if self.count < self.patience:
-            return None
-        self.warned = True
+        off = not self.low <= fraction <= self.high
+        self.off_count = self.off_count + 1 if off else 0
+        if not self.warned and self.count >= self.patience:
+            self.warned = self.warned_off = True  # the stuck warning says all the off-target one would
+            return self._stuck_text(record, mode)
+        if not self.warned_off and self.off_count >= self.patience:
+            self.warned_off = True
+            return (f"SENSEI's switch sent {fraction:.0%} of imagined steps to 'explore' for {self.off_count} log "
+                    f"intervals, far from the 1-k = {1.0 - self.k:.0%} it aims at (outside "
+                    f"[{self.low:.0%}, {self.high:.0%}]); {self._cause(record)}")
+        return None
+
+    def _stuck_text(self, record: Mapping[str, Any], mode: str | None) -> str:
         ret, threshold = record.get("train/expl/return/r_sem"), record.get(self.PREFIX + "threshold")
-        text = (f"SENSEI's switch has stayed in {mode!r} mode on every imagined step for {self.count} log "
+        return (f"SENSEI's switch has stayed in {mode!r} mode on every imagined step for {self.count} log "
                 f"intervals (mean r_sem return {_fmt(ret)}, threshold {_fmt(threshold)}), so only the "
-                f"{mode} weights act")
+                f"{mode} weights act; {self._cause(record)}")
+
+    def _cause(self, record: Mapping[str, Any]) -> str:
         if self.threshold_kind == "scale":
-            text += ("; behavior.threshold=scale (the authors' code) compares the raw r_sem return with "
-                     "max(1, P_k - P_5) of itself, so R_psi's arbitrary offset picks the mode: "
-                     "--set behavior.threshold=quantile uses the paper's Q_k, which sends a 1-k share of the "
-                     "imagined steps to 'explore' whatever the offset")
-        return text
+            return ("behavior.threshold=scale (the authors' code) compares the raw r_sem return with "
+                    "max(1, P_k - P_5) of itself, so R_psi's arbitrary offset picks the mode: "
+                    "--set behavior.threshold=quantile uses the paper's Q_k, which sends a 1-k share of the "
+                    "imagined steps to 'explore' whatever the offset")
+        early = record.get(self.PREFIX + "early_explore")
+        if early is not None and float(early) >= 0.5:
+            return (f"the r_sem head's spread across imagined states ({_fmt(record.get(self.PREFIX + 'r_sem_spread'))}, "
+                    f"{_fmt(record.get(self.PREFIX + 'r_sem_spread_ratio'))} of R_psi's on D_init) is below "
+                    "behavior.min_spread, so SENSEI explores by disagreement until the head has learnt to tell "
+                    "states apart (the early phase; --set behavior.min_spread=0 switches anyway)")
+        return ("the r_sem head's predictions drift faster than the EMA of their k-quantile follows "
+                "(behavior.quantile_ema); the share returns to 1-k once the head settles")
 
 
 def _fmt(value: Any) -> str:

@@ -3,12 +3,12 @@
 Example (every key but ``envs``, ``methods`` and ``steps`` has a default)::
 
     envs: [minigrid:DoorKey-5x5]
-    methods: [sensei, p2e, motif, random, ppo, rnd]
+    methods: [sensei, sensei@authors, p2e, motif, random, ppo, rnd]   # BEHAVIOR@LABEL: a labelled copy
     seeds: [0, 1, 2]
     steps: 50000                     # exploration env steps per trial
     presets: [tiny]                  # config presets of every training run
     overrides: [env.max_steps=100]   # --set for every training run
-    method_overrides: {ppo: [baseline.n_steps=256]}
+    method_overrides: {ppo: [baseline.n_steps=256], sensei@authors: [behavior.variant=authors]}
     variants: {base: [], q80: [behavior.quantile=0.8]}   # the optional overrides axis
     collect_steps: 20000             # shared stage: D_init by Plan2Explore, per env and seed
     annotator: oracle                # shared stage: annotation
@@ -21,6 +21,10 @@ Example (every key but ``envs``, ``methods`` and ``steps`` has a default)::
     cpus_per_trial: 1                # torch threads and Ray CPUs of each trial
     retries: 1                       # a failed trial is retried this often, then reported
     out: results/doorkey             # relative to the spec file; default: next to it, named as it
+
+A method is a behaviour (``sensei.agent.behaviors.BEHAVIOR_TABLE``) or ``BEHAVIOR@LABEL``, the same
+behaviour as a method of its own (its ``method_overrides`` entry says how it differs), e.g.
+SENSEI's two switches side by side without multiplying every other method by a variant.
 
 The shared stages use ``presets`` and ``overrides`` only (not the method or variant ones),
 so every method and variant of one env and seed explores with the same R_psi.
@@ -72,14 +76,19 @@ class ExperimentSpec:
 
     def needs_shared(self) -> bool:
         """Whether any method explores with R_psi."""
-        return any(m in SEMANTIC_METHODS for m in self.methods)
+        return any(method_behavior(m) in SEMANTIC_METHODS for m in self.methods)
+
+
+def method_behavior(method: str) -> str:
+    """The behaviour a method runs: ``sensei@authors`` -> ``sensei``."""
+    return method.split("@", 1)[0]
 
 
 _INTS = ("steps", "collect_steps", "pairs", "distill_epochs", "finetune_steps", "cpus_per_trial", "retries")
 _LISTS = ("envs", "methods", "seeds", "presets", "overrides")
 #: Config keys of the shared stages that the spec sets itself, and the spec key that sets each.
 _OWN_KEYS = {"annotate": {"annotator": "annotator", "pairs": "pairs", "seed": "seeds", "progress": None},
-             "distill": {"epochs": "distill_epochs", "progress": None}}
+             "distill": {"epochs": "distill_epochs", "seed": "seeds", "progress": None}}
 #: The removed raw-flag keys and their replacements.
 _OLD_KEYS = {"annotate_args": "annotate", "distill_args": "distill"}
 
@@ -119,10 +128,12 @@ def _check(spec: ExperimentSpec) -> ExperimentSpec:
     if not all(isinstance(s, int) for s in spec.seeds):
         raise ConfigError(f"spec: seeds must be integers, got {spec.seeds}")
     for method in spec.methods:
-        if method not in BEHAVIORS:
-            close = difflib.get_close_matches(method, BEHAVIORS, n=1)
+        if not isinstance(method, str) or method_behavior(method) not in BEHAVIORS or method.endswith("@") \
+                or "/" in method:
+            close = difflib.get_close_matches(str(method), BEHAVIORS, n=1)
             hint = f"; did you mean {close[0]!r}?" if close else ""
-            raise ConfigError(f"spec: unknown method {method!r} (known: {', '.join(BEHAVIORS)}){hint}")
+            raise ConfigError(f"spec: unknown method {method!r} (known: {', '.join(BEHAVIORS)}, or "
+                              f"BEHAVIOR@LABEL such as sensei@authors){hint}")
     for method in spec.method_overrides:
         if method not in spec.methods:
             raise ConfigError(f"spec: method_overrides names {method!r}, which is not in methods {spec.methods}")

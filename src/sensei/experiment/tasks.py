@@ -23,7 +23,8 @@ from pathlib import Path
 from typing import Any, Optional
 
 from sensei.errors import ConfigError
-from sensei.experiment.spec import MODEL_FREE_METHODS, SEMANTIC_METHODS, ExperimentSpec, stage_settings
+from sensei.experiment.spec import (MODEL_FREE_METHODS, SEMANTIC_METHODS, ExperimentSpec, method_behavior,
+                                   stage_settings)
 
 #: Phases whose ``cfg`` keyword is a whole config (sent as :func:`sensei.config.to_dict`).
 CONFIG_PHASES = ("collect", "train", "explore")
@@ -115,7 +116,7 @@ def _shared_task(spec: ExperimentSpec, out: Path, env: str, seed: int) -> Task:
     annotate = {"run_dir": str(collect), **stage_settings(spec, "annotate"), "annotator": spec.annotator,
                 "pairs": spec.pairs, "seed": seed, "progress": False}
     distill = {"run_dir": str(collect), "out": str(motif), **stage_settings(spec, "distill"),
-               "epochs": spec.distill_epochs, "progress": False}
+               "epochs": spec.distill_epochs, "seed": seed, "progress": False}  # R_psi per seed, too
     steps = (
         _train_step("collect", "collect", spec, env, seed, [], collect, spec.collect_steps),
         Step("annotate", "annotate", annotate, collect),
@@ -138,13 +139,13 @@ def build_tasks(spec: ExperimentSpec, out: Path) -> list[Task]:
                 for method in spec.methods:
                     run_dir = base / "explore" / f"{method}-s{seed}"
                     extra = [*spec.method_overrides.get(method, []), *variant_overrides]
-                    if method in SEMANTIC_METHODS:
+                    if method_behavior(method) in SEMANTIC_METHODS:
                         step = _train_step("explore", "explore", spec, env, seed, extra, run_dir, spec.steps,
-                                           behavior=method, motif=str(shared[seed].run_dir))
+                                           behavior=method_behavior(method), motif=str(shared[seed].run_dir))
                         deps: tuple[str, ...] = (shared[seed].id,)
                     else:
                         step = _train_step("explore", "train", spec, env, seed, extra, run_dir, spec.steps,
-                                           behavior=method)
+                                           behavior=method_behavior(method))
                         deps = ()
                     task = Task(f"{env}/{variant}/explore/{method}-s{seed}", "explore", env, variant, method, seed,
                                 (step,), deps)
@@ -158,7 +159,7 @@ def build_tasks(spec: ExperimentSpec, out: Path) -> list[Task]:
 def _finetune_tasks(spec: ExperimentSpec, base: Path, env: str, variant: str,
                     explore: dict[tuple[str, int], Task]) -> list[Task]:
     """Finetuning from every explored world model, and from scratch (configured like the first one)."""
-    with_model = [m for m in spec.methods if m not in MODEL_FREE_METHODS]
+    with_model = [m for m in spec.methods if method_behavior(m) not in MODEL_FREE_METHODS]
     tasks = []
     overrides = ["run.progress=false", f"agent.threads={spec.cpus_per_trial}"]
     for seed in spec.seeds:

@@ -77,15 +77,17 @@ def _relabel(args: argparse.Namespace) -> int:
     from sensei.motif.relabel import relabel
 
     model = load_reward_model(args.motif, device=args.device)
-    normalize, clip = True, None
+    normalize, clip, center = True, None, False
     if (args.run_dir / CONFIG_FILE).exists():  # score as the run's exploration did
         from sensei.config import read_config
+        from sensei.variants import reward_options
 
-        run_motif = read_config(args.run_dir / CONFIG_FILE).motif
-        normalize, clip = run_motif.normalize, run_motif.clip
-    normalize = normalize if args.raw is None else not args.raw
+        options = reward_options(read_config(args.run_dir / CONFIG_FILE))
+        normalize, clip, center = options["normalize"], options["clip"], options["center"]
+    if args.raw is not None:
+        normalize, center = not args.raw, False if args.raw else center
     clip = clip if args.clip is None else args.clip
-    report = relabel(args.run_dir, model, normalize=normalize, clip=clip, batch_size=args.batch_size,
+    report = relabel(args.run_dir, model, normalize=normalize, clip=clip, center=center, batch_size=args.batch_size,
                      limit=args.limit, checkpoint=str(args.motif.resolve()), progress=not args.no_progress,
                      allow_env_mismatch=args.allow_env_mismatch)
     print(f"relabelled {report.relabelled} chunks ({report.already_done} already done by this model, "

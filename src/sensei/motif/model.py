@@ -159,9 +159,10 @@ class RewardModel:
         return str(self.metadata.get("weights_sha256", ""))
 
     def score(self, frames: np.ndarray, vector: np.ndarray | None = None, normalize: bool = True,
-              batch_size: int = 256, clip: float | None = None) -> np.ndarray:
+              batch_size: int = 256, clip: float | None = None, center: bool = False) -> np.ndarray:
         """r_sem (N,) float32 of uint8 frames (N, H, W, 3), resized to the input size if needed:
-        standardised with the training set's statistics (``normalize``), then clipped to +-``clip``."""
+        standardised with the training set's statistics (``normalize``) or only centred on their
+        mean (``center``), then clipped to +-``clip``."""
         frames = prepare_frames(frames, self.input_size)
         if self.uses_vector:
             if vector is None:
@@ -172,6 +173,8 @@ class RewardModel:
         rewards = raw_rewards(self.net, frames, vector, batch_size, self.device)
         if normalize:
             rewards = (rewards - self.stats.mean) / max(self.stats.std, 1e-8)
+        elif center:
+            rewards = rewards - self.stats.mean
         if clip is not None:
             rewards = np.clip(rewards, -clip, clip)
         return rewards.astype(np.float32)

@@ -40,9 +40,9 @@ class RelabelReport:
     from_image: int  # steps scored from the 64x64 agent image (frame not kept), resized
 
 
-def model_key(model: RewardModel, normalize: bool, clip: float | None = None) -> str:
+def model_key(model: RewardModel, normalize: bool, clip: float | None = None, center: bool = False) -> str:
     """What identifies the r_sem values a model writes."""
-    key = f"{model.fingerprint}:{'normalized' if normalize else 'raw'}"
+    key = f"{model.fingerprint}:{'normalized' if normalize else 'centered' if center else 'raw'}"
     return key if clip is None else f"{key}:clip{clip:g}"
 
 
@@ -91,9 +91,10 @@ def _file_id(path: Path) -> list[int]:
 
 def relabel(run_dir: str | Path, model: RewardModel, normalize: bool = True, batch_size: int = 256,
             limit: int | None = None, checkpoint: str | None = None, progress: bool = True,
-            clip: float | None = None, allow_env_mismatch: bool = False) -> RelabelReport:
+            clip: float | None = None, allow_env_mismatch: bool = False, center: bool = False) -> RelabelReport:
     """Score every chunk of ``run_dir``'s replay not yet scored by ``model`` (or changed since), standardised
-    when ``normalize`` and clipped to +-``clip`` (pass the run's ``motif.normalize`` / ``motif.clip`` so the
+    when ``normalize`` (else centred when ``center``) and clipped to +-``clip`` (pass
+    ``sensei.variants.reward_options(run_cfg)`` so the
     relabelled r_sem matches what exploration stores); at most ``limit`` chunks. A model distilled on
     another env than the run's is refused unless ``allow_env_mismatch``."""
     from sensei.annotate.job import env_id_of
@@ -104,7 +105,7 @@ def relabel(run_dir: str | Path, model: RewardModel, normalize: bool = True, bat
     if not names:
         raise SenseiError(f"{run_dir} has no replay chunks under {run_dir / REPLAY_DIR}")
     check_env(model, env_id_of(run_dir), allow_env_mismatch)
-    key = model_key(model, normalize, clip)
+    key = model_key(model, normalize, clip, center)
     manifest = read_manifest(run_dir)
     done = manifest.setdefault("chunks", {})
     todo = [name for name in names if done.get(name, {}).get("model") != key
@@ -113,7 +114,7 @@ def relabel(run_dir: str | Path, model: RewardModel, normalize: bool = True, bat
         todo, rest = todo[:limit], todo[limit:]
     else:
         rest = []
-    manifest.update({"model": key, "checkpoint": checkpoint, "normalize": normalize})
+    manifest.update({"model": key, "checkpoint": checkpoint, "normalize": normalize, "center": center})
     from_frames = from_image = 0
     from sensei import guard
 
@@ -122,7 +123,8 @@ def relabel(run_dir: str | Path, model: RewardModel, normalize: bool = True, bat
             steps = read_chunk(run_dir, name, keys=MODEL_KEYS, views=(model_view(model),))
             frames, vectors, n_frames = model_inputs(steps, model)
             add_step_key(run_dir, name, "r_sem",
-                         model.score(frames, vectors, normalize=normalize, batch_size=batch_size, clip=clip))
+                         model.score(frames, vectors, normalize=normalize, batch_size=batch_size, clip=clip,
+                                     center=center))
             done[name] = {"model": key, "from_frames": n_frames, "from_image": len(frames) - n_frames,
                           "file": _file_id(run_dir / name)}
             atomic_write_text(run_dir / RELABEL_MANIFEST_FILE, json.dumps(manifest, indent=1) + "\n")

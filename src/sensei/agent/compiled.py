@@ -1,0 +1,81 @@
+"""``agent.compile``: the fixed-shape pieces of the train step through ``torch.compile`` (inductor).
+
+What is compiled (:data:`PIECES`) are the forward passes that repeat with the same shapes every
+update and whose backward AOTAutograd compiles with them: the world-model loss (encoder, RSSM
+observe loop, decoder, heads), the ensemble loss, and the imagination rollout. The optimiser
+steps, the return normalisers' EMA updates and SENSEI's switch stay eager (they are cheap and
+full of Python state). On a CPU, inductor's C++ backend needs a C++ compiler; without one the
+agent warns once and runs eagerly.
+
+Compiling costs minutes on a 2-core CPU, so the compiled graphs are cached on disk
+(inductor's FX-graph cache and AOTAutograd cache, in ``agent.compile_cache`` or
+``$SENSEI_CACHE_DIR/inductor``): a resumed run, or a second run with the same shapes, loads
+them instead of compiling again. ``benchmarks/compile_step.py`` measures each piece.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import torch
+
+from sensei.errors import warn
+
+if TYPE_CHECKING:
+    from sensei.agent.agent import Agent
+
+PIECES = ("world_model", "ensemble", "imagine")
+
+
+def compiler_available() -> bool:
+    """Whether inductor's CPU backend can build kernels here (a C++ compiler on PATH or in $CXX)."""
+    cxx = os.environ.get("CXX")
+    return bool((cxx and shutil.which(cxx)) or shutil.which("g++") or shutil.which("c++") or shutil.which("clang++"))
+
+
+def configure_cache(directory: str | os.PathLike | None = None) -> Path:
+    """Point inductor's persistent caches at ``directory`` (default ``$SENSEI_CACHE_DIR/inductor``)."""
+    from sensei.agent.precision import cache_dir
+
+    path = Path(directory) if directory else cache_dir() / "inductor"
+    path.mkdir(parents=True, exist_ok=True)
+    os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", str(path))
+    os.environ.setdefault("TORCHINDUCTOR_FX_GRAPH_CACHE", "1")
+    os.environ.setdefault("TORCHINDUCTOR_AUTOGRAD_CACHE", "1")
+    try:
+        import torch._inductor.config as inductor_config
+
+        inductor_config.fx_graph_cache = True
+        if hasattr(inductor_config, "autograd_cache"):
+            inductor_config.autograd_cache = True
+    except Exception:  # noqa: BLE001 - an older torch without these knobs: the env vars still apply
+        pass
+    return Path(os.environ["TORCHINDUCTOR_CACHE_DIR"])
+
+
+def compile_agent(agent: "Agent", pieces: tuple[str, ...] = PIECES, cache: str | None = None) -> tuple[str, ...]:
+    """Replace ``pieces`` of ``agent`` by compiled versions in place; returns the pieces compiled
+    (none, with one warning, where no C++ compiler is found for a CPU run)."""
+    unknown = sorted(set(pieces) - set(PIECES))
+    if unknown:
+        raise ValueError(f"unknown compile piece(s) {', '.join(unknown)}; known: {', '.join(PIECES)}")
+    if agent.device.type == "cpu" and not compiler_available():
+        warn("agent.compile=true but no C++ compiler (g++, c++, clang++ or $CXX) was found for inductor's CPU "
+             "backend; running eagerly (install g++ to compile)")
+        return ()
+    configure_cache(cache)
+    done = []
+    wm = agent.world_model
+    if "world_model" in pieces:
+        wm.loss = torch.compile(wm.loss, dynamic=False)
+        done.append("world_model")
+    if "ensemble" in pieces and agent.ensemble is not None:
+        agent.ensemble.loss = torch.compile(agent.ensemble.loss, dynamic=False)
+        done.append("ensemble")
+    if "imagine" in pieces:
+        wm.imagine = torch.compile(wm.imagine, dynamic=False)
+        done.append("imagine")
+    return tuple(done)

@@ -1,0 +1,67 @@
+"""agent.compile: compiled pieces agree with eager on fixed inputs; no compiler means eager with a warning."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from sensei.agent import Agent
+from sensei.agent import compiled as compiled_mod
+from sensei.config import load_config
+
+OBS = gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)})
+
+
+def _batch(b=2, t=8, actions=3):
+    rng = np.random.default_rng(0)
+    batch = {"image": torch.from_numpy(rng.integers(0, 256, (b, t, 64, 64, 3), dtype=np.uint8)),
+             "action": torch.nn.functional.one_hot(torch.from_numpy(rng.integers(0, actions, (b, t))), actions).float(),
+             "reward": torch.from_numpy(rng.normal(size=(b, t)).astype(np.float32)),
+             "is_first": torch.zeros(b, t, dtype=torch.bool), "is_terminal": torch.zeros(b, t, dtype=torch.bool)}
+    batch["is_first"][:, 0] = True
+    return batch
+
+
+def _agent(compile_: bool, tmp_path) -> Agent:
+    torch.manual_seed(0)
+    cfg = load_config("debug", ["behavior.name=p2e", "agent.device=cpu", "agent.batch_size=2", "agent.batch_length=8",
+                                f"agent.compile={str(compile_).lower()}", f"agent.compile_cache={tmp_path / 'cache'}"])
+    return Agent(OBS, gym.spaces.Discrete(3), cfg)
+
+
+def test_without_a_compiler_the_agent_warns_once_and_runs_eagerly(monkeypatch, tmp_path, capsys):
+    monkeypatch.setattr(compiled_mod, "compiler_available", lambda: False)
+    agent = _agent(True, tmp_path)
+    assert agent.compiled == ()
+    assert capsys.readouterr().err.count("no C++ compiler") == 1
+    agent.train_step(_batch())
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not compiled_mod.compiler_available(), reason="no C++ compiler for inductor")
+def test_compiled_world_model_loss_and_gradients_match_eager(tmp_path):
+    """Debug size, one update's world-model loss and gradients: compiled vs eager within 1e-4 relative
+    (inductor reorders float sums; measured differences here ~1e-6). Compiling takes ~1-2 min on 2 cores."""
+    import torch._inductor.config as inductor_config
+
+    # The RSSM samples its latents: make compiled random ops draw from eager's generator, as eager does.
+    inductor_config.fallback_random = True
+    eager, comp = _agent(False, tmp_path), _agent(True, tmp_path)
+    comp.nets.load_state_dict(eager.nets.state_dict())
+    assert "world_model" in comp.compiled
+    results = []
+    for agent in (eager, comp):
+        data = agent._prepare(_batch())
+        torch.manual_seed(1)
+        loss, parts, _ = agent.world_model.loss(data)
+        agent.world_model.zero_grad()
+        loss.backward()
+        grads = torch.cat([p.grad.flatten() for p in agent.world_model.parameters() if p.grad is not None])
+        results.append((loss.detach(), {k: v.detach() for k, v in parts.items()}, grads))
+    (l0, p0, g0), (l1, p1, g1) = results
+    torch.testing.assert_close(l1, l0, rtol=1e-4, atol=1e-4)
+    for name in p0:
+        torch.testing.assert_close(p1[name], p0[name], rtol=1e-4, atol=1e-4)
+    assert torch.linalg.vector_norm(g1 - g0) <= 1e-3 * torch.linalg.vector_norm(g0)
