@@ -62,7 +62,7 @@ def measure_peak(threads: int) -> dict:
 
     torch.set_num_threads(threads)
     return {"impl": "peak", "threads": threads, "size": PEAK_SIZE,
-            **{f"{name}_gflops": matmul_peak(name) for name in PRECISIONS}}
+            **{f"{name}_gflops": matmul_peak(name) for name in ("fp32", "bf16")}}
 
 
 def counted_update(update) -> float:
