@@ -65,3 +65,11 @@ def test_compiled_world_model_loss_and_gradients_match_eager(tmp_path):
     for name in p0:
         torch.testing.assert_close(p1[name], p0[name], rtol=1e-4, atol=1e-4)
     assert torch.linalg.vector_norm(g1 - g0) <= 1e-3 * torch.linalg.vector_norm(g0)
+
+
+def test_an_unknown_piece_is_a_config_error(tmp_path):
+    from sensei.errors import ConfigError
+
+    cfg = load_config("debug", ["agent.device=cpu", "agent.compile=true", "agent.compile_pieces=[decoder]"])
+    with pytest.raises(ConfigError, match="agent.compile_pieces"):
+        Agent(OBS, gym.spaces.Discrete(3), cfg)

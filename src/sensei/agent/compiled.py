@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 
 import torch
 
-from sensei.errors import warn
+from sensei.errors import ConfigError, warn
 
 if TYPE_CHECKING:
     from sensei.agent.agent import Agent
@@ -61,7 +61,7 @@ def compile_agent(agent: "Agent", pieces: tuple[str, ...] = PIECES, cache: str |
     (none, with one warning, where no C++ compiler is found for a CPU run)."""
     unknown = sorted(set(pieces) - set(PIECES))
     if unknown:
-        raise ValueError(f"unknown compile piece(s) {', '.join(unknown)}; known: {', '.join(PIECES)}")
+        raise ConfigError(f"agent.compile_pieces: unknown piece(s) {', '.join(unknown)}; known: {', '.join(PIECES)}")
     if agent.device.type == "cpu" and not compiler_available():
         warn("agent.compile=true but no C++ compiler (g++, c++, clang++ or $CXX) was found for inductor's CPU "
              "backend; running eagerly (install g++ to compile)")
