@@ -243,16 +243,10 @@ def machine_info() -> dict:
     """What the numbers depend on: CPU, cores, load (other processes running), torch version."""
     import torch
 
-    cpu = platform.processor()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            cpu = next(line.split(":", 1)[1].strip() for line in fh if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    from sensei.agent.precision import cpu_bf16_flags
+    from sensei.agent.precision import cpu_bf16_flags, cpu_model
 
     flags = cpu_bf16_flags()
-    return {"cpu": cpu, "cpu_bf16": ", ".join(flags) if flags else "none (no amx_bf16 / avx512_bf16)",
+    return {"cpu": cpu_model(), "cpu_bf16": ", ".join(flags) if flags else "none (no amx_bf16 / avx512_bf16)",
             "cores": os.cpu_count(), "torch": torch.__version__, "python": platform.python_version(),
             "loadavg_1m_start": os.getloadavg()[0]}
 

@@ -164,11 +164,6 @@ def write_checkpoint(run_dir: str | Path, state: dict[str, Any]) -> None:
     atomic_save(latest, lambda tmp: Path(tmp).write_bytes(buf.getvalue()), before_replace=rotate)
 
 
-def spec_switch(cfg: Config) -> bool:
-    """Whether the run's behaviour has SENSEI's switch (its variant is worth a log line)."""
-    return behavior_spec(cfg.behavior.name).switch
-
-
 class ActionCodec:
     """The one conversion from the policy's normalised actions (what the replay stores) to env units.
 
@@ -352,7 +347,7 @@ class Trainer:
         progress = ProgressBar(cfg.run.steps, f"{cfg.behavior.name} {cfg.env.id}", done=counters["env_steps"],
                                enabled=cfg.run.progress, fields={"status": status_parts(counters)},
                                eta_after=cfg.run.prefill)  # random prefill steps are far faster: not in the ETA
-        progress.print(f"{agent.precision.reason}; {describe_variant(cfg)}" if spec_switch(cfg)
+        progress.print(f"{agent.precision.reason}; {describe_variant(cfg)}" if behavior_spec(cfg.behavior.name).switch
                        else agent.precision.reason)
         if resumed:
             progress.print(f"resumed {self.run_dir} at step {counters['env_steps']} "

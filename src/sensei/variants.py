@@ -84,7 +84,7 @@ def unresolve_variant(cfg: Any) -> Any:
     of ``behavior.variant`` on such a config changes it too.
     """
     table = VARIANTS[cfg.behavior.variant]
-    if "motif.center" in table and any(_get(cfg, key) is None for key in VARIANT_KEYS if key != "motif.center"):
+    if any(_get(cfg, key) is None for key in VARIANT_KEYS if key != "motif.center"):
         return cfg  # the new form (motif.center is new: old configs hold it at null)
     for key in VARIANT_KEYS:
         if _get(cfg, key) is not None and _get(cfg, key) == table[key]:

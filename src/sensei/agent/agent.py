@@ -100,7 +100,6 @@ class Agent:
             from sensei.agent.compiled import compile_agent
 
             self.compiled = compile_agent(self, tuple(agent_cfg.compile_pieces), agent_cfg.compile_cache)
-        self._update = self._update_impl
 
     # -- spaces -------------------------------------------------------------------------------
     @staticmethod
@@ -191,7 +190,7 @@ class Agent:
 
     def train_step(self, batch: dict[str, Tensor]) -> dict[str, float]:
         """One update of the world model, the ensemble and the actor-critic(s) on a (B, T) batch."""
-        metrics = self._update(self._prepare(batch))
+        metrics = self._update_impl(self._prepare(batch))
         self.train_steps += 1
         names = list(metrics)
         values = torch.stack([metrics[name].detach().float().reshape(()) for name in names]).cpu().tolist()

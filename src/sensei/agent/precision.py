@@ -90,31 +90,28 @@ def measure_cpu_speedup(size: int = MATMUL_SIZE, reps: int = 3) -> float:
     return fp32 / max(bf16, 1e-12)
 
 
-def cpu_speedup(use_cache: bool = True) -> float:
+def cpu_speedup() -> float:
     """The measured bf16 speedup of this machine, from the cache when it holds one."""
     path = cache_dir() / "precision.json"
     key = _machine_key()
-    cached: dict = {}
-    if use_cache:
-        try:
-            cached = json.loads(path.read_text())
-            if isinstance(cached, dict) and isinstance(cached.get(key), dict):
-                return float(cached[key]["speedup"])
-        except (OSError, ValueError, KeyError, TypeError):
-            cached = {}
+    try:
+        cached = json.loads(path.read_text())
+        if isinstance(cached, dict) and isinstance(cached.get(key), dict):
+            return float(cached[key]["speedup"])
+    except (OSError, ValueError, KeyError, TypeError):
+        cached = {}
     speedup = measure_cpu_speedup()
-    if use_cache:
-        cached = cached if isinstance(cached, dict) else {}
-        cached[key] = {"speedup": speedup, "cpu": cpu_model(), "flags": list(cpu_bf16_flags()),
-                       "torch": torch.__version__, "threads": torch.get_num_threads(),
-                       "measured": time.strftime("%Y-%m-%dT%H:%M:%S")}
-        try:
-            from sensei.utils import atomic_write_text
+    cached = cached if isinstance(cached, dict) else {}
+    cached[key] = {"speedup": speedup, "cpu": cpu_model(), "flags": list(cpu_bf16_flags()),
+                   "torch": torch.__version__, "threads": torch.get_num_threads(),
+                   "measured": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    try:
+        from sensei.utils import atomic_write_text
 
-            path.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write_text(path, json.dumps(cached, indent=1))
-        except OSError:
-            pass  # a read-only home: measure again next time
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(path, json.dumps(cached, indent=1))
+    except OSError:
+        pass  # a read-only home: measure again next time
     return speedup
 
 
