@@ -118,11 +118,13 @@ class BehaviorConfig:
     variant: Literal["offset_free", "authors", "paper"] = DEFAULT_VARIANT  # offset_free (default), authors, paper
     r_dis: Optional[Literal["std", "variance"]] = None  # across members; authors std, paper variance
     switch_on: Optional[Literal["reward", "return"]] = None  # s_t: authors the r_sem return, paper predicted r_sem
-    threshold: Optional[Literal["scale", "quantile"]] = None  # authors max(1, P_k - P_5), paper EMA k-quantile
+    # authors max(1, P_k - P_5); paper an EMA of the batch k-quantile; standardized (offset_free) the same
+    # EMA taken in units of the batch's std about its mean, so a drifting head level cannot outrun it
+    threshold: Optional[Literal["scale", "quantile", "standardized"]] = None
     continuation: Optional[Literal["mode", "probability"]] = None  # imagined discount: authors mode, paper prob.
-    # Early phase: while the r_sem head's spread across imagined states is below this fraction of
-    # R_psi's spread on its training data, SENSEI stays in "explore" (0 disables; threshold=quantile only).
-    min_spread: float = 0.05  # explore-only until the r_sem head's std across states >= this x R_psi's std on D_init
+    # Early phase (off by default): while the r_sem head's spread across imagined states is below this
+    # fraction of R_psi's spread on its training data, SENSEI stays in "explore" (quantile thresholds only).
+    min_spread: float = 0.0  # explore-only until the r_sem head's std across states >= this x R_psi's std on D_init
     normalize_weights: bool = True  # weights / sum(explore weights), in both variants
 
 

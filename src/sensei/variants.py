@@ -25,7 +25,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # The default: the authors' r_dis, continuation and raw clipped R_psi with the paper's switch.
     # R_psi is centred on its training-set mean (not scaled), which removes its arbitrary offset
     # from everything downstream (the switch, and the value of staying alive under `mode`).
-    "offset_free": {"behavior.r_dis": "std", "behavior.switch_on": "reward", "behavior.threshold": "quantile",
+    "offset_free": {"behavior.r_dis": "std", "behavior.switch_on": "reward", "behavior.threshold": "standardized",
                     "behavior.continuation": "mode", "motif.normalize": False, "motif.center": True,
                     "motif.clip": 100.0},
     # The authors' public code: Plan2Explore's std of one-hot sample predictions, the switch on the
