@@ -34,7 +34,7 @@ def test_saved_config_keeps_the_variant_as_the_truth_and_says_what_it_resolves_t
     cfg = load_config("debug", ["behavior.name=sensei", "behavior.r_dis=variance"])  # one key set explicitly
     save_config(cfg, tmp_path / "config.yaml")
     text = (tmp_path / "config.yaml").read_text()
-    assert text.startswith("# behavior.variant=offset_free: ") and "behavior.threshold=quantile" in text
+    assert text.startswith("# behavior.variant=offset_free: ") and "behavior.threshold=standardized" in text
     assert "set explicitly: behavior.r_dis=variance" in text
     loaded = read_config(tmp_path / "config.yaml")
     authors = load_config([], ["behavior.variant=authors"], base=loaded)
@@ -104,7 +104,8 @@ def _batch(r_sem: torch.Tensor) -> tuple[dict, dict]:
 
 
 def test_explore_mode_until_the_r_sem_head_has_spread_out():
-    explorer = _explorer()
+    assert _explorer().cfg.min_spread == 0.0  # off by default: the standardised switch ranks from the start
+    explorer = _explorer(min_spread=0.05)
     flat = torch.full((15, 64), 0.3) + 1e-4 * torch.randn(15, 64)  # a head that still predicts one value
     _, metrics = explorer.weights(*_batch(flat))
     assert float(metrics["sensei/explore_fraction"]) == 1.0 and float(metrics["sensei/early_explore"]) == 1.0
@@ -116,6 +117,24 @@ def test_explore_mode_until_the_r_sem_head_has_spread_out():
     assert 0.05 <= np.mean(fractions[-20:]) <= 0.2  # about 1 - k = 0.1
     off = _explorer(min_spread=0.0)
     assert "sensei/early_explore" not in off.weights(*_batch(flat))[1]
+
+
+def test_the_standardized_threshold_follows_a_drifting_head_where_the_raw_quantile_ema_lags():
+    """The measured early regime: the head's level drifts by 1e-3 per update while its spread across
+    states is 1e-4. An EMA (0.99) of the raw quantile lags ~0.1 behind the level (99 x the drift), so
+    every state falls on one side of it; in the batch's standardised frame the estimate cannot lag."""
+    torch.manual_seed(0)
+    batches = [-1e-3 * i + 1e-4 * torch.randn(15, 64) for i in range(150)]
+    shares = {}
+    for threshold in ("quantile", "standardized"):
+        explorer = _explorer(threshold=threshold)
+        shares[threshold] = np.array([float(explorer.weights(*_batch(b))[1]["sensei/explore_fraction"])
+                                      for b in batches])
+    assert shares["quantile"][50:].max() == 0.0  # the lagging EMA sits above every state: all "go"
+    assert np.all(np.abs(shares["standardized"][50:] - 0.1) < 0.05)  # about 1 - k in every batch
+    flat = _explorer(threshold="standardized")  # the zero-initialised head: no spread, all "explore"
+    assert float(flat.weights(*_batch(torch.zeros(15, 64)))[1]["sensei/explore_fraction"]) == 1.0
+    assert not bool(flat.threshold.initialised)  # and the estimate is not seeded by it
 
 
 # -- SwitchWatch's band -------------------------------------------------------------------------------

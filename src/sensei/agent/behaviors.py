@@ -192,25 +192,50 @@ def switch_weights(explore: Tensor, explore_weights: dict[str, float], go_weight
 
 
 class QuantileEMA(nn.Module):
-    """Q_k as an EMA of the batch k-th quantile (paper Suppl. "Quantile estimation"; ``threshold: quantile``).
+    """Q_k as an EMA of the batch k-th quantile (paper Suppl. "Quantile estimation").
 
-    The first batch (after SENSEI's early phase, see :class:`ExplorationReward`) sets the estimate;
-    later ones fold in with ``value <- decay * value + (1 - decay) * q``.
+    ``threshold: quantile`` (the paper): the EMA runs on the quantile itself,
+    ``value <- decay * value + (1 - decay) * q``, seeded by the first batch.
+
+    ``threshold: standardized`` (offset_free): the same EMA, but of the quantile's place in the
+    batch, ``z = (q - mean) / std``, and the threshold is ``mean + std * EMA(z)`` of the current
+    batch. Why: while the r_sem head learns, its level drifts by far more per hundred updates
+    than it spreads across states (measured on DoorKey-8x8, 421 updates: mean -0.01 -> -0.35,
+    std across imagined states 2e-5 to 3e-4), so an EMA of the raw quantile lags outside the
+    batch's range and the switch is all-or-nothing, although the head already ranks states
+    (correlation 0.26 with its targets). In the standardised frame a level or scale drift cannot
+    outrun the estimate, about 1-k of the steps are explored in every batch, and the EMA still
+    smooths the quantile's batch-to-batch noise. A batch with no spread at all (the zero-initialised
+    head) is all "explore" and leaves the estimate alone.
     """
 
-    def __init__(self, k: float, decay: float):
+    def __init__(self, k: float, decay: float, standardized: bool = False):
         super().__init__()
-        self.k, self.decay = k, decay
-        self.register_buffer("value", torch.zeros(()))
+        self.k, self.decay, self.standardized = k, decay, standardized
+        self.register_buffer("value", torch.zeros(()))  # the quantile, or its z-score when standardized
         self.register_buffer("initialised", torch.zeros((), dtype=torch.bool))
+
+    def _fold(self, q: Tensor) -> None:
+        self.value.copy_(torch.where(self.initialised, self.decay * self.value + (1.0 - self.decay) * q, q))
+        self.initialised.fill_(True)
 
     @torch.no_grad()
     def update(self, s: Tensor) -> Tensor:
-        """Fold in the k-th quantile of ``s`` and return the new estimate."""
-        q = torch.quantile(s.detach().flatten().float(), self.k)
-        self.value.copy_(torch.where(self.initialised, self.decay * self.value + (1.0 - self.decay) * q, q))
-        self.initialised.fill_(True)
-        return self.value
+        """Fold in this batch's k-th quantile of ``s`` and return the threshold for ``s``."""
+        s = s.detach().flatten().float()
+        q = torch.quantile(s, self.k)
+        if not self.standardized:
+            self._fold(q)
+            return self.value.clone()
+        mean, std = s.mean(), s.std()
+        if not bool(std > 1e-6 * (mean.abs() + 1e-6)):  # no spread to place the quantile in
+            return s.min()
+        self._fold((q - mean) / std)
+        return mean + std * self.value
+
+    def current(self) -> Tensor:
+        """The estimate as stored (a z-score when standardized), for logging without a batch."""
+        return self.value.clone()
 
 
 class PercentileScale(nn.Module):
@@ -236,16 +261,16 @@ class ExplorationReward(nn.Module):
 
     ``cfg`` must be resolved (:func:`resolve_variant`) when the behaviour has a switch.
 
-    The early phase (``behavior.min_spread``, quantile thresholds only): while the r_sem head still
-    predicts nearly one value for every imagined state, a quantile of its predictions splits the
-    states on noise, and an EMA of it seeded then lags the head for hundreds of updates once it
-    learns. Until the head's std across the batch's imagined states reaches ``min_spread`` x
+    The early phase (``behavior.min_spread`` > 0, quantile thresholds; off by default): until the
+    r_sem head's std across the batch's imagined states reaches ``min_spread`` x
     :attr:`reference_spread` (R_psi's std on its training data, in the units the replay stores; set
-    by the trainer), every step is in "explore": with nothing known to be interesting there is
-    nowhere to "go", so the agent explores by disagreement (Plan2Explore-like), which also widens
-    the data the head learns from. Logged as ``sensei/early_explore``; the quantile EMA is seeded by
-    the first batch after it. The head's spread is logged as ``sensei/r_sem_spread`` whenever r_sem
-    is a source, so a reader sees when the head has learnt.
+    by the trainer), every step is in "explore" (Plan2Explore-like: nothing is known to be
+    interesting yet), logged as ``sensei/early_explore``; the quantile EMA is seeded by the first
+    batch after it. Off by default because the standardised threshold (offset_free) uses the head's
+    ranking from the first update, and that ranking is informative long before its spread is large
+    (see :class:`QuantileEMA`). The head's spread is logged as ``sensei/r_sem_spread`` whenever r_sem
+    is a source, and its fit to R_psi on the replay as ``wm/r_sem_fit``, so a reader sees when the
+    head has learnt.
     """
 
     def __init__(self, cfg: BehaviorConfig):
@@ -267,8 +292,10 @@ class ExplorationReward(nn.Module):
             if cfg.threshold is None or cfg.switch_on is None:
                 raise ConfigError("behavior.threshold / behavior.switch_on are unset; build the config with "
                                   "load_config or sensei.agent.behaviors.resolve_variant")
-            threshold_cls = PercentileScale if cfg.threshold == "scale" else QuantileEMA
-            self.threshold = threshold_cls(cfg.quantile, cfg.quantile_ema)
+            if cfg.threshold == "scale":
+                self.threshold = PercentileScale(cfg.quantile, cfg.quantile_ema)
+            else:
+                self.threshold = QuantileEMA(cfg.quantile, cfg.quantile_ema, cfg.threshold == "standardized")
 
     def weights(self, rewards: dict[str, Tensor], returns: dict[str, tuple[Tensor, Tensor]]
                 ) -> tuple[dict[str, Tensor | float], dict[str, Tensor]]:
@@ -290,19 +317,22 @@ class ExplorationReward(nn.Module):
         if self.threshold is None:
             return dict(self.explore_weights), metrics
         s = rewards["r_sem"] if self.cfg.switch_on == "reward" else returns["r_sem"][0]
-        early = (self.cfg.threshold == "quantile" and self.cfg.min_spread > 0 and bool(self.reference_spread)
+        quantile = self.cfg.threshold in ("quantile", "standardized")
+        early = (quantile and self.cfg.min_spread > 0 and bool(self.reference_spread)
                  and bool(spread < self.cfg.min_spread * self.reference_spread))
         if early:  # all "explore"; the quantile EMA is seeded by the first batch after the early phase
             assert isinstance(self.threshold, QuantileEMA)
-            threshold = self.threshold.value
+            threshold = s.detach().float().min() if self.threshold.standardized else self.threshold.current()
             explore = torch.ones_like(s, dtype=torch.bool)
         else:
             threshold = self.threshold.update(s)
             explore = s.detach() >= threshold
-        if self.cfg.threshold == "quantile" and self.cfg.min_spread > 0 and self.reference_spread:
+        if quantile and self.cfg.min_spread > 0 and self.reference_spread:
             metrics["sensei/early_explore"] = torch.tensor(float(early))
         weights = switch_weights(explore, self.explore_weights, self.go_weights)
         metrics.update({"sensei/threshold": threshold.clone(), "sensei/explore_fraction": explore.float().mean()})
+        if self.cfg.threshold == "standardized":
+            metrics["sensei/threshold_z"] = self.threshold.current()
         return weights, metrics
 
 

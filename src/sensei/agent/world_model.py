@@ -102,6 +102,13 @@ class RSSM(nn.Module):
         return torch.stack(deters, 1), torch.stack(stochs, 1), torch.stack(post_probs, 1)
 
 
+def _correlation(pred: Tensor, target: Tensor) -> Tensor:
+    """Pearson correlation of two flat tensors; 0 where either is constant."""
+    pred, target = pred.float() - pred.float().mean(), target.float() - target.float().mean()
+    denom = (pred.pow(2).sum() * target.pow(2).sum()).sqrt()
+    return torch.where(denom > 0, (pred * target).sum() / denom.clamp_min(1e-12), torch.zeros(()))
+
+
 class WorldModel(nn.Module):
     """Encoder, RSSM, image/vector decoders, continue head and named twohot scalar heads.
 
@@ -224,10 +231,15 @@ class WorldModel(nn.Module):
         cont_target = (~data["is_terminal"]).flatten().float()
         parts["cont"] = F.binary_cross_entropy_with_logits(self.cont_head(flat_feat).squeeze(-1).float(), cont_target)
         detached_feat = flat_feat.detach()
+        head_logits = {}
         for name, head in self.heads.items():
-            head_in = flat_feat if self.head_grads[name] else detached_feat
-            parts[name] = self.twohot.loss(head(head_in), data[name].flatten()).mean()
+            head_logits[name] = head(flat_feat if self.head_grads[name] else detached_feat)
+            parts[name] = self.twohot.loss(head_logits[name], data[name].flatten()).mean()
         total = sum(parts.values()) + kl_loss.mean()
+        with torch.no_grad():  # how well each head tells the batch's states apart (not a loss)
+            for name in self.heads:
+                parts[f"{name}_fit"] = _correlation(self.twohot.decode(head_logits[name].detach()),
+                                                    data[name].flatten())
         parts["dyn_kl"] = dyn_kl.mean()
         parts["rep_kl"] = rep_kl.mean()
         post = {"deter": deter, "stoch": stoch}
