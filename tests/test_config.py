@@ -69,7 +69,7 @@ def test_variant_fills_every_key_left_unset_and_keeps_the_ones_set():
     default = resolve_variant(cfg)
     assert (default.behavior.r_dis, default.behavior.switch_on, default.behavior.threshold,
             default.behavior.continuation, default.motif.normalize, default.motif.center, default.motif.clip) == (
-        "std", "reward", "quantile", "mode", False, True, 100.0)
+        "std", "reward", "standardized", "mode", False, True, 100.0)
     authors = resolve_variant(load_config("debug", ["behavior.variant=authors"]))
     assert (authors.behavior.r_dis, authors.behavior.switch_on, authors.behavior.threshold,
             authors.behavior.continuation, authors.motif.normalize, authors.motif.center, authors.motif.clip) == (
@@ -131,7 +131,7 @@ def test_the_demo_is_a_preset_of_the_pipeline():
     assert (cfg.pipeline.collect_steps, cfg.pipeline.explore_steps, cfg.distill.epochs) == (3000, 4000, 8)
 
 
-def test_every_key_has_help_text_from_its_field_comment(capsys):
+def test_every_key_has_help_text_from_its_field_metadata(capsys):
     from sensei.cli import main
     from sensei.config import all_keys, keys_help
 
@@ -149,3 +149,93 @@ def test_config_that_did_nothing_is_gone():
     from sensei.config import all_keys
 
     assert not {"replay.recent_fraction", "agent.image_loss"} & set(all_keys())
+
+
+def test_help_and_range_live_in_each_fields_metadata():
+    import dataclasses
+
+    from sensei.config import keys_help, ranges
+    from sensei.config.schema import SECTIONS
+
+    for name, cls in SECTIONS.items():
+        for f in dataclasses.fields(cls):
+            assert f.metadata["help"], f"{name}.{f.name} has no help text"
+    helps = {key: text for key, _, text in keys_help()}
+    assert helps["behavior.quantile"] == SECTIONS["behavior"].__dataclass_fields__["quantile"].metadata["help"]
+    assert ranges()["behavior.quantile"] == "(0, 1)" and ranges()["agent.bins"] == ">= 2"
+    assert "behavior.chi" not in ranges()  # a field without a range
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"behavior.quantile": 1.5}, "behavior.quantile must lie in (0, 1), got 1.5; fix it with --set behavior.quantile="),
+    ({"agent.model_lr": 0.0}, "agent.model_lr must be > 0, got 0.0"),
+    ({"distill.grid_lr": [1e-4, -1.0]}, "each value of distill.grid_lr must be > 0"),
+])
+def test_a_range_violation_names_the_key_and_the_fix(changes, message):
+    with pytest.raises(ConfigError) as err:
+        load_config("default", changes)
+    assert message in str(err.value)
+
+
+def test_typed_changes_are_the_command_lines_texts_read_once():
+    from sensei.config import parse_override
+
+    texts = ["agent.model_lr=1e-5", "env.parallel=true", "env.max_steps=null", "env.kwargs.foo=[1, 2]",
+             "run.task=1", "annotate.job=null", "distill.grid_lr=[1e-4, 3e-5]", "agent.size=tiny"]
+    typed = {"agent.model_lr": 1e-5, "env.parallel": True, "env.max_steps": None, "env.kwargs.foo": [1, 2],
+             "run.task": "1", "annotate.job": None, "distill.grid_lr": (1e-4, 3e-5), "agent.size": "tiny"}
+    assert dict(parse_override(t) for t in texts) == {**typed, "distill.grid_lr": [1e-4, 3e-5]}
+    assert load_config("debug", typed) == load_config("debug", texts)
+    assert load_config("debug", {"run.task": "1"}).run.task == "1"  # a text field keeps text as written
+    with pytest.raises(ConfigError, match="env.parallel: expected true or false, got 'true'"):
+        load_config("debug", {"env.parallel": "true"})  # typed: the text "true" is not a bool
+    with pytest.raises(ConfigError, match="did you mean 'agent.size'"):
+        parse_override("agent.sise=tiny")
+
+
+def test_typed_changes_round_trip_through_a_run_folder(tmp_path):
+    from sensei.phases import finetune_config
+
+    cfg = load_config(["keyroom", "debug"], {"behavior.variant": "authors", "distill.grid_lr": [1e-4],
+                                             "env.kwargs.views": ["right"], "motif.clip": None})
+    save_config(cfg, tmp_path / "config.yaml")
+    again = read_config(tmp_path / "config.yaml")
+    assert again == cfg and again.distill.grid_lr == (1e-4,) and again.env.kwargs == {"views": ["right"]}
+    tuned = finetune_config(again, "reward", 100, False, {"behavior.variant": "paper", "run.progress": False})
+    assert (tuned.behavior.name, tuned.behavior.variant, tuned.run.progress, tuned.run.prefill) == (
+        "dreamer", "paper", False, 0)
+    assert again.behavior.name == "sensei"  # load_config copies its base
+
+
+def test_presets_are_data_with_includes():
+    from importlib import resources
+
+    from sensei.config.presets import read_presets
+
+    text = resources.files("sensei.config").joinpath("presets.yaml").read_text()
+    assert read_presets(text) == PRESETS
+    assert load_config("keyroom-tiny") == load_config(["keyroom", "tiny"], {"run.steps": 50000})
+    assert read_presets("a: {x.y: 1}\nb: {include: [a], x.y: 2, x.z: 3}")["b"] == {"x.y": 2, "x.z": 3}
+    with pytest.raises(ConfigError, match="includes 'c'"):
+        read_presets("a: {include: [c]}")
+
+
+def test_an_old_config_file_with_its_header_and_missing_keys_loads(tmp_path):
+    path = tmp_path / "config.yaml"
+    path.write_text("# behavior.variant=authors: behavior.r_dis=std, behavior.switch_on=return\n"
+                    "env: {id: 'minigrid:DoorKey-5x5'}\nagent: {size: debug, deter: 64}\n"
+                    "behavior: {name: sensei, variant: authors, r_dis: std, switch_on: return, threshold: scale,\n"
+                    "           continuation: mode}\nmotif: {normalize: false, clip: 100.0}\n")
+    cfg = read_config(path)
+    assert cfg.behavior.threshold is None and cfg.motif.center is None  # equal to the variant's: follows it
+    assert (cfg.agent.deter, cfg.agent.units, cfg.behavior.min_spread) == (64, 64, 0.0)
+
+
+def test_the_config_package_imports_neither_torch_nor_numpy_nor_the_agent():
+    import subprocess
+    import sys
+
+    code = ("import sys, sensei.config, sensei.config.behaviors, sensei.variants; "
+            "assert not {'torch', 'numpy'} & set(sys.modules), 'torch or numpy'; "
+            "assert not [m for m in sys.modules if m.startswith('sensei.agent')], 'sensei.agent'")
+    subprocess.run([sys.executable, "-c", code], check=True)

@@ -14,13 +14,13 @@ Every function works in a run folder and resumes when called again on the same f
 
 from __future__ import annotations
 
-import copy
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from sensei.config import AnnotateConfig, Config, DistillConfig, load_config
+from sensei.config import AnnotateConfig, Changes, Config, DistillConfig, load_config, typed_changes
+from sensei.config.behaviors import SEMANTIC_BEHAVIORS, behavior_spec
 from sensei.errors import ConfigError, SenseiError
 
 
@@ -48,18 +48,8 @@ class AnnotateResult:
 
 
 def _with(cfg: Config, **changes: Any) -> Config:
-    """A validated copy of ``cfg`` with dotted-key changes, e.g. ``_with(cfg, **{"run.steps": 5})``."""
-    out = copy.deepcopy(cfg)
-    overrides = [f"{k}={_yaml_value(v)}" for k, v in changes.items()]
-    return load_config([], overrides, base=out)
-
-
-def _yaml_value(value: Any) -> str:
-    if value is None:
-        return "null"
-    if isinstance(value, bool):
-        return str(value).lower()
-    return str(value)
+    """A validated copy of ``cfg`` with typed dotted-key changes, e.g. ``_with(cfg, **{"run.steps": 5})``."""
+    return load_config([], changes, base=cfg)
 
 
 def _run(cfg: Config, run_dir: str | Path, kind: str, **trainer_kw: Any) -> RunResult:
@@ -72,8 +62,6 @@ def _run(cfg: Config, run_dir: str | Path, kind: str, **trainer_kw: Any) -> RunR
 def train(cfg: Config, run_dir: str | Path, behavior: str | None = None, steps: int | None = None) -> RunResult:
     """Train an agent with ``behavior`` (default ``cfg.behavior.name``) for ``steps`` env steps
     (default ``run.steps``)."""
-    from sensei.agent.behaviors import behavior_spec
-
     changes: dict[str, Any] = {}
     if behavior is not None:
         changes["behavior.name"] = behavior
@@ -99,8 +87,6 @@ def collect(cfg: Config, run_dir: str | Path, steps: int | None = None) -> RunRe
 def explore(cfg: Config, run_dir: str | Path, motif: str | Path, behavior: str = "sensei",
             steps: int | None = None) -> RunResult:
     """Phase 4: explore with a behaviour that needs R_psi (``sensei``, ``motif``, ``fixed``) from ``motif``."""
-    from sensei.agent.behaviors import SEMANTIC_BEHAVIORS
-
     if behavior not in SEMANTIC_BEHAVIORS:
         raise ConfigError(f"explore needs a behaviour that uses R_psi ({', '.join(SEMANTIC_BEHAVIORS)}), "
                           f"got {behavior!r}; use `sensei train --behavior {behavior}`")
@@ -116,19 +102,19 @@ def explore(cfg: Config, run_dir: str | Path, motif: str | Path, behavior: str =
     return _run(_with(cfg, **changes), run_dir, "explore")
 
 
-def finetune_config(source_cfg: Config, task: str, steps: int, scratch: bool, overrides: list[str] | tuple = ()
-                    ) -> Config:
-    """The config of a downstream run: the explored run's env and model, a fresh DreamerV3 task behaviour."""
-    changes = {"behavior.name": "dreamer", "behavior.task_policy": False, "behavior.chi": 1.0,
-               "run.task": task, "run.steps": steps, "run.initial_dataset": False, "motif.checkpoint": None}
+def finetune_config(source_cfg: Config, task: str, steps: int, scratch: bool, overrides: Changes = ()) -> Config:
+    """The config of a downstream run: the explored run's env and model, a fresh DreamerV3 task behaviour;
+    ``overrides`` (typed, or ``key=value`` texts) go on top."""
+    changes: dict[str, Any] = {"behavior.name": "dreamer", "behavior.task_policy": False, "behavior.chi": 1.0,
+                               "run.task": task, "run.steps": steps, "run.initial_dataset": False,
+                               "motif.checkpoint": None}
     if not scratch:
         changes["run.prefill"] = 0  # the reused replay and world model replace random prefill
-    return load_config([], [f"{k}={_yaml_value(v)}" for k, v in changes.items()] + list(overrides),
-                       base=copy.deepcopy(source_cfg))
+    return load_config([], {**changes, **dict(typed_changes(overrides))}, base=source_cfg)
 
 
 def finetune(run_dir: str | Path, steps: int, task: str = "reward", scratch: bool = False,
-             out: str | Path | None = None, overrides: list[str] | tuple = ()) -> RunResult:
+             out: str | Path | None = None, overrides: Changes = ()) -> RunResult:
     """Phase 5: learn ``task`` with DreamerV3 from the world model and replay of the explored ``run_dir``
     (``scratch``: the same DreamerV3 from scratch, the baseline). Output in ``out``
     (default ``RUN_DIR/finetune-TASK[-scratch]``)."""
@@ -148,8 +134,8 @@ def finetune(run_dir: str | Path, steps: int, task: str = "reward", scratch: boo
 
 def _annotate_settings(cfg: Config | AnnotateConfig | None, settings: dict[str, Any]) -> AnnotateConfig:
     base = cfg.annotate if isinstance(cfg, Config) else cfg
-    wrapper = Config(annotate=copy.deepcopy(base) if base is not None else AnnotateConfig())
-    return load_config([], [f"annotate.{k}={_yaml_value(v)}" for k, v in settings.items()], base=wrapper).annotate
+    wrapper = Config(annotate=base if base is not None else AnnotateConfig())  # load_config copies it
+    return load_config([], {f"annotate.{k}": v for k, v in settings.items()}, base=wrapper).annotate
 
 
 def annotate(run_dir: str | Path, cfg: Config | AnnotateConfig | None = None, env: str | None = None,
@@ -170,8 +156,8 @@ def distill(run_dir: str | Path, cfg: Config | DistillConfig | None = None, labe
     from sensei.motif.distill import distill as distill_rewards
 
     base = cfg.distill if isinstance(cfg, Config) else cfg
-    wrapper = Config(distill=copy.deepcopy(base) if base is not None else DistillConfig())
-    resolved = load_config([], [f"distill.{k}={_yaml_value(v)}" for k, v in settings.items()], base=wrapper)
+    wrapper = Config(distill=base if base is not None else DistillConfig())  # load_config copies it
+    resolved = load_config([], {f"distill.{k}": v for k, v in settings.items()}, base=wrapper)
     return distill_rewards(run_dir, labels, out, resolved.distill, grid=grid, workers=workers, progress=progress)
 
 
@@ -202,11 +188,11 @@ def pipeline(cfg: Config, root: str | Path):
     return Pipeline(root, cfg).run()
 
 
-def demo(root: str | Path = "runs/demo", progress: bool = True, overrides: list[str] | None = None):
+def demo(root: str | Path = "runs/demo", progress: bool = True, overrides: Changes | None = None):
     """The `demo` preset's pipeline (SENSEI vs Plan2Explore on MiniGrid DoorKey-5x5, oracle annotator);
-    ``overrides``: ``key=value`` strings applied on top of the preset (the CLI's ``--set``)."""
-    cfg = load_config(["demo"], [f"run.progress={_yaml_value(progress)}", f"annotate.progress={_yaml_value(progress)}",
-                                 *(overrides or [])])
+    ``overrides``: changes on top of the preset (typed, or the CLI's ``--set`` texts)."""
+    cfg = load_config(["demo"], {"run.progress": progress, "annotate.progress": progress,
+                                 **dict(typed_changes(overrides))})
     start = time.time()
     result = pipeline(cfg, root)
     result.seconds = time.time() - start

@@ -1,16 +1,11 @@
-"""Behaviours as data: what the acting policy maximises, one entry of :data:`BEHAVIOR_TABLE` each.
+"""The behaviours' reward machinery: the reward sources scored on imagined trajectories and SENSEI's switch.
 
-A behaviour is a dict of reward scales, as in danijar's dreamerv3: source -> weight, where a
-source is a reward the world model can score on an imagined trajectory (:data:`REWARD_FNS`:
-``reward`` the task reward r, ``r_sem`` the semantic-reward head, ``r_dis`` the ensemble
-disagreement) and a weight is a constant or the name of a :class:`~sensei.config.BehaviorConfig`
-field (``chi``, ``beta``, ``alpha_explore``, ...). A behaviour with ``go`` weights switches
-between its ``explore`` and ``go`` weights per imagined step (SENSEI's Go-Explore switch,
-:func:`switch_weights`). Sources whose weight is 0 everywhere are left out (``chi = 0``: task-free
-exploration), and a behaviour left with no source acts uniformly at random.
-
-Adding a behaviour is one entry; everything else (the world model's heads, whether there is an
-ensemble, the critics, whether an R_psi is needed, the CLI's choices) is read from the table.
+What each behaviour maximises is data, :data:`sensei.config.behaviors.BEHAVIOR_TABLE` (torch-free, so
+the config reads it; its names are importable from here too): source -> weight, where a source is a
+reward of :data:`REWARD_FNS` (``reward`` the task reward r, ``r_sem`` the semantic-reward head,
+``r_dis`` the ensemble disagreement) and a weight a constant or a :class:`~sensei.config.BehaviorConfig`
+field. A behaviour with ``go`` weights switches between its ``explore`` and ``go`` weights per imagined
+step (SENSEI's Go-Explore switch, :func:`switch_weights`).
 
 Value normalisation: each source has its own critic and return normaliser, computed on the
 unweighted returns, and the actor's advantage is sum_source w_source * normalised advantage.
@@ -26,8 +21,7 @@ Where the paper's text and the authors' code differ, :data:`sensei.variants.VARI
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Callable, Mapping, Union
+from typing import TYPE_CHECKING, Any, Callable, Mapping
 
 import torch
 from torch import Tensor, nn
@@ -35,100 +29,15 @@ from torch import Tensor, nn
 from sensei.agent.actor_critic import ReturnNormalizer
 from sensei.agent.nets import LatentFeat
 from sensei.config import BehaviorConfig
-from sensei.errors import ConfigError, did_you_mean
+# The behaviour table is torch-free data in sensei.config.behaviors; its names stay importable from here.
+from sensei.config.behaviors import BEHAVIOR_TABLE, BEHAVIORS, SEMANTIC_BEHAVIORS, BehaviorSpec  # noqa: F401
+from sensei.config.behaviors import behavior_spec, reward_head_gradient, reward_sources, source_weights  # noqa: F401
+from sensei.errors import ConfigError
+from sensei.variants import VARIANTS, resolve_variant  # noqa: F401  (re-exported)
 
 if TYPE_CHECKING:
     from sensei.agent.ensemble import Ensemble
     from sensei.agent.world_model import WorldModel
-
-Weight = Union[float, str]  # a constant, or the name of a BehaviorConfig field
-
-
-@dataclass(frozen=True)
-class BehaviorSpec:
-    """One behaviour: its reward sources with their weights, and the switch's go weights if it has one."""
-
-    explore: Mapping[str, Weight]  # source -> weight (the only weights of a behaviour without a switch)
-    go: Mapping[str, Weight] | None = None  # the go weights of the Go-Explore switch; None: no switch
-    doc: str = ""
-    model_free: bool = False  # trained by sensei.baselines (Stable-Baselines3), not the DreamerV3 agent
-
-    @property
-    def sources(self) -> tuple[str, ...]:
-        """Every source the behaviour can use (before dropping zero weights)."""
-        return tuple(self.explore)
-
-    @property
-    def needs_motif(self) -> bool:
-        """Needs a distilled R_psi (``motif.checkpoint``): the replay stores r_sem, the world model predicts it."""
-        return "r_sem" in self.explore
-
-    @property
-    def needs_ensemble(self) -> bool:
-        """Uses the Plan2Explore ensemble's disagreement r_dis."""
-        return "r_dis" in self.explore
-
-    @property
-    def switch(self) -> bool:
-        """Switches between go and explore weights (SENSEI)."""
-        return self.go is not None
-
-
-_TASK_FREE = {"reward": "chi"}  # the task reward enters every exploration behaviour as chi * r
-BEHAVIOR_TABLE: dict[str, BehaviorSpec] = {
-    "random": BehaviorSpec({}, doc="uniform random actions, no actor"),
-    "dreamer": BehaviorSpec({"reward": 1.0}, doc="DreamerV3 on the task reward"),
-    "p2e": BehaviorSpec({**_TASK_FREE, "r_dis": "beta"}, doc="Plan2Explore: chi r + beta r_dis"),
-    "motif": BehaviorSpec({**_TASK_FREE, "r_sem": "alpha_explore"},
-                          doc="pure Motif, SENSEI with beta = 0: chi r + alpha_explore r_sem"),
-    "fixed": BehaviorSpec({**_TASK_FREE, "r_sem": "alpha_explore", "r_dis": "beta_explore"},
-                          doc="fixed weights, no switch: chi r + alpha_explore r_sem + beta_explore r_dis"),
-    "sensei": BehaviorSpec({**_TASK_FREE, "r_sem": "alpha_explore", "r_dis": "beta_explore"},
-                           go={**_TASK_FREE, "r_sem": "alpha_go", "r_dis": "beta_go"},
-                           doc="SENSEI, the paper's eq. r_expl (full form) with the Go-Explore switch"),
-    "ppo": BehaviorSpec({"reward": 1.0}, model_free=True, doc="PPO (Stable-Baselines3) on the task reward"),
-    "rnd": BehaviorSpec({"reward": "chi"}, model_free=True,
-                        doc="RND on PPO: baseline.rnd_ext_coef r + baseline.rnd_int_coef r_int (sensei.baselines)"),
-}
-BEHAVIORS = tuple(BEHAVIOR_TABLE)
-SEMANTIC_BEHAVIORS = tuple(name for name, spec in BEHAVIOR_TABLE.items() if spec.needs_motif)  # need an R_psi
-
-
-def behavior_spec(name: str) -> BehaviorSpec:
-    """The table entry of ``name``; an unknown name is a :class:`ConfigError` naming the closest one."""
-    if name not in BEHAVIOR_TABLE:
-        raise ConfigError(f"behavior.name: {name!r} is not one of {', '.join(BEHAVIORS)}"
-                          f"{did_you_mean(name, BEHAVIORS)}")
-    return BEHAVIOR_TABLE[name]
-
-
-def _resolve(weights: Mapping[str, Weight], cfg: BehaviorConfig) -> dict[str, float]:
-    return {name: float(getattr(cfg, w) if isinstance(w, str) else w) for name, w in weights.items()}
-
-
-def reward_sources(cfg: BehaviorConfig) -> tuple[str, ...]:
-    """The sources (one critic each) of the exploration policy: the table's, less those weighted 0 everywhere."""
-    spec = behavior_spec(cfg.name)
-    explore = _resolve(spec.explore, cfg)
-    go = _resolve(spec.go, cfg) if spec.go is not None else {}
-    return tuple(name for name in spec.sources if explore[name] != 0.0 or go.get(name, 0.0) != 0.0)
-
-
-def source_weights(cfg: BehaviorConfig, mode: str = "explore") -> dict[str, float]:
-    """{source: weight} of :func:`reward_sources` in ``mode`` (``explore``, or ``go`` for a switch)."""
-    spec = behavior_spec(cfg.name)
-    table = spec.go if mode == "go" and spec.go is not None else spec.explore
-    weights = _resolve(table, cfg)
-    return {name: weights[name] for name in reward_sources(cfg)}
-
-
-def reward_head_gradient(cfg: BehaviorConfig) -> bool:
-    """Whether the task-reward head shapes the representation: only when the policy maximises r."""
-    return "reward" in reward_sources(cfg)
-
-
-# -- the variants: data in sensei.variants (torch-free, read by the config) -------------------------
-from sensei.variants import VARIANTS, resolve_variant  # noqa: E402,F401  (re-exported)
 
 
 # -- reward sources -------------------------------------------------------------------------------

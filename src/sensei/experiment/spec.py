@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
@@ -93,11 +92,6 @@ _OWN_KEYS = {"annotate": {"annotator": "annotator", "pairs": "pairs", "seed": "s
 _OLD_KEYS = {"annotate_args": "annotate", "distill_args": "distill"}
 
 
-def _override(key: str, value: Any) -> str:
-    """``key=value`` for :func:`sensei.config.load_config` (non-strings as JSON, which is YAML)."""
-    return f"{key}={value if isinstance(value, str) else json.dumps(value)}"
-
-
 def stage_settings(spec: ExperimentSpec, section: str) -> dict[str, Any]:
     """The spec's ``annotate``/``distill`` mapping, checked and typed by :func:`sensei.config.load_config`."""
     from sensei.config import load_config
@@ -112,7 +106,7 @@ def stage_settings(spec: ExperimentSpec, section: str) -> dict[str, Any]:
             owner = _OWN_KEYS[section][key]
             fix = f"use the spec's {owner!r}" if owner else "the experiment sets it"
             raise ConfigError(f"spec: {section}.{key} cannot be set in {section}: ({fix})")
-    cfg = getattr(load_config([], [_override(f"{section}.{k}", v) for k, v in given.items()]), section)
+    cfg = getattr(load_config([], {f"{section}.{k}": v for k, v in given.items()}), section)
     return {key: getattr(cfg, key) for key in given}
 
 
