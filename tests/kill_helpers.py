@@ -7,7 +7,8 @@ import time
 
 import pytest
 
-from sensei.run import CHECKPOINT, read_checkpoint_counters
+from sensei import paths
+from sensei.rundir import RunFolder
 
 SUBPROCESS_ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
@@ -18,7 +19,7 @@ def kill_when_checkpointed(cmd, run_dir, ready, timeout: float = 240) -> dict:
     deadline = time.time() + timeout
     try:
         while time.time() < deadline:
-            counters = read_checkpoint_counters(run_dir) if (run_dir / CHECKPOINT).exists() else None
+            counters = RunFolder(run_dir).counters() if (run_dir / paths.CHECKPOINT_FILE).exists() else None
             if counters and ready(counters):
                 break
             time.sleep(0.3)
@@ -27,4 +28,4 @@ def kill_when_checkpointed(cmd, run_dir, ready, timeout: float = 240) -> dict:
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait()
-    return read_checkpoint_counters(run_dir)
+    return RunFolder(run_dir).counters()

@@ -79,9 +79,9 @@ def replay_steps(run_dir: Path) -> tuple[int, int]:
 
 def assert_consistent(run_dir: Path, steps: int | None = None) -> dict:
     """The run folder agrees with its checkpoint: replay, logs and counters tell one story."""
-    from sensei.run import read_checkpoint_counters
+    from sensei.rundir import RunFolder
 
-    counters = read_checkpoint_counters(run_dir)
+    counters = RunFolder(run_dir).counters()
     assert counters is not None, f"{run_dir} has no checkpoint"
     if steps is not None:
         assert counters["env_steps"] == steps

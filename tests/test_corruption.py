@@ -15,7 +15,8 @@ pytest.importorskip("minigrid")
 from fake_vlm_server import make_run  # noqa: E402
 from reliability_helpers import ENV, QUICK_FLAGS, TRACEBACK, assert_consistent, cli, error_line, garble  # noqa: E402
 from sensei.config import load_config, save_config  # noqa: E402
-from sensei.run import CHECKPOINT, PREVIOUS_CHECKPOINT, read_checkpoint_counters  # noqa: E402
+from sensei import paths  # noqa: E402
+from sensei.rundir import RunFolder  # noqa: E402
 
 MODES = ("truncate", "garble", "empty", "delete")
 TRAIN = ["--behavior", "p2e", *QUICK_FLAGS, "--set", "run.checkpoint_every=16", "--set", "replay.chunk=8"]
@@ -37,7 +38,7 @@ def trained(tmp_path_factory):
 
     run_dir = tmp_path_factory.mktemp("trained") / "run"
     assert main(["train", "--run-dir", str(run_dir), *TRAIN, "--steps", "32"]) == 0
-    assert (run_dir / PREVIOUS_CHECKPOINT).exists()
+    assert (run_dir / paths.PREVIOUS_CHECKPOINT_FILE).exists()
     return run_dir
 
 
@@ -52,7 +53,7 @@ def _resume(run_dir, capsys, steps=40):
 
 
 FIRST_CHUNK = "first chunk"
-RUN_FILES = [CHECKPOINT, PREVIOUS_CHECKPOINT, "config.yaml", "run.json", "metrics.jsonl", "episodes.jsonl",
+RUN_FILES = [paths.CHECKPOINT_FILE, paths.PREVIOUS_CHECKPOINT_FILE, "config.yaml", "run.json", "metrics.jsonl", "episodes.jsonl",
              FIRST_CHUNK]
 
 
@@ -78,10 +79,10 @@ def test_a_damaged_run_file_then_resume(trained, tmp_path, capsys, name, mode):
         assert (run_dir / "quarantine" / damaged.relative_to(run_dir)).exists()
         return
     assert result == "recovered", err
-    assert read_checkpoint_counters(run_dir)["env_steps"] == 40
-    if name in (CHECKPOINT, PREVIOUS_CHECKPOINT, "config.yaml", "run.json"):
+    assert RunFolder(run_dir).counters()["env_steps"] == 40
+    if name in (paths.CHECKPOINT_FILE, paths.PREVIOUS_CHECKPOINT_FILE, "config.yaml", "run.json"):
         assert_consistent(run_dir, 40)  # nothing the checkpoint counts was lost
-        assert (name != CHECKPOINT) or "previous.pt" in err  # the fallback says so
+        assert (name != paths.CHECKPOINT_FILE) or "previous.pt" in err  # the fallback says so
     if name == "config.yaml" and mode != "delete":
         assert "config.yaml" in err  # a warning names it; it was written again
     assert cli(["doctor", run_dir], capsys)[0] == 0
@@ -89,8 +90,8 @@ def test_a_damaged_run_file_then_resume(trained, tmp_path, capsys, name, mode):
 
 def test_both_checkpoints_damaged_is_one_line_and_doctor_restarts_the_run(trained, tmp_path, capsys):
     run_dir = _copy(trained, tmp_path)
-    garble(run_dir / CHECKPOINT, "truncate")
-    garble(run_dir / PREVIOUS_CHECKPOINT, "garble")
+    garble(run_dir / paths.CHECKPOINT_FILE, "truncate")
+    garble(run_dir / paths.PREVIOUS_CHECKPOINT_FILE, "garble")
     rc, _, err = _resume(run_dir, capsys)
     error_line(rc, err, "previous.pt", "doctor")
     rc, out, _ = cli(["doctor", run_dir], capsys)

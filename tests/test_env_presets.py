@@ -22,7 +22,7 @@ def brightness(frames, vector):
 
 def _run(cfg, run_dir, view):
     trainer = Trainer(cfg, run_dir, scorer=brightness)
-    trainer.sem_view = view  # the frame a trained R_psi names as its train_view
+    trainer.scorer.view = view  # the frame a trained R_psi names as its train_view
     return trainer.run()
 
 

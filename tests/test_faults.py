@@ -23,7 +23,7 @@ from fake_vlm_server import FakeVLMServer, ServerState, make_run  # noqa: E402
 from kill_helpers import SUBPROCESS_ENV  # noqa: E402
 from reliability_helpers import ENV, assert_consistent, cli  # noqa: E402
 from sensei.annotate.store import job_path  # noqa: E402
-from sensei.run import read_checkpoint_counters  # noqa: E402
+from sensei.rundir import RunFolder  # noqa: E402
 from sensei.utils import read_jsonl  # noqa: E402
 
 TRIALS = int(os.environ.get("SENSEI_FAULT_TRIALS", "2"))
@@ -53,7 +53,7 @@ def _checkpointed(run_dir: Path, at: int):
     def ready() -> bool:
         if at == 0:
             return (run_dir / "metrics.jsonl").exists()
-        counters = read_checkpoint_counters(run_dir) if (run_dir / "checkpoints").exists() else None
+        counters = RunFolder(run_dir).counters() if (run_dir / "checkpoints").exists() else None
         return bool(counters) and counters["env_steps"] >= at
     return ready
 

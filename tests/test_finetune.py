@@ -10,7 +10,8 @@ pytest.importorskip("minigrid")
 from sensei.cli import main  # noqa: E402
 from sensei.config import load_config, read_config  # noqa: E402
 from sensei.errors import SenseiError  # noqa: E402
-from sensei.run import Trainer, load_world_model, read_checkpoint_counters  # noqa: E402
+from sensei.run import Trainer, load_world_model  # noqa: E402
+from sensei.rundir import RunFolder  # noqa: E402
 from sensei.utils import read_jsonl  # noqa: E402
 
 
@@ -31,7 +32,7 @@ def test_finetune_starts_from_the_explored_world_model_and_replay(explored, caps
     assert cfg.behavior.name == "dreamer" and cfg.run.prefill == 0 and cfg.agent.deter == 64
     info = json.loads((out / "run.json").read_text())
     assert info["kind"] == "finetune" and info["init_from"] == str(explored.resolve())
-    counters = read_checkpoint_counters(out)
+    counters = RunFolder(out).counters()
     assert counters["env_steps"] == 64
     # No random prefill: updates start at once because the explored replay is sampled too.
     assert counters["updates"] == 64 * 16 // (4 * 16)

@@ -316,10 +316,10 @@ def test_reports_read_only_checkpointed_steps_and_open_with_what_was_run(tmp_pat
     from sensei.report.coverage import coverage
     from sensei.report.markdown import write_report
     from sensei.report.plots import interaction_totals
-    from sensei.run import read_checkpoint_counters
+    from sensei.rundir import RunFolder
 
     run = _run_with_steps_after_its_checkpoint(tmp_path)
-    counters = read_checkpoint_counters(run)
+    counters = RunFolder(run).counters()
     cov = coverage([run])
     assert cov.steps == counters["env_steps"] == 96  # the checkpoint's steps, not the 96 + a chunk on disk
     totals = interaction_totals(run)

@@ -14,7 +14,7 @@ from sensei.data import chunks  # noqa: E402
 from sensei.errors import ConfigError  # noqa: E402
 from sensei.config import load_config  # noqa: E402
 from sensei.pipeline import Pipeline  # noqa: E402
-from sensei.run import read_checkpoint_counters  # noqa: E402
+from sensei.rundir import RunFolder  # noqa: E402
 
 FLAGS = ["--env", "minigrid:DoorKey-5x5", "--preset", "debug", "--set", "env.max_steps=40",
          "--set", "run.prefill=48", "--set", "agent.train_ratio=8", "--collect-steps", "200", "--pairs", "150",
@@ -46,11 +46,11 @@ def test_pipeline_end_to_end_then_resume_after_an_interrupted_stage(tmp_path, ca
     assert "[pipeline:collect] complete, skipped" in out and "[pipeline:distill] complete, skipped" in out
     state = json.loads((root / "pipeline.json").read_text())
     assert state["done"] == ["collect", "annotate", "distill", "explore", "finetune", "report"]
-    assert read_checkpoint_counters(root / "collect")["env_steps"] == 200
+    assert RunFolder(root / "collect").counters()["env_steps"] == 200
     for method in ("sensei", "p2e"):
-        assert read_checkpoint_counters(root / "explore" / f"{method}-s0")["env_steps"] == 120
+        assert RunFolder(root / "explore" / f"{method}-s0").counters()["env_steps"] == 120
     for method in ("sensei", "p2e", "scratch"):
-        assert read_checkpoint_counters(root / "finetune" / f"{method}-s0")["env_steps"] == 48
+        assert RunFolder(root / "finetune" / f"{method}-s0").counters()["env_steps"] == 48
     # SENSEI stored R_psi's r_sem for every step it took.
     sensei_chunks = [chunks.load_chunk(p) for p in chunks.list_chunks(root / "explore" / "sensei-s0")]
     assert all("r_sem" in c for c in sensei_chunks)
@@ -123,7 +123,7 @@ def test_reannotate_generation_2(finished, capsys):
     gen2 = load_reward_model(run_dir / "motif-gen2")
     sources = gen2.metadata["label_source"]["stores"]
     assert [Path(s["run_dir"]).name for s in sources] == ["collect", "sensei-s0"]
-    assert read_checkpoint_counters(run_dir)["env_steps"] == 160
+    assert RunFolder(run_dir).counters()["env_steps"] == 160
     cfg = read_config(run_dir / "config.yaml")
     assert Path(cfg.motif.checkpoint) == (run_dir / "motif-gen2").resolve()
     # Every stored step, old (relabelled) and new, carries generation 2's reward.
@@ -147,11 +147,11 @@ def test_pipeline_kill_9_in_the_middle_of_a_stage_then_rerun(tmp_path):
     sensei_run = root / "explore" / "sensei-s0"
     kill_when_checkpointed(cmd, sensei_run, lambda c: c["env_steps"] >= 96)
     assert json.loads((root / "pipeline.json").read_text())["done"] == ["collect", "annotate", "distill"]
-    at_kill = read_checkpoint_counters(sensei_run)["env_steps"]
+    at_kill = RunFolder(sensei_run).counters()["env_steps"]
     assert at_kill < 400
     out = subprocess.run(cmd, env=SUBPROCESS_ENV, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
     assert f"resumed {sensei_run} at step {at_kill}" in out.stdout
     assert "[pipeline:distill] complete, skipped" in out.stdout
-    assert read_checkpoint_counters(sensei_run)["env_steps"] == 400
+    assert RunFolder(sensei_run).counters()["env_steps"] == 400
     assert (root / "report" / "report.md").exists()

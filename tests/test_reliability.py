@@ -24,7 +24,8 @@ from sensei.errors import ConfigError, SenseiError  # noqa: E402
 from sensei.motif import RewardNet, save_reward_model  # noqa: E402
 from sensei.motif.model import Architecture  # noqa: E402
 from sensei.pipeline import STAGES, Pipeline  # noqa: E402
-from sensei.run import CHECKPOINT, Trainer  # noqa: E402
+from sensei import paths  # noqa: E402
+from sensei.run import Trainer  # noqa: E402
 from sensei.utils import read_jsonl  # noqa: E402
 
 
@@ -69,7 +70,7 @@ def test_2_a_full_disk_is_one_line_and_the_re_run_after_freeing_space_is_consist
     real_fsync = os.fsync
 
     def full_once_checkpointed(fd):  # the disk fills up after the first checkpoint
-        if (run_dir / CHECKPOINT).exists():
+        if (run_dir / paths.CHECKPOINT_FILE).exists():
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         return real_fsync(fd)
 
@@ -253,7 +254,7 @@ def test_6_a_zero_batch_size_is_refused_before_any_work(tmp_path, capsys):
 def test_7_negative_steps_are_refused(tmp_path, capsys):
     rc, _, err = cli(["collect", "--run-dir", tmp_path / "run", *QUICK_FLAGS, "--steps", -5], capsys)
     error_line(rc, err, "run.steps")
-    assert not (tmp_path / "run" / CHECKPOINT).exists()
+    assert not (tmp_path / "run" / paths.CHECKPOINT_FILE).exists()
     rc, _, err = cli(["pipeline", "--run-dir", tmp_path / "pipe", "--preset", "debug", "--collect-steps", -5], capsys)
     error_line(rc, err, "pipeline.collect_steps")
     assert not (tmp_path / "pipe" / "pipeline.json").exists()
@@ -368,9 +369,9 @@ def test_resume_falls_back_to_the_previous_checkpoint_with_a_warning(tmp_path, c
     cfg = quick_cfg(32, "run.checkpoint_every=16")
     Trainer(cfg, tmp_path).run()
     assert (tmp_path / "checkpoints" / "previous.pt").exists()
-    garble(tmp_path / CHECKPOINT, "truncate")
+    garble(tmp_path / paths.CHECKPOINT_FILE, "truncate")
     counters = Trainer(quick_cfg(48, "run.checkpoint_every=16"), tmp_path).run()
     assert counters["env_steps"] == 48
     assert "previous" in capsys.readouterr().err
     assert_consistent(tmp_path, 48)
-    torch.load(tmp_path / CHECKPOINT, weights_only=False)
+    torch.load(tmp_path / paths.CHECKPOINT_FILE, weights_only=False)

@@ -21,7 +21,8 @@ from fake_vlm_server import FakeVLMServer, ServerState, make_run  # noqa: E402
 from kill_helpers import SUBPROCESS_ENV  # noqa: E402
 from reliability_helpers import ENV, QUICK_FLAGS, assert_consistent, cli, error_line  # noqa: E402
 from sensei.annotate.store import job_path  # noqa: E402
-from sensei.run import CHECKPOINT, read_checkpoint_counters  # noqa: E402
+from sensei import paths  # noqa: E402
+from sensei.rundir import RunFolder  # noqa: E402
 from sensei.utils import read_jsonl  # noqa: E402
 
 KEY = "sk-test-Zq8xWvT3kLmN4pRs7uYb2cEf"  # a throwaway key; conftest forgets it after each test
@@ -90,7 +91,7 @@ def test_1_a_second_train_is_refused_at_once_and_sigterm_checkpoints_the_first(t
         assert first.poll() is None  # the first goes on, unharmed
         rows = len(read_jsonl(run_dir / "metrics.jsonl"))
         _wait_for("more metrics", lambda: len(read_jsonl(run_dir / "metrics.jsonl")) > rows, first)
-        assert not (run_dir / CHECKPOINT).exists()  # no checkpoint yet: everything so far rides on SIGTERM
+        assert not (run_dir / paths.CHECKPOINT_FILE).exists()  # no checkpoint yet: everything so far rides on SIGTERM
         first.send_signal(signal.SIGTERM)
         _, err = first.communicate(timeout=120)
     finally:
@@ -381,9 +382,9 @@ def test_7_doctor_reports_a_replay_written_by_two_processes(tmp_path, capsys):
     assert cli(argv, capsys)[0] == 0
     rc, out, _ = cli(["doctor", run_dir], capsys)
     assert rc == 0 and "0 problem(s)" in out
-    steps = read_checkpoint_counters(run_dir)["env_steps"]
+    steps = RunFolder(run_dir).counters()["env_steps"]
     # What the second process of case 1 left: chunks of its own streams, written before the first's checkpoint.
-    checkpoint_time = (run_dir / CHECKPOINT).stat().st_mtime
+    checkpoint_time = (run_dir / paths.CHECKPOINT_FILE).stat().st_mtime
     for seq, source in enumerate(chunks.list_chunks(run_dir)[:2]):
         other = chunks.chunk_path(run_dir, "0123456789ab-0", seq)
         other.parent.mkdir(parents=True, exist_ok=True)

@@ -11,7 +11,8 @@ pytest.importorskip("minigrid")
 
 from sensei.config import load_config  # noqa: E402
 from sensei.data import chunks  # noqa: E402
-from sensei.run import Trainer, read_checkpoint_counters  # noqa: E402
+from sensei.run import Trainer  # noqa: E402
+from sensei.rundir import RunFolder  # noqa: E402
 from sensei.utils import read_jsonl  # noqa: E402
 from kill_helpers import SUBPROCESS_ENV, kill_when_checkpointed  # noqa: E402
 
@@ -78,7 +79,7 @@ def test_kill_9_then_rerun_resumes_from_the_last_checkpoint(tmp_path):
     out = subprocess.run(_train_cmd(run_dir, target), env=SUBPROCESS_ENV, capture_output=True, text=True, timeout=240)
     assert out.returncode == 0, out.stdout + out.stderr
     assert f"resumed {run_dir} at step {at_kill['env_steps']} ({at_kill['updates']} updates" in out.stdout
-    final = read_checkpoint_counters(run_dir)
+    final = RunFolder(run_dir).counters()
     assert final["env_steps"] == target
     assert final["updates"] == int((target - 64) * 16 / (4 * 16))
     assert not list(run_dir.rglob(".*.tmp"))

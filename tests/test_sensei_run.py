@@ -69,7 +69,7 @@ def test_r_psi_is_raw_and_clipped_for_authors_and_standardised_for_paper(tmp_pat
     for variant in ("authors", "paper"):
         cfg = load_config("debug", ["behavior.name=sensei", f"behavior.variant={variant}",
                                     f"motif.checkpoint={tmp_path / 'motif'}", "agent.device=cpu"])
-        scores[variant] = Trainer(cfg, tmp_path / variant).scorer(frames, None)
+        scores[variant] = Trainer(cfg, tmp_path / variant).scorer.score(frames, None)
     np.testing.assert_allclose(scores["authors"], np.full(4, 100.0))
     np.testing.assert_allclose(scores["paper"], (raw - 150.0) / 10.0, rtol=1e-4, atol=1e-4)
 

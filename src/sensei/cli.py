@@ -1,7 +1,7 @@
 """The ``sensei`` command line. Each phase module registers its own subcommands.
 
 A failure a user can act on (a :class:`SenseiError`, or an OS error such as a full disk) is printed as one
-redacted line, exit status 2; Ctrl-C exits with 130, SIGTERM (handled the same way) with 143, and the same
+redacted line, what is wrong then how to fix it (``problem; fix``), exit status 2; Ctrl-C exits with 130, SIGTERM (handled the same way) with 143, and the same
 command resumes.
 """
 
@@ -74,7 +74,9 @@ def _remove_if_empty(folder) -> None:
     """Delete ``folder`` when it holds nothing but empty folders and lock files."""
     import shutil
 
-    if not folder.is_dir() or any(p.is_file() and p.name != ".lock" for p in folder.rglob("*")):
+    from sensei.paths import LOCK_FILE
+
+    if not folder.is_dir() or any(p.is_file() and p.name != LOCK_FILE for p in folder.rglob("*")):
         return
     shutil.rmtree(folder, ignore_errors=True)
 

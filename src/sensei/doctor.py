@@ -19,15 +19,15 @@ with every run folder in it.
 from __future__ import annotations
 
 import json
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 from sensei import paths
 from sensei.errors import SenseiError
+from sensei.rundir import RunFolder, load_checkpoint
 
-FIX_QUARANTINE = "move it to quarantine/"
+FIX_QUARANTINE = f"move it to {paths.QUARANTINE_DIR}/"
 
 
 @dataclass
@@ -40,21 +40,15 @@ class Finding:
     repair: Callable[[], None] | None = None
     fixed: bool = False
 
-
-def quarantine(run_dir: Path, path: Path) -> Path:
-    """Move ``path`` to ``run_dir/quarantine/<its relative path>`` (never overwriting); returns the new path."""
-    target = run_dir / paths.QUARANTINE_DIR / path.relative_to(run_dir)
-    n = 0
-    while target.exists():
-        n += 1
-        target = target.with_name(f"{path.name}.{n}")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    shutil.move(str(path), str(target))
-    return target
+    def line(self) -> str:
+        """The report line: the file (once: a problem may name it already), what is wrong, what is done."""
+        action = ("fixed: " if self.fixed else "fix: ") + self.fix if self.fix else "repair by hand"
+        what = self.problem if str(self.path) in self.problem else f"{self.path}: {self.problem}"
+        return f"{what} -> {action}"
 
 
 def _quarantine_finding(run_dir: Path, path: Path, problem: str) -> Finding:
-    return Finding(path, problem, FIX_QUARANTINE, lambda: quarantine(run_dir, path))
+    return Finding(path, problem, FIX_QUARANTINE, lambda: RunFolder(run_dir).quarantine(path))
 
 
 def check_run_dir(run_dir: Path) -> tuple[int, list[Finding]]:
@@ -79,7 +73,7 @@ def check_run_dir(run_dir: Path) -> tuple[int, list[Finding]]:
         try:
             read_config(config)
         except ConfigError as err:
-            problem = str(err).split("; restore it")[0].removeprefix(f"{config} ").removeprefix(f"{config}: ")
+            problem = err.problem
             if good_state is not None:
                 from sensei.config import from_dict
 
@@ -114,7 +108,7 @@ def check_run_dir(run_dir: Path) -> tuple[int, list[Finding]]:
             finding = _check_jsonl(path)
             if finding is not None:
                 findings.append(finding)
-    for folder in sorted(run_dir.glob("motif*")):
+    for folder in sorted(run_dir.glob(f"{paths.MOTIF_DIR}*")):
         if (folder / paths.MOTIF_METADATA_FILE).exists() or (folder / paths.MOTIF_WEIGHTS_FILE).exists():
             checked += 1
             finding = _check_reward_model(folder)
@@ -128,13 +122,10 @@ def check_run_dir(run_dir: Path) -> tuple[int, list[Finding]]:
 
 
 def _load_checkpoint(path: Path) -> dict | None:
-    from sensei.utils import verified_torch_load
-
     try:
-        state = verified_torch_load(path)
+        return load_checkpoint(path)
     except Exception:  # noqa: BLE001 - torch raises many kinds for a torn or garbled file
         return None
-    return state if isinstance(state, dict) and "counters" in state else None
 
 
 def _check_chunks(run_dir: Path) -> tuple[int, list[Finding], dict[Path, int]]:
@@ -153,7 +144,7 @@ def _check_chunks(run_dir: Path) -> tuple[int, list[Finding], dict[Path, int]]:
                 raise StepReadError("its arrays have different lengths")
             acted[path] = int((~data["is_first"].astype(bool)).sum())
         except StepReadError as err:
-            findings.append(_quarantine_finding(run_dir, path, str(err).split("; `sensei doctor")[0]))
+            findings.append(_quarantine_finding(run_dir, path, err.problem))
     return len(chunk_paths), findings, acted
 
 
@@ -195,7 +186,7 @@ def _check_label_stores(run_dir: Path) -> tuple[int, list[Finding]]:
         try:
             LabelStore(path, readonly=True).close()
         except SenseiError as err:
-            findings.append(_quarantine_finding(run_dir, path, str(err).split("; ")[0]))
+            findings.append(_quarantine_finding(run_dir, path, err.problem))
     return len(stores), findings
 
 
@@ -221,8 +212,10 @@ def _check_reward_model(folder: Path) -> Finding | None:
 
     try:
         load_reward_model(folder)
-    except (SenseiError, OSError, ValueError, RuntimeError) as err:
-        return Finding(folder, str(err).split("; ")[0], None)
+    except SenseiError as err:
+        return Finding(folder, err.problem, None)
+    except (OSError, ValueError, RuntimeError) as err:
+        return Finding(folder, (str(err).splitlines() or [""])[0], None)
     return None
 
 
@@ -256,8 +249,7 @@ def doctor(root: str | Path, fix: bool = False, log=print) -> list[Finding]:
         if fix and finding.repair is not None:
             finding.repair()
             finding.fixed = True
-        action = ("fixed: " if finding.fixed else "fix: ") + finding.fix if finding.fix else "repair by hand"
-        log(f"{finding.path}: {finding.problem} -> {action}")
+        log(finding.line())
     left = [f for f in findings if not f.fixed]
     hint = " (run again with --fix)" if any(f.repair for f in left) else ""
     log(f"checked {checked} files: {len(findings)} problem(s), {len(findings) - len(left)} fixed{hint}")

@@ -1,4 +1,5 @@
-"""Errors a user can act on. The CLI prints them as one line and exits with status 2.
+"""Errors a user can act on, each with the fix when one is known. The CLI prints them as one line and
+exits with status 2.
 
 Every message goes through :func:`redact` (the API key's value, any piece of it of 8 characters or more,
 and any ``sk-``-style token become ``***``), so whatever a server echoes never reaches a terminal, a log or a label store.
@@ -73,10 +74,20 @@ def warn(message: str) -> None:
 
 
 class SenseiError(Exception):
-    """Base class for errors whose message tells the user what to change."""
+    """Base class for errors a user can act on: ``problem`` says what is wrong, ``fix`` (optional) what
+    to do about it. The CLI prints ``problem; fix`` as one line."""
+
+    def __init__(self, problem: str = "", fix: str | None = None):
+        super().__init__(problem)
+        self.fix = fix
+
+    @property
+    def problem(self) -> str:
+        """What is wrong, without the fix (redacted)."""
+        return redact(self.args[0] if self.args else "")
 
     def __str__(self) -> str:
-        return redact(super().__str__())
+        return self.problem + (f"; {redact(self.fix)}" if self.fix else "")
 
 
 class ConfigError(SenseiError):

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from sensei import paths
 from sensei.config import Config, read_config
 from sensei.errors import SenseiError
 from sensei.utils import atomic_write_text
@@ -31,26 +32,28 @@ EVAL_SEED = 10_000  # the loop's evaluation episodes use the same seeds
 
 
 def load_agent(run_dir: str | os.PathLike, cfg: Config | None = None):
-    """The agent of a run folder, with the weights of its latest checkpoint; returns (agent, env, cfg).
+    """The agent of a run folder, with the weights of its latest readable checkpoint (latest.pt, else
+    previous.pt with a warning); returns (agent, env, cfg).
 
     ``env`` is a fresh env of the run's config (the caller closes it).
     """
     from sensei.agent import Agent
     from sensei.envs.base import make_env
-    from sensei.run import CHECKPOINT
+    from sensei.rundir import RunFolder
 
-    run_dir = Path(run_dir)
+    folder = RunFolder(run_dir)
     if cfg is None:
-        if not (run_dir / "config.yaml").exists():
-            raise SenseiError(f"{run_dir} is not a run folder (no config.yaml); pass the folder of a train/explore run")
-        cfg = read_config(run_dir / "config.yaml")
-    path = run_dir / CHECKPOINT
-    if not path.exists():
-        raise SenseiError(f"{run_dir} has no checkpoint yet ({path}); train it first (re-running resumes)")
+        if not (folder / paths.CONFIG_FILE).exists():
+            raise SenseiError(f"{run_dir} is not a run folder (no {paths.CONFIG_FILE})",
+                              fix="pass the folder of a train/explore run")
+        cfg = read_config(folder / paths.CONFIG_FILE)
+    state = folder.read_checkpoint()
+    if state is None:
+        raise SenseiError(f"{run_dir} has no checkpoint yet ({folder.latest})", fix="train it first (re-running resumes)")
     env = make_env(cfg.env.id, max_steps=cfg.env.max_steps, **cfg.env.kwargs)
     try:
         agent = Agent(env.observation_space, env.action_space, cfg)
-        agent.load_checkpoint_state(torch.load(path, map_location="cpu", weights_only=False)["agent"])
+        agent.load_checkpoint_state(state["agent"])
     except BaseException:
         env.close()
         raise
@@ -127,13 +130,13 @@ def run_episode(agent, env, codec, seed: int, mode: str, scorer=None) -> dict[st
 def evaluate(run_dir: str | os.PathLike, episodes: int = 1, policy: str = "task", video: bool = False,
              out_dir: str | os.PathLike | None = None, seed: int = EVAL_SEED, fps: float = 8.0) -> dict[str, Any]:
     """Run ``episodes`` episodes of the saved ``policy``; writes eval.json (and videos) and returns its content."""
+    from sensei.envs.codec import ActionCodec
     from sensei.report.video import frames_with_curves, write_video
-    from sensei.run import ActionCodec
 
     if policy not in POLICY_MODES:
         raise SenseiError(f"--policy must be one of {', '.join(POLICY_MODES)}, got {policy!r}")
     run_dir = Path(run_dir)
-    out_dir = Path(out_dir) if out_dir is not None else run_dir / "eval" / policy
+    out_dir = Path(out_dir) if out_dir is not None else run_dir / paths.EVAL_DIR / policy
     agent, env, cfg = load_agent(run_dir)
     records = []
     try:
@@ -162,5 +165,5 @@ def evaluate(run_dir: str | os.PathLike, episodes: int = 1, policy: str = "task"
                "length_mean": float(np.mean([r["length"] for r in records])),
                "interactions_mean": {n: float(np.mean([r["interactions"][n] for r in records])) for n in names}}
     out_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out_dir / "eval.json", json.dumps(summary, indent=1))
+    atomic_write_text(out_dir / paths.EVAL_FILE, json.dumps(summary, indent=1))
     return summary

@@ -29,8 +29,7 @@ from pathlib import Path
 from typing import Iterator
 
 from sensei.errors import SenseiError, redact
-
-LOCK_FILE = ".lock"
+from sensei.paths import LOCK_FILE
 #: The exit status of a run stopped by SIGTERM (128 + 15, what the shell reports).
 TERMINATED_EXIT = 143
 

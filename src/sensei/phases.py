@@ -126,7 +126,7 @@ def finetune(run_dir: str | Path, steps: int, task: str = "reward", scratch: boo
         raise SenseiError(f"{source} is not a run folder (no {paths.CONFIG_FILE}); "
                           "pass the folder of an explore/train run")
     cfg = finetune_config(read_config(source / paths.CONFIG_FILE), task, steps, scratch, overrides)
-    out = Path(out) if out else source / f"finetune-{task}{'-scratch' if scratch else ''}"
+    out = Path(out) if out else source / paths.finetune_dir_name(task, scratch)
     if scratch:
         return _run(cfg, out, "finetune-scratch")
     return _run(cfg, out, "finetune", init_from=source.resolve(), replay_sources=(source.resolve(),))

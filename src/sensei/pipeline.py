@@ -14,8 +14,8 @@ Layout of a pipeline folder ``P``::
 Every stage calls a phase function of :mod:`sensei.phases` (each resumable on its own) through one
 :class:`StageTracker`; a complete stage is skipped, an interrupted one is re-run and resumes where it
 stopped, a stage that produced nothing (no labelled pair) fails instead of being marked done. More
-steps (or distillation epochs) on a finished pipeline extend it. Generation 2 (:func:`reannotate`)
-uses the same tracker.
+steps (or distillation epochs) on a finished pipeline extend it (:data:`PIPELINE_RULES`). Generation 2
+(:func:`reannotate`) uses the same tracker.
 """
 
 from __future__ import annotations
@@ -27,43 +27,42 @@ from pathlib import Path
 from typing import Any, Callable
 
 from sensei import guard, paths
-from sensei.config import Config, changed_keys, describe_changes, flat_dict, from_dict, to_dict
-from sensei.errors import ConfigError, SenseiError
+from sensei.config import Config, to_dict
+from sensei.errors import SenseiError
+from sensei.rundir import ResumeRules
 from sensei.utils import atomic_write_text, ensure_dir, make_module_callable
 
 STAGES = ("collect", "annotate", "distill", "explore", "finetune", "report")
-# Keys a resumed pipeline may change: they alter how it runs, not what it computes.
-RESUMABLE = {"run.progress", "annotate.progress", "agent.threads", "agent.device", "annotate.concurrency",
-             "annotate.limit", "annotate.rate_limit", "annotate.timeout", "annotate.retries"}
-# Keys that may grow (an extension, never a shrink): the stage they extend and every later one run again
-# (each resumes and does only what is new).
-EXTENSIONS = {"pipeline.collect_steps": "collect", "distill.epochs": "distill", "pipeline.explore_steps": "explore",
-              "pipeline.finetune_steps": "finetune"}
+#: A resumed pipeline may change how it runs, not what it computes; more steps or epochs (never fewer)
+#: extend it: the stage they reopen and every later one run again (each resumes and does only what is new).
+PIPELINE_RULES = ResumeRules(
+    free=frozenset({"run.progress", "annotate.progress", "agent.threads", "agent.device", "annotate.concurrency",
+                    "annotate.limit", "annotate.rate_limit", "annotate.timeout", "annotate.retries"}),
+    grow={"pipeline.collect_steps": "collect", "distill.epochs": "distill", "pipeline.explore_steps": "explore",
+          "pipeline.finetune_steps": "finetune"},
+    configs=True)
 
 
 class StageTracker:
     """Which stages of a multi-stage job are complete, in one JSON file next to the job's folders.
 
     ``settings`` (plain data) are stored with the stages once the first stage is complete (a command
-    that fails before that, e.g. on a typo, pins nothing); reopening with other settings is refused,
-    so that stages computed under one setting are never mixed with another's, except for the
-    changes ``extends(saved, settings)`` accepts: it returns the first stage they extend (that stage
-    and the later ones are run again), or None.
+    that fails before that, e.g. on a typo, pins nothing); reopening with settings that ``rules`` refuse
+    is refused, so that stages computed under one setting are never mixed with another's; a growth the
+    rules allow reopens its stage (that stage and the later ones are run again).
     """
 
-    def __init__(self, path: str | Path, settings: dict[str, Any], label: str,
-                 compare: Callable[[dict, dict], list[str]] | None = None, announce_skips: bool = True,
-                 extends: Callable[[dict, dict], str | None] | None = None):
+    def __init__(self, path: str | Path, settings: dict[str, Any], label: str, rules: ResumeRules | None = None,
+                 announce_skips: bool = True):
         self.path, self.label, self.announce_skips = Path(path), label, announce_skips
         self.settings, self.done = settings, []
         if self.path.exists():
             saved = self._read()
-            changed = (compare or _changed_plain)(saved["settings"], settings)
-            if changed:
-                raise ConfigError(f"{self.path.parent} holds a {label} with other settings ({', '.join(changed)}); "
-                                  "re-run it with the same ones or choose a new --run-dir")
+            rules = rules or ResumeRules()  # every setting as it was
+            rules.check(saved["settings"], settings, f"{self.path.parent} holds a {label} with other settings",
+                        "re-run it with the same ones or choose a new --run-dir")
             self.done = list(saved["done"])
-            first = extends(saved["settings"], settings) if extends else None
+            first = rules.reopens(saved["settings"], settings)
             if first is None:
                 self.settings = saved["settings"]
             elif first in self.done:
@@ -77,7 +76,7 @@ class StageTracker:
                 raise ValueError("not a stage file")
             return saved
         except (OSError, ValueError) as err:
-            raise SenseiError(f"{self.path} is unreadable ({err}); delete it to re-check every stage (each "
+            raise SenseiError(f"{self.path} is unreadable ({err})", fix="delete it to re-check every stage (each "
                               "finished stage is found complete again and skipped quickly)") from err
 
     def save(self) -> None:
@@ -102,10 +101,6 @@ class StageTracker:
             self.save()
 
 
-def _changed_plain(saved: dict, mine: dict) -> list[str]:
-    return sorted(k for k in mine if saved.get(k) != mine[k])
-
-
 @dataclass
 class PipelineResult:
     """A finished pipeline: its folder, the report, the run folders per method."""
@@ -126,29 +121,12 @@ class Pipeline:
         self.cfg = cfg
         guard.check_free(self.root, "pipeline folder")
         self.tracker = StageTracker(self.root / paths.PIPELINE_STATE_FILE, to_dict(cfg), "pipeline",
-                                    compare=self._changes, extends=self._extends)
-
-    @staticmethod
-    def _changes(saved: dict, mine: dict) -> list[str]:
-        """The refused changes: any but RESUMABLE ones and EXTENSIONS that grow."""
-        old, new = from_dict(saved), from_dict(mine)
-        before, after = flat_dict(old), flat_dict(new)
-        keys = [k for k in changed_keys(old, new, allowed=RESUMABLE) if k not in EXTENSIONS or after[k] < before[k]]
-        shrunk = [k for k in keys if k in EXTENSIONS]
-        note = f"; {', '.join(shrunk)} can only grow" if shrunk else ""
-        return [describe_changes(old, new, keys) + note] if keys else []
-
-    @staticmethod
-    def _extends(saved: dict, mine: dict) -> str | None:
-        """The first stage that EXTENSIONS growing in ``mine`` extend."""
-        before, after = flat_dict(from_dict(saved)), flat_dict(from_dict(mine))
-        grown = {EXTENSIONS[k] for k in EXTENSIONS if after[k] > before[k]}
-        return next((stage for stage in STAGES if stage in grown), None)
+                                    rules=PIPELINE_RULES)
 
     # -- folders ---------------------------------------------------------------------------
     @property
     def collect_dir(self) -> Path:
-        return self.root / "collect"
+        return self.root / paths.COLLECT_DIR
 
     @property
     def motif_dir(self) -> Path:
@@ -159,10 +137,10 @@ class Pipeline:
         return ["sensei"] + [b for b in self.cfg.pipeline.baselines if b != "sensei"]
 
     def explore_dir(self, method: str, seed: int) -> Path:
-        return self.root / "explore" / f"{method}-s{seed}"
+        return self.root / paths.EXPLORE_DIR / paths.method_dir_name(method, seed)
 
     def finetune_dir(self, method: str, seed: int) -> Path:
-        return self.root / "finetune" / f"{method}-s{seed}"
+        return self.root / paths.FINETUNE_DIR / paths.method_dir_name(method, seed)
 
     def _seeded(self, seed: int) -> Config:
         cfg = copy.deepcopy(self.cfg)
@@ -178,7 +156,7 @@ class Pipeline:
         seeds = self.cfg.pipeline.seeds
         finetune = ({m: [self.finetune_dir(m, s) for s in seeds] for m in self.methods() + ["scratch"]}
                     if self.cfg.pipeline.finetune_steps > 0 else {})
-        return PipelineResult(self.root, self.root / paths.REPORT_DIR / "report.md",
+        return PipelineResult(self.root, self.root / paths.REPORT_DIR / paths.REPORT_FILE,
                               {m: [self.explore_dir(m, s) for s in seeds] for m in self.methods()}, finetune)
 
     def _stage_collect(self) -> None:
@@ -288,27 +266,26 @@ def reannotate(run_dir: str | Path, steps: int, pairs: int, annotate_settings: d
     Stages are tracked in ``RUN_DIR/reannotate.json``; re-running resumes. Returns the new R_psi folder.
     """
     from sensei.config import read_config
-    from sensei.run import read_checkpoint_counters
+    from sensei.rundir import RunFolder
 
     run_dir = Path(run_dir)
     cfg = read_config(run_dir / paths.CONFIG_FILE) if (run_dir / paths.CONFIG_FILE).exists() else None
     if cfg is None or not cfg.motif.checkpoint:
-        raise SenseiError(f"{run_dir} is not a SENSEI run with a reward model (motif.checkpoint); "
-                          "run `sensei explore` first")
+        raise SenseiError(f"{run_dir} is not a SENSEI run with a reward model (motif.checkpoint)",
+                          fix="run `sensei explore` first")
     state_path = run_dir / paths.REANNOTATE_STATE_FILE
     if state_path.exists():
         state = json.loads(state_path.read_text())["settings"]
     else:
         gen1 = Path(cfg.motif.checkpoint)
         stores = json.loads((gen1 / paths.MOTIF_METADATA_FILE).read_text())["label_source"]["stores"]
-        counters = read_checkpoint_counters(run_dir) or {"env_steps": 0}
+        counters = RunFolder(run_dir).counters() or {"env_steps": 0}
         state = {"gen1": str(gen1), "old_labels": [st["path"] for st in stores], "annotator": stores[0]["annotator"],
                  # the train view's own model (a two-view job may have asked each view another model)
                  "model": (stores[0].get("models") or {}).get(stores[0]["view"], stores[0]["model"]),
                  "prompt": stores[0]["prompt"], "view": stores[0]["view"],
                  "target_steps": counters["env_steps"] + steps}
-    tracker = StageTracker(state_path, state, "pipeline:reannotate", compare=lambda saved, mine: [],
-                           announce_skips=False)
+    tracker = StageTracker(state_path, state, "pipeline:reannotate", announce_skips=False)
     gen2 = run_dir / paths.MOTIF_GEN2_DIR
 
     def stage_annotate() -> None:

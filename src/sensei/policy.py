@@ -9,7 +9,7 @@
 
 ``predict`` takes one observation (a dict as the env returns it) or a batch of them (every array
 with a leading batch axis) and returns actions in the env's units, converted from the agent's
-normalised actions by :class:`sensei.run.ActionCodec`. ``state=None`` (or ``episode_start=True``
+normalised actions by :class:`sensei.envs.codec.ActionCodec`. ``state=None`` (or ``episode_start=True``
 for an env) starts a fresh episode. ``which="task"`` is the task policy (the exploration policy
 where the run trained none, as ``sensei eval --policy task`` does); ``which="explore"`` the
 exploration policy. ``deterministic=True`` takes the policy's mode, otherwise it is sampled.
@@ -33,7 +33,7 @@ class Policy:
 
     def __init__(self, agent, cfg, which: str = "task", run_dir: str | os.PathLike | None = None,
                  counters: dict[str, int] | None = None):
-        from sensei.run import ActionCodec
+        from sensei.envs.codec import ActionCodec
 
         if which not in WHICH:
             raise SenseiError(f"which must be one of {', '.join(WHICH)}, got {which!r}")
@@ -100,17 +100,18 @@ def load_policy(path: str | os.PathLike, which: str = "task", device: str | None
     run's ``agent.device``)."""
     from sensei.agent import Agent
     from sensei.agent.agent import SAVE_FORMAT
+    from sensei import paths
     from sensei.config import from_dict, read_config
-    from sensei.run import read_checkpoint
+    from sensei.rundir import RunFolder
     from sensei.utils import verified_torch_load
 
     if which not in WHICH:
         raise SenseiError(f"which must be one of {', '.join(WHICH)}, got {which!r}")
     path = Path(path)
     if path.is_dir():
-        run_dir, state = path, read_checkpoint(path)
+        run_dir, state = path, RunFolder(path).read_checkpoint()
         if state is None:
-            raise SenseiError(f"{path} has no checkpoint yet (checkpoints/latest.pt); train it first, or pass a "
+            raise SenseiError(f"{path} has no checkpoint yet ({paths.CHECKPOINT_FILE}); train it first, or pass a "
                               "run folder of `sensei train/explore/finetune`")
     elif path.is_file():
         try:
@@ -118,19 +119,19 @@ def load_policy(path: str | os.PathLike, which: str = "task", device: str | None
         except Exception as err:  # noqa: BLE001 - torch raises many kinds for a file that is not its own
             raise SenseiError(f"{path} is not a sensei checkpoint or saved agent ({type(err).__name__}: "
                               f"{str(err).splitlines()[0][:100] if str(err) else ''})") from err
-        run_dir = path.parent.parent if path.parent.name == "checkpoints" else None
+        run_dir = path.parent.parent if path.parent.name == Path(paths.CHECKPOINT_FILE).parent.name else None
         if isinstance(state, dict) and state.get("format") == SAVE_FORMAT:
             agent = Agent.load(path, device=device)
             return Policy(agent, agent.cfg, which, run_dir=None)
     else:
-        raise SenseiError(f"{path} does not exist; pass a run folder (with checkpoints/latest.pt)")
+        raise SenseiError(f"{path} does not exist; pass a run folder (with {paths.CHECKPOINT_FILE})")
     if not isinstance(state, dict) or "agent" not in state or "counters" not in state:
         raise SenseiError(f"{path} is not a sensei checkpoint (no agent state); pass a run folder of "
                           "`sensei train/explore/finetune`")
     if "config" in state:
         cfg = from_dict(state["config"])
-    elif run_dir is not None and (run_dir / "config.yaml").exists():
-        cfg = read_config(run_dir / "config.yaml")
+    elif run_dir is not None and (run_dir / paths.CONFIG_FILE).exists():
+        cfg = read_config(run_dir / paths.CONFIG_FILE)
     else:
         raise SenseiError(f"{path} holds no config and has no config.yaml beside it")
     if device is not None:

@@ -35,6 +35,7 @@ from sensei.data.reader import ReplayReader, StepData
 from sensei.errors import ConfigError, SenseiError, redact
 from sensei.guard import Terminated
 from sensei.paths import CONFIG_FILE
+from sensei.rundir import ResumeRules
 
 #: One annotator for every view, or one per view (view -> annotator).
 Annotators = Union[Annotator, Mapping[str, Annotator]]
@@ -43,9 +44,10 @@ QUERY_KEYS = ("oracle_score", "vector")
 
 #: Seconds the requests in flight get to arrive (and be stored) after SIGTERM.
 STOP_GRACE_S = 8.0
-# Meta entries that must match when a job is resumed (otherwise labels would be mixed).
-FIXED_META = ("annotator", "model", "prompt", "prompt_version", "views", "train_view",
-              "seed", "contrastive", "contrastive_threshold")
+#: The meta entries that must match when a job is resumed (otherwise labels would be mixed); the others
+#: (where the run folder is, the context generated, ...) may change, and more pairs extend the job.
+JOB_RULES = ResumeRules(fixed=("annotator", "model", "prompt", "prompt_version", "views", "train_view",
+                               "seed", "contrastive", "contrastive_threshold"))
 
 
 @dataclass
@@ -172,12 +174,13 @@ def open_job(run_dir: str | os.PathLike, settings: JobSettings, annotator: Annot
     wanted = job_meta(run_dir, settings, annotator, prompt, env_id)
     existing = store.meta()
     if existing:
-        changed = [k for k in FIXED_META if k in existing and existing[k] != _meta_text(wanted[k])]
-        if changed:
+        try:
+            JOB_RULES.check(existing, {k: _meta_text(v) for k, v in wanted.items()},
+                            f"job {settings.job!r} was created with other settings",
+                            "re-run with the same settings to resume, or pass --job NEW_NAME")
+        except ConfigError:
             store.close()
-            details = ", ".join(f"{k}: {existing[k]} -> {_meta_text(wanted[k])}" for k in changed)
-            raise ConfigError(f"job {settings.job!r} was created with other settings ({details}); "
-                              "re-run with the same settings to resume, or pass --job NEW_NAME")
+            raise
     else:
         store.set_meta({**wanted, "created": datetime.now(timezone.utc).isoformat()})
     added = 0

@@ -81,7 +81,7 @@ class LabelStore:
         existed = self.path.exists()
         if existed and self.path.stat().st_size == 0 and not _nonempty(self.path.with_name(self.path.name + "-wal")):
             # SQLite would take it as a new empty store, and the labels it held would vanish without a word
-            raise SenseiError(_unreadable(self.path, "the file is empty (0 bytes)"))
+            raise _unreadable(self.path, "the file is empty (0 bytes)")
         try:
             if not existed:  # made whole aside, then renamed: a kill never leaves an empty or tableless store
                 _create(self.path)
@@ -99,9 +99,9 @@ class LabelStore:
         except sqlite3.OperationalError as err:
             if _is_full(err):
                 raise StorageError(_full(self.path)) from err
-            raise SenseiError(_unreadable(self.path, err)) from err
+            raise _unreadable(self.path, err) from err
         except sqlite3.DatabaseError as err:
-            raise SenseiError(_unreadable(self.path, err)) from err
+            raise _unreadable(self.path, err) from err
         self._identity = _identity(self.path)
 
     def close(self) -> None:
@@ -328,7 +328,7 @@ def _connect_readonly(path: Path) -> sqlite3.Connection:
         db.execute("SELECT 1 FROM pairs LIMIT 1")
         db.execute("SELECT 1 FROM meta LIMIT 1")
     except sqlite3.DatabaseError as err:
-        raise SenseiError(_unreadable(path, err)) from err
+        raise _unreadable(path, err) from err
     return db
 
 
@@ -339,11 +339,11 @@ def _check_integrity(db: sqlite3.Connection, path: Path) -> None:
         raise sqlite3.DatabaseError(f"integrity check: {result}")
 
 
-def _unreadable(path: Path, err: Exception) -> str:
+def _unreadable(path: Path, err: Exception | str) -> SenseiError:
     run_dir = path.parents[2] if path.parent.parent.name == ANNOTATIONS_DIR else None
     fix = (f"`sensei doctor {run_dir} --fix` moves it to {run_dir / QUARANTINE_DIR}/ so that the job starts again, "
            "or pass --job NEW_NAME" if run_dir else "restore it, or annotate into a new job (--job NEW_NAME)")
-    return f"label store {path} is not a readable SQLite label store ({err}); {fix}"
+    return SenseiError(f"label store {path} is not a readable SQLite label store ({err})", fix=fix)
 
 
 def _identity(path: Path) -> tuple[int, int] | None:

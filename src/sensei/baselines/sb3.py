@@ -31,10 +31,12 @@ from sensei.baselines.rnd import RNDReward
 from sensei.config import Config, to_dict
 from sensei.envs.base import ContractEnv, make_env
 from sensei.errors import ConfigError
-from sensei.paths import TB_DIR
+from sensei.paths import EPISODES_FILE, METRICS_FILE, TB_DIR
 from sensei.progress import ProgressBar
-from sensei.run import CHECKPOINT, check_run_dir, pin_run_dir, status_text
-from sensei.utils import JsonlWriter, atomic_save, seed_everything, truncate_jsonl
+from sensei.run import status_text
+from sensei.rundir import RunFolder
+from sensei.schedule import Every
+from sensei.utils import JsonlWriter, seed_everything
 
 # Model attributes not worth saving: the current observations (a resumed run resets its envs)
 # and SB3's episode-info buffers (sensei logs episodes itself).
@@ -128,29 +130,27 @@ def _check(cfg: Config) -> None:
         raise ConfigError(f"baseline.rnd_update_proportion must lie in (0, 1], got {b.rnd_update_proportion}")
 
 
-class _RunFolder(BaseCallback):
+class _RunLog(BaseCallback):
     """Writes episodes.jsonl and metrics.jsonl, checkpoints at rollout starts, stops at ``run.steps``."""
 
     def __init__(self, trainer: "BaselineTrainer", counters: dict, totals: dict, progress: ProgressBar):
         super().__init__()
         self.trainer, self.counters, self.totals, self.progress = trainer, counters, totals, progress
-        cfg = trainer.cfg
-        self.episode_log = JsonlWriter(trainer.run_dir / "episodes.jsonl")
-        self.metrics_log = JsonlWriter(trainer.run_dir / "metrics.jsonl")
+        cfg, start = trainer.cfg, counters["env_steps"]
+        self.episode_log = JsonlWriter(trainer.folder / EPISODES_FILE)
+        self.metrics_log = JsonlWriter(trainer.folder / METRICS_FILE)
         self.train_metrics: dict[str, float] = {}
-        self.next_log = counters["env_steps"] + cfg.run.log_every
-        self.next_ckpt = counters["env_steps"] + cfg.run.checkpoint_every
-        self.next_eval = counters["env_steps"] + cfg.run.eval_every if cfg.run.eval_every else None
-        self.last_log = (time.time(), counters["env_steps"], counters["updates"])
+        self.log, self.checkpoint = Every(cfg.run.log_every, start), Every(cfg.run.checkpoint_every, start)
+        self.evaluate = Every(cfg.run.eval_every, start, anchored=True)
+        self.last_log = (time.time(), start, counters["updates"])
 
     def _on_rollout_start(self) -> None:
         # The previous rollout has just been trained on: a consistent point to log and checkpoint.
         self.counters["updates"] = self.trainer.updates(self.model)
         self.train_metrics = {k: float(v) for k, v in self.model.logger.name_to_value.items()
                               if k.startswith("train/")}
-        if self.counters["env_steps"] >= self.next_ckpt:
+        if self.checkpoint(self.counters["env_steps"]):
             self.trainer.save_checkpoint(self.model, self.counters, self.totals)
-            self.next_ckpt = self.counters["env_steps"] + self.trainer.cfg.run.checkpoint_every
 
     def _on_step(self) -> bool:
         cfg = self.trainer.cfg
@@ -165,12 +165,10 @@ class _RunFolder(BaseCallback):
                 if key.startswith("interactions/"):
                     self.totals[key.split("/", 1)[1]] = self.totals.get(key.split("/", 1)[1], 0) + int(value)
             self.episode_log.write({"env_steps": steps, "episode": self.counters["episodes"], **record})
-        if self.next_eval is not None and steps >= self.next_eval:
+        if self.evaluate(steps):
             self.write_metrics(self.trainer.evaluate(self.model, steps))
-            self.next_eval += cfg.run.eval_every
-        if steps >= self.next_log or steps >= cfg.run.steps:
+        if self.log(steps) or steps >= cfg.run.steps:
             self.write_metrics(self._interval_record(steps))
-            self.next_log = steps + cfg.run.log_every
         return steps < cfg.run.steps
 
     def _interval_record(self, steps: int) -> dict[str, Any]:
@@ -207,8 +205,9 @@ class BaselineTrainer:
         _check(cfg)
         self.cfg = cfg
         self.run_dir = Path(run_dir)
-        self.info, _ = check_run_dir(run_dir, cfg, kind)
-        pin_run_dir(run_dir, cfg, self.info)
+        self.folder = RunFolder(run_dir)
+        self.info, _ = self.folder.open(cfg, kind)
+        self.folder.pin(cfg, self.info)
         self.rnd: RNDReward | None = None
 
     def updates(self, model: PPO) -> int:
@@ -230,13 +229,12 @@ class BaselineTrainer:
         if cfg.agent.threads:
             torch.set_num_threads(cfg.agent.threads)
         device = resolve_device(cfg.agent.device)
-        state = self._read_checkpoint()
+        state = self.folder.read_checkpoint()
         counters = dict(state["counters"]) if state else {"env_steps": 0, "updates": 0, "episodes": 0}
         totals = dict(state["totals"]) if state else {}
         if state is None:
             seed_everything(cfg.run.seed)
-            for name in ("metrics.jsonl", "episodes.jsonl"):  # left by a run killed before its first checkpoint
-                truncate_jsonl(self.run_dir / name, "env_steps", 0)
+            self.folder.drop_after(None)  # the logs of a run killed before its first checkpoint
         elif counters["env_steps"] >= cfg.run.steps:
             return counters
         venv = make_vec_env(cfg, resume_episodes=counters["episodes"])
@@ -255,15 +253,14 @@ class BaselineTrainer:
             torch.set_rng_state(state["torch_rng"])
             np.random.set_state(state["numpy_rng"])
             random.setstate(state["python_rng"])
-            for name in ("metrics.jsonl", "episodes.jsonl"):
-                truncate_jsonl(self.run_dir / name, "env_steps", counters["env_steps"])
+            self.folder.drop_after(state)
         model.set_logger(configure(str(self.run_dir / TB_DIR), ["tensorboard"]))
         progress = ProgressBar(cfg.run.steps, f"{cfg.behavior.name} {cfg.env.id}", done=counters["env_steps"],
                                enabled=cfg.run.progress, fields={"status": ""})
         if state is not None:
             progress.print(f"resumed {self.run_dir} at step {counters['env_steps']} "
                            f"({counters['updates']} updates, {counters['episodes']} episodes)")
-        callback = _RunFolder(self, counters, totals, progress)
+        callback = _RunLog(self, counters, totals, progress)
         try:
             model.learn(total_timesteps=cfg.run.steps - counters["env_steps"], callback=callback,
                         log_interval=None, reset_num_timesteps=False)
@@ -299,16 +296,12 @@ class BaselineTrainer:
         return {"env_steps": steps, "eval/return": float(np.mean(returns)), "eval/length": float(np.mean(lengths))}
 
     def save_checkpoint(self, model: PPO, counters: dict, totals: dict) -> None:
-        """Write ``checkpoints/latest.pt`` atomically (SB3 model bytes + sensei counters + RNG)."""
+        """Write the run's latest checkpoint atomically (SB3 model bytes + sensei counters + RNG)."""
         buf = io.BytesIO()
         model.save(buf, exclude=_NOT_SAVED)
         state = {"sb3": buf.getvalue(), "rnd": self.rnd.state_dict() if self.rnd else None,
                  "counters": dict(counters), "totals": dict(totals), "torch_rng": torch.get_rng_state(),
                  "numpy_rng": np.random.get_state(), "python_rng": random.getstate(),
                  "config": to_dict(self.cfg)}
-        atomic_save(self.run_dir / CHECKPOINT, lambda path: torch.save(state, path))
-
-    def _read_checkpoint(self) -> dict | None:
-        path = self.run_dir / CHECKPOINT
-        return torch.load(path, map_location="cpu", weights_only=False) if path.exists() else None
+        self.folder.write_checkpoint(state, keep_previous=False)  # a baseline's folder keeps one checkpoint
 

@@ -70,14 +70,14 @@ def read_config(path: str | os.PathLike[str]) -> Config:
     except FileNotFoundError:
         raise ConfigError(f"{path} does not exist; is {path.parent} a run folder?") from None
     except (OSError, UnicodeDecodeError) as err:
-        raise ConfigError(f"{path} cannot be read ({err}); {fix}") from err
+        raise ConfigError(f"{path} cannot be read ({err})", fix=fix) from err
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as err:
-        raise ConfigError(f"{path} is not valid YAML ({str(err).splitlines()[0]}); {fix}") from err
+        raise ConfigError(f"{path} is not valid YAML ({str(err).splitlines()[0]})", fix=fix) from err
     if not isinstance(data, dict) or not data:
-        raise ConfigError(f"{path} is {'empty' if not data else 'not a config mapping'}; {fix}")
+        raise ConfigError(f"{path} is {'empty' if not data else 'not a config mapping'}", fix=fix)
     try:
         return from_dict(data)
     except ConfigError as err:
-        raise ConfigError(f"{path}: {err}; {fix}") from err
+        raise ConfigError(f"{path}: {err}", fix=fix) from err

@@ -11,7 +11,7 @@ boundaries inside a stream are marked by ``is_first``. Keys of a chunk (T = step
 * ``image`` uint8 (T, 64, 64, 3); ``vector`` float32 (T, D) when the env has one
 * ``action`` float32 (T, A): the policy's normalised action taken *before* this observation
   (zeros when ``is_first``): one-hot for Discrete spaces, in [-1, 1] for Box spaces
-  (``sensei.run.ActionCodec`` maps it to env units)
+  (``sensei.envs.codec.ActionCodec`` maps it to env units)
 * ``reward`` float32 (T,): task reward received on arriving at this observation
 * ``is_first``, ``is_last``, ``is_terminal`` bool (T,)
 * ``episode`` int64 (T,): a run-unique episode id; ``step`` int32 (T,): index in the episode

@@ -107,15 +107,15 @@ def _load(path: Path, keys: Keys, views: tuple[str, ...], whole: bool = False) -
             names = npz.files if whole else _wanted(npz.files, keys, views)
             return {name: npz[name] for name in names}
     except CHUNK_ERRORS as err:
-        raise StepReadError(unreadable_chunk(path, err)) from err
+        raise unreadable_chunk(path, err) from err
 
 
-def unreadable_chunk(path: Path, err: BaseException) -> str:
-    """The one-line message for a chunk file that cannot be read, naming the fix."""
+def unreadable_chunk(path: Path, err: BaseException) -> StepReadError:
+    """The error for a chunk file that cannot be read, naming the fix."""
     run_dir = path.parents[2] if len(path.parents) > 2 and path.parent.parent.name == REPLAY_DIR else None
     fix = (f"`sensei doctor {run_dir} --fix` moves it to {run_dir / QUARANTINE_DIR}/ so the rest can be used"
            if run_dir is not None else "delete or replace it")
-    return f"replay chunk {path} is unreadable ({type(err).__name__}: {str(err)[:120]}); {fix}"
+    return StepReadError(f"replay chunk {path} is unreadable ({type(err).__name__}: {str(err)[:120]})", fix=fix)
 
 
 def _length(chunk: dict[str, np.ndarray]) -> int:

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from sensei import paths
 from sensei.report.plots import binned, interaction_totals, pyplot, save_figure
 from sensei.utils import atomic_write_text, read_jsonl
 
@@ -45,7 +46,7 @@ def _nanmean(values: np.ndarray, axis: int = 0) -> np.ndarray:
 
 def cumulative_counts(run_dir: Path, name: str, grid: np.ndarray) -> np.ndarray:
     """Interaction ``name`` summed over the episodes finished by each step of ``grid``."""
-    records = read_jsonl(Path(run_dir) / "episodes.jsonl")
+    records = read_jsonl(Path(run_dir) / paths.EPISODES_FILE)
     steps = np.array([r["env_steps"] for r in records], float)
     counts = np.array([r.get(f"interactions/{name}", 0) for r in records], float)
     return np.array([counts[steps <= g].sum() for g in grid])
@@ -64,7 +65,7 @@ def smooth(curve: np.ndarray, window: int = SMOOTH) -> np.ndarray:
 
 def _grid(runs: dict[str, list[Path]], bins: int = 20) -> np.ndarray:
     last = max((r["env_steps"] for dirs in runs.values() for d in dirs
-                for r in read_jsonl(Path(d) / "episodes.jsonl")), default=1)
+                for r in read_jsonl(Path(d) / paths.EPISODES_FILE)), default=1)
     return np.linspace(last / bins, last, bins)
 
 
@@ -204,7 +205,7 @@ def balance(run_dir: Path) -> dict[str, float]:
     """A run's reward balance over the second half of its log records: the mean of each logged
     ``train/expl/`` source metric that says whether a term acts (issue 10's "visible balance")."""
     records = [{k[len(BALANCE_PREFIX):]: v for k, v in r.items() if k.startswith(BALANCE_PREFIX)}
-               for r in read_jsonl(run_dir / "metrics.jsonl")]
+               for r in read_jsonl(run_dir / paths.METRICS_FILE)]
     records = [r for r in records if r]
     records = records[len(records) // 2:]
     keys = sorted({k for r in records for k in r if k.startswith(BALANCE_KEYS)})
@@ -213,7 +214,7 @@ def balance(run_dir: Path) -> dict[str, float]:
 
 def balance_table(runs: dict[str, list[Path]]) -> list[str]:
     """Markdown lines: per method, the mean over seeds of :func:`balance`; empty when nothing was logged."""
-    per_method = {m: [balance(d) for d in dirs if (d / "metrics.jsonl").exists()] for m, dirs in runs.items()}
+    per_method = {m: [balance(d) for d in dirs if (d / paths.METRICS_FILE).exists()] for m, dirs in runs.items()}
     per_method = {m: rows for m, rows in per_method.items() if any(rows)}  # random logs no sources
     keys = sorted({k for rows in per_method.values() for row in rows for k in row})
     if not keys:
@@ -232,7 +233,7 @@ def balance_table(runs: dict[str, list[Path]]) -> list[str]:
 def _groups(summary: dict[str, Any], kind: str) -> dict[tuple[str, str], dict[str, list[Path]]]:
     groups: dict[tuple[str, str], dict[str, list[Path]]] = {}
     for row in summary["tasks"]:
-        if row["kind"] == kind and row["status"] != "pending" and (Path(row["run_dir"]) / "episodes.jsonl").exists():
+        if row["kind"] == kind and row["status"] != "pending" and (Path(row["run_dir"]) / paths.EPISODES_FILE).exists():
             groups.setdefault((row["env"], row["variant"]), {}).setdefault(row["method"], []).append(
                 Path(row["run_dir"]))
     return groups
@@ -242,7 +243,7 @@ def write_experiment_report(summary: dict[str, Any], out: Path) -> Path:
     """Write ``out/report/report.md`` and its PNGs from a run summary; returns the report's path."""
     from sensei.experiment.tasks import env_slug
 
-    report_dir = Path(out) / "report"
+    report_dir = Path(out) / paths.REPORT_DIR
     report_dir.mkdir(parents=True, exist_ok=True)
     counts = summary["counts"]
     lines = ["# sensei experiment report", "",
@@ -263,7 +264,7 @@ def write_experiment_report(summary: dict[str, Any], out: Path) -> Path:
         names = sorted({n for ts in totals.values() for t in ts for n in t})
         finals = {m: {n: interval(np.array([t.get(n, 0) for t in ts], float)) for n in names}
                   for m, ts in totals.items()}
-        returns = {m: interval(np.array([np.mean([r["return"] for r in read_jsonl(d / "episodes.jsonl")] or [0.0])
+        returns = {m: interval(np.array([np.mean([r["return"] for r in read_jsonl(d / paths.EPISODES_FILE)] or [0.0])
                                          for d in dirs])) for m, dirs in runs.items()}
         lines += ["Final interaction counts (summed over a run's episodes) and mean episode return during "
                   f"exploration: mean [95% bootstrap CI over seeds] with >= {MIN_SEEDS_FOR_CI} seeds, "
@@ -303,12 +304,12 @@ def write_experiment_report(summary: dict[str, Any], out: Path) -> Path:
             ft_png = plot_return_curves(ft, report_dir / f"finetune_{tag}.png",
                                         f"Finetuning: {env} ({variant}), smoothed over {SMOOTH} bins",
                                         smoothing=SMOOTH)
-            final_ft = {m: interval(np.array([np.mean([r["return"] for r in read_jsonl(d / "episodes.jsonl")][-5:]
+            final_ft = {m: interval(np.array([np.mean([r["return"] for r in read_jsonl(d / paths.EPISODES_FILE)][-5:]
                                                       or [0.0]) for d in dirs])) for m, dirs in ft.items()}
             lines += ["### Downstream finetuning from each explored world model vs from scratch", "",
                       "| start | seeds | return, last 5 episodes |", "|---|---|---|"]
             lines += [f"| {m} | {len(ft[m])} | {_fmt(*final_ft[m])} |" for m in ft]
             lines += ["", f"![finetuning]({ft_png.name})", ""]
-    report = report_dir / "report.md"
+    report = report_dir / paths.REPORT_FILE
     atomic_write_text(report, "\n".join(lines) + "\n")
     return report

@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from sensei import paths
 from sensei.errors import SenseiError
 from sensei.experiment.report import trial_warnings
 from sensei.experiment.spec import ExperimentSpec
@@ -71,7 +72,7 @@ def task_done(task: Task) -> bool:
 
 def last_env_steps(folder: Path) -> int | None:
     """The env-step count of a run folder's newest metrics record (None before the first one)."""
-    steps = [r["env_steps"] for r in read_jsonl(folder / "metrics.jsonl") if "env_steps" in r]
+    steps = [r["env_steps"] for r in read_jsonl(folder / paths.METRICS_FILE) if "env_steps" in r]
     return int(steps[-1]) if steps else None
 
 

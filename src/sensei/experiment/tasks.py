@@ -22,6 +22,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Optional
 
+from sensei import paths
 from sensei.errors import ConfigError
 from sensei.experiment.spec import (MODEL_FREE_METHODS, SEMANTIC_METHODS, ExperimentSpec, method_behavior,
                                    stage_settings)
@@ -111,8 +112,8 @@ def _train_step(name: str, phase: str, spec: ExperimentSpec, env: str, seed: int
 
 
 def _shared_task(spec: ExperimentSpec, out: Path, env: str, seed: int) -> Task:
-    root = out / env_slug(env) / f"shared-s{seed}"
-    collect, motif = root / "collect", root / "motif"
+    root = out / env_slug(env) / paths.method_dir_name("shared", seed)
+    collect, motif = root / paths.COLLECT_DIR, root / paths.MOTIF_DIR
     annotate = {"run_dir": str(collect), **stage_settings(spec, "annotate"), "annotator": spec.annotator,
                 "pairs": spec.pairs, "seed": seed, "progress": False}
     distill = {"run_dir": str(collect), "out": str(motif), **stage_settings(spec, "distill"),
@@ -137,7 +138,7 @@ def build_tasks(spec: ExperimentSpec, out: Path) -> list[Task]:
             explore: dict[tuple[str, int], Task] = {}
             for seed in spec.seeds:
                 for method in spec.methods:
-                    run_dir = base / "explore" / f"{method}-s{seed}"
+                    run_dir = base / paths.EXPLORE_DIR / paths.method_dir_name(method, seed)
                     extra = [*spec.method_overrides.get(method, []), *variant_overrides]
                     if method_behavior(method) in SEMANTIC_METHODS:
                         step = _train_step("explore", "explore", spec, env, seed, extra, run_dir, spec.steps,
@@ -165,7 +166,7 @@ def _finetune_tasks(spec: ExperimentSpec, base: Path, env: str, variant: str,
     for seed in spec.seeds:
         for method in with_model + (["scratch"] if with_model else []):
             source = explore[(method if method != "scratch" else with_model[0]), seed]
-            out_dir = base / "finetune" / f"{method}-s{seed}"
+            out_dir = base / paths.FINETUNE_DIR / paths.method_dir_name(method, seed)
             kwargs = {"run_dir": str(source.run_dir), "steps": spec.finetune_steps, "task": spec.task,
                       "scratch": method == "scratch", "out": str(out_dir), "overrides": overrides}
             tasks.append(Task(f"{env}/{variant}/finetune/{method}-s{seed}", "finetune", env, variant, method, seed,

@@ -23,11 +23,10 @@ import numpy as np
 from sensei.annotate.store import LabelStore
 from sensei.data.reader import try_read_steps
 from sensei.errors import SenseiError
-from sensei.paths import ANNOTATIONS_DIR, REPLAY_DIR
+from sensei.paths import ANNOTATIONS_DIR, MOTIF_SPLIT_FILE, REPLAY_DIR
 from sensei.utils import atomic_write_text
 
 LABEL_A, LABEL_B, LABEL_TIE, LABEL_UNKNOWN = 0, 1, 2, 3
-SPLIT_FILE = "split.json"
 MAX_NAMED_WARNINGS = 20  # after that many skipped rows per store, one summary warning
 
 
@@ -209,12 +208,12 @@ def make_split(keys: list[str], val_fraction: float, seed: int) -> dict[str, Any
 
 def save_split(folder: str | os.PathLike, split: dict[str, Any]) -> None:
     """Write the split as ``split.json`` into a training folder."""
-    atomic_write_text(Path(folder) / SPLIT_FILE, json.dumps(split) + "\n")
+    atomic_write_text(Path(folder) / MOTIF_SPLIT_FILE, json.dumps(split) + "\n")
 
 
 def load_split(folder: str | os.PathLike) -> dict[str, Any] | None:
     """The saved split of a training folder, or None."""
-    path = Path(folder) / SPLIT_FILE
+    path = Path(folder) / MOTIF_SPLIT_FILE
     return json.loads(path.read_text()) if path.exists() else None
 
 

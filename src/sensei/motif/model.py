@@ -239,12 +239,12 @@ def load_reward_model(folder: str | os.PathLike, device: str | torch.device = "c
     try:
         metadata = json.loads(meta_path.read_text())
     except ValueError as err:
-        raise SenseiError(f"{meta_path} is not valid JSON ({err}); re-run `sensei distill`") from err
+        raise SenseiError(f"{meta_path} is not valid JSON ({err})", fix="re-run `sensei distill`") from err
     if metadata.get("format") != FORMAT:
         raise SenseiError(f"{meta_path}: unknown checkpoint format {metadata.get('format')!r} (expected {FORMAT})")
     if metadata.get("weights_sha256") != _sha256(weights):
-        raise SenseiError(f"{folder}: weights and metadata do not belong together (interrupted write?); "
-                          "re-run `sensei distill` on the same folder to repair it")
+        raise SenseiError(f"{folder}: weights and metadata do not belong together (interrupted write?)",
+                          fix="re-run `sensei distill` on the same folder to repair it")
     net = RewardNet(Architecture.from_dict(metadata["architecture"]))
     net.load_state_dict(load_file(str(weights)))
     return RewardModel(net, metadata, device, folder=folder)

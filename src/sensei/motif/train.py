@@ -3,7 +3,8 @@
 A training folder holds ``split.json`` (train/val pair keys), ``state.pt`` (everything needed
 to resume, written atomically after each epoch), ``metrics.jsonl`` (one line per epoch) and
 the kept checkpoint (``model.safetensors`` + ``metadata.json``: the epoch with the lowest
-validation loss so far). Re-running on the same folder resumes after the last finished epoch.
+validation loss so far); names in :mod:`sensei.paths`. Re-running on the same folder resumes after
+the last finished epoch (more ``epochs`` extend it), with the settings :data:`DISTILL_RULES` fix.
 """
 
 from __future__ import annotations
@@ -28,15 +29,14 @@ from sensei.motif.data import (LABEL_A, LABEL_B, LABEL_TIE, PreferenceData, appl
                                make_split, save_split)
 from sensei.motif.model import (Architecture, RewardNet, RewardStats, checkpoint_is_complete,
                                 raw_rewards, save_reward_model)
-from sensei.paths import METRICS_FILE, MOTIF_METADATA_FILE
+from sensei.paths import METRICS_FILE, MOTIF_METADATA_FILE, MOTIF_SPLIT_FILE, MOTIF_STATE_FILE
 from sensei.progress import ProgressBar
+from sensei.rundir import ResumeRules
 from sensei.utils import atomic_torch_save, atomic_write_text, clean_tmp_files, resolve_device, verified_torch_load
 
-STATE_FILE = "state.pt"
-
-
-# Fields that change what a training folder computes; a resume refuses to mix them.
-_RESUME_KEYS = ("batch_size", "lr", "weight_decay", "channels_max", "pool", "use_vector", "val_fraction", "seed")
+#: The fields that change what a training folder computes; a resume refuses to mix them.
+DISTILL_RULES = ResumeRules(fixed=("batch_size", "lr", "weight_decay", "channels_max", "pool", "use_vector",
+                                   "val_fraction", "seed"))
 
 
 def preference_targets(labels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -100,7 +100,7 @@ class TrainResult:
 
 
 def _train_settings(cfg: DistillConfig) -> dict[str, Any]:
-    return {k: getattr(cfg, k) for k in _RESUME_KEYS}
+    return {k: getattr(cfg, k) for k in DISTILL_RULES.fixed}
 
 
 def _batch_tensors(data: PreferenceData, rows: np.ndarray, use_vector: bool, device: torch.device):
@@ -171,11 +171,11 @@ def train_reward_model(data: PreferenceData, out_dir: str | Path, cfg: DistillCo
         saved_split["sources"] = sources
         save_split(out_dir, saved_split)
     elif saved_split.get("sources") not in (sources, [s["path"] for s in data.sources]):
-        raise SenseiError(f"{out_dir} was trained on other label stores ({saved_split.get('sources')}); "
-                          "pass the same --labels or a new --out")
+        raise SenseiError(f"{out_dir} was trained on other label stores ({saved_split.get('sources')})",
+                          fix="pass the same --labels or a new --out")
     train, val, unused = apply_split(data, saved_split)
     if unused:
-        warnings.warn(f"{unused} labelled pairs are newer than {out_dir / 'split.json'} and are not used; "
+        warnings.warn(f"{unused} labelled pairs are newer than {out_dir / MOTIF_SPLIT_FILE} and are not used; "
                       "distill into a new --out to use them", stacklevel=2)
     if len(train) == 0 or len(val) == 0:
         raise SenseiError(f"need pairs for training and validation, got {len(train)} and {len(val)}; "
@@ -191,16 +191,15 @@ def train_reward_model(data: PreferenceData, out_dir: str | Path, cfg: DistillCo
     optimizer = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     history: list[dict[str, Any]] = []
     best = {"epoch": -1, "val_loss": float("inf"), "weights": None, "val": {}, "train": {}}
-    state_path = out_dir / STATE_FILE
+    state_path = out_dir / MOTIF_STATE_FILE
     if state_path.exists():
         try:
             state = verified_torch_load(state_path)
         except Exception as err:  # noqa: BLE001 - torch raises many kinds for a torn or garbled file
-            raise SenseiError(f"{state_path} is unreadable ({type(err).__name__}); delete it to train "
-                              f"{out_dir} again from epoch 0") from err
-        if state["settings"] != _train_settings(cfg):
-            raise SenseiError(f"{out_dir} holds a training with other settings {state['settings']}; "
-                              "use a new --out, or the same settings to resume")
+            raise SenseiError(f"{state_path} is unreadable ({type(err).__name__})",
+                              fix=f"delete it to train {out_dir} again from epoch 0") from err
+        DISTILL_RULES.check(state["settings"], _train_settings(cfg), f"{out_dir} holds a training with other settings",
+                            "use a new --out, or the same settings to resume")
         net.load_state_dict(state["net"])
         optimizer.load_state_dict(state["optimizer"])
         history, best = state["history"], state["best"]

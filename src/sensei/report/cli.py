@@ -6,6 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
+from sensei import paths
 from sensei.errors import SenseiError
 
 
@@ -43,9 +44,9 @@ def _report(args) -> int:
     from sensei.report.pictures import run_pictures
 
     for run_dir in args.run_dirs:
-        if not (run_dir / "config.yaml").exists():
+        if not (run_dir / paths.CONFIG_FILE).exists():
             raise SenseiError(f"{run_dir} is not a run folder (no config.yaml)")
-    out = args.out or args.run_dirs[0] / "report"
+    out = args.out or args.run_dirs[0] / paths.REPORT_DIR
     runs = {run_dir.name: [run_dir] for run_dir in args.run_dirs}
     images, notes = run_pictures(runs, out, {run_dir.name: run_dir for run_dir in args.run_dirs}, args.sequences)
     report = write_report(runs, out, title=f"sensei report: {', '.join(runs)}", extra_images=images, notes=notes)
@@ -58,7 +59,7 @@ def _eval(args) -> int:
 
     summary = evaluate(args.run_dir, episodes=args.episodes, policy=args.policy, video=args.video,
                        out_dir=args.out, seed=args.seed)
-    out = args.out or args.run_dir / "eval" / args.policy
+    out = args.out or args.run_dir / paths.EVAL_DIR / args.policy
     print(json.dumps({k: summary[k] for k in ("return_mean", "return_std", "length_mean", "interactions_mean")}))
-    print(f"wrote {out / 'eval.json'}" + (f" and {args.episodes} video(s)" if args.video else ""))
+    print(f"wrote {out / paths.EVAL_FILE}" + (f" and {args.episodes} video(s)" if args.video else ""))
     return 0

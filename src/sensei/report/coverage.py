@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sensei import paths
 from sensei.config import Config
 from sensei.report.replay_io import episode_records, position_steps
 from sensei.utils import atomic_save
@@ -52,7 +53,7 @@ def coverage(run_dirs: list[str | os.PathLike], shape: tuple[int, int] | None = 
     for d in run_dirs:
         records = episode_records(d)
         finished.append({int(r["episode"]) for r in records if "episode" in r}
-                        if (Path(d) / "episodes.jsonl").exists() else None)
+                        if (Path(d) / paths.EPISODES_FILE).exists() else None)
     height = max([int(s["y"].max()) + 1 for s in steps] + [shape[0] if shape else 0])
     width = max([int(s["x"].max()) + 1 for s in steps] + [shape[1] if shape else 0])
     visits = np.zeros((height, width), np.int64)

@@ -16,10 +16,8 @@ import numpy as np
 
 from sensei.config import Config, to_dict
 from sensei.errors import ConfigError
-from sensei.paths import TB_DIR
+from sensei.paths import TB_DIR, WANDB_ID_FILE
 from sensei.utils import atomic_write_text
-
-WANDB_ID_FILE = "wandb.json"
 
 
 class RunLogger:

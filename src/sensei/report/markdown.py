@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sensei import paths
 from sensei.report.plots import Runs, interaction_totals, plot_curves, plot_interactions
 from sensei.report.replay_io import checkpoint_summary, episode_records
 from sensei.utils import atomic_write_text
@@ -29,8 +30,8 @@ def run_facts(run_dir: str | os.PathLike) -> dict[str, str]:
     try:
         if summary is not None and summary.get("config"):
             cfg = from_dict(summary["config"])
-        elif (run_dir / "config.yaml").exists():
-            cfg = read_config(run_dir / "config.yaml")
+        elif (run_dir / paths.CONFIG_FILE).exists():
+            cfg = read_config(run_dir / paths.CONFIG_FILE)
     except SenseiError:
         cfg = None
     counters = (summary or {}).get("counters") or {}
@@ -99,6 +100,6 @@ def write_report(runs: Runs, out_dir: str | os.PathLike, title: str = "sensei re
         lines += [f"## {caption}", "", f"![{caption}]({os.path.relpath(image, out_dir)})", ""]
     lines += ["## Runs", ""]
     lines += [f"- {method}: " + ", ".join(f"`{d}`" for d in dirs) for method, dirs in runs.items()]
-    report = out_dir / "report.md"
+    report = out_dir / paths.REPORT_FILE
     atomic_write_text(report, "\n".join(lines) + "\n")
     return report

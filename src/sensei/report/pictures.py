@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from sensei import paths
 from sensei.config import read_config
 from sensei.errors import SenseiError
 
@@ -42,7 +43,7 @@ def coverage_picture(runs: dict[str, list[Path]], out: str | os.PathLike) -> dic
 
     first = next(d for dirs in runs.values() for d in dirs)
     try:
-        path = plot_coverage(runs, read_config(Path(first) / "config.yaml"), out)
+        path = plot_coverage(runs, read_config(Path(first) / paths.CONFIG_FILE), out)
     except SenseiError:  # not a grid env, or a replay from before positions were recorded
         return {}
     return {"Coverage: visits per cell and where the interactions happened": path}

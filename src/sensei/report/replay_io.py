@@ -23,10 +23,10 @@ from sensei.errors import SenseiError
 
 @functools.lru_cache(maxsize=64)
 def _checkpoint(run_dir: str, stamp: tuple[int, int]) -> dict[str, Any] | None:
-    from sensei.run import read_checkpoint
+    from sensei.rundir import RunFolder
 
     try:
-        state = read_checkpoint(run_dir, quiet=True)
+        state = RunFolder(run_dir).read_checkpoint(quiet=True)
     except SenseiError:
         return None
     if state is None:
