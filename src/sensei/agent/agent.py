@@ -41,6 +41,39 @@ def frozen(*modules: nn.Module | None) -> Iterator[None]:
             p.requires_grad_(True)
 
 
+@contextlib.contextmanager
+def low_precision_weights(dtype: torch.dtype | None, *modules: nn.Module | None) -> Iterator[None]:
+    """Inside the block, the matmul weights of the (frozen) ``modules`` are ``dtype`` copies, cast once.
+
+    Under bf16 autocast every linear layer casts its fp32 weight at every call: in imagination
+    that is 15 casts per weight per update for weights that do not change. Swapping in one bf16
+    copy each for the block gives autocast nothing to cast (the same bf16 values, so the same
+    results); the fp32 masters and the optimiser state are untouched and put back on exit.
+    Only the parameters autocast would cast are swapped (linear/conv weights and biases, the
+    ensemble's matmul weights), not embeddings or norms, which run in fp32. ``dtype`` None or
+    float32: nothing to do.
+    """
+    swapped: list[tuple[nn.Parameter, Tensor]] = []
+    if dtype is not None and dtype != torch.float32:
+        for module in modules:
+            for sub in module.modules() if module is not None else ():
+                if isinstance(sub, (nn.Linear, nn.Conv2d, nn.ConvTranspose2d)):
+                    params = [sub.weight, sub.bias]
+                elif hasattr(sub, "matmul_parameters"):
+                    params = sub.matmul_parameters()
+                else:
+                    continue
+                for p in params:
+                    if p is not None and p.dtype == torch.float32 and not p.requires_grad:
+                        swapped.append((p, p.data))
+                        p.data = p.data.to(dtype)
+    try:
+        yield
+    finally:
+        for p, data in swapped:
+            p.data = data
+
+
 class Agent:
     """DreamerV3 world model + Plan2Explore ensemble + behaviour actor-critic(s) (see sensei.agent).
 
@@ -223,7 +256,10 @@ class Agent:
     def _train_policy(self, name: str, ac: ActorCritic, start: dict[str, Tensor],
                       exploration: bool) -> dict[str, Tensor]:
         """Imagine from every posterior state, score the sources, update ``ac``."""
-        with frozen(self.world_model, self.ensemble), self._autocast():
+        wm = self.world_model
+        with frozen(wm, self.ensemble), self._autocast(), low_precision_weights(
+                torch.bfloat16 if self.precision.precision == "bf16" else None,
+                wm.rssm, wm.heads, wm.cont_head, self.ensemble):  # what imagination reads
             with torch.set_grad_enabled(ac.backprop):
                 traj = self.world_model.imagine(ac.actor, start, ac.backprop,
                                                 cont_mode=self.cfg.behavior.continuation == "mode")

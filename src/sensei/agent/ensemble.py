@@ -48,6 +48,10 @@ class Ensemble(nn.Module):
         self.out_bias = nn.Parameter(torch.zeros(size, 1, stoch * classes))
         self.register_buffer("class_offsets", torch.arange(stoch) * classes, persistent=False)
 
+    def matmul_parameters(self) -> list[nn.Parameter]:
+        """The parameters only matrix products read (what bf16 autocast casts): not the embedding or norms."""
+        return [self.dense_weight, *self.weights, self.out_weight, self.out_bias]
+
     def stoch_index(self, stoch: Tensor) -> Tensor:
         """Flattened one-hot z (..., stoch*classes) -> class indices (..., stoch)."""
         return stoch.unflatten(-1, (self.stoch, self.classes)).argmax(-1)

@@ -99,12 +99,27 @@ class MLP(nn.Module):
         weight, stoch = self.hidden[0].weight, index.shape[-1]
         offsets = torch.arange(stoch, device=index.device) * classes
         rows = (index + offsets).reshape(-1, stoch)  # rows of the z block of the weight
-        dtype = compute_dtype(weight)
-        # (stoch*classes, units) in the compute dtype, contiguous (strided gathers are slow).
-        z_weight = weight[:, start:start + stoch * classes].t()
-        z_weight = (z_weight.to(dtype, memory_format=torch.contiguous_format) if z_weight.dtype != dtype
-                    else z_weight.contiguous())
+        z_weight = self._z_weight(weight, start, stoch * classes, compute_dtype(weight))
         return F.embedding_bag(rows, z_weight, mode="sum").view(*index.shape[:-1], -1)
+
+    def _z_weight(self, weight: Tensor, start: int, size: int, dtype: torch.dtype) -> Tensor:
+        """The z block of the first layer's weight as (size, units), contiguous (strided gathers are
+        slow), in ``dtype``.
+
+        Without a gradient to the weight the block is kept until the weight changes (its version
+        counter moves at every optimiser step), so the 15 imagination steps of an update transpose
+        and cast it once instead of at every step.
+        """
+        if (torch.is_grad_enabled() and weight.requires_grad) or torch.compiler.is_compiling():
+            block = weight[:, start:start + size].t()  # (compiled: the graph fuses the copy)
+            return block.to(dtype, memory_format=torch.contiguous_format) if block.dtype != dtype else block.contiguous()
+        key = (weight.data_ptr(), weight._version, start, size, dtype)
+        cached = getattr(self, "_z_cache", None)
+        if cached is None or cached[0] != key:
+            block = weight.detach()[:, start:start + size].t()
+            cached = (key, block.to(dtype, memory_format=torch.contiguous_format))
+            self._z_cache = cached
+        return cached[1]
 
     def _latent_first_layer(self, feat: LatentFeat) -> Tensor:
         if not len(self.hidden):
