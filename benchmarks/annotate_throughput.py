@@ -26,10 +26,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
 from fake_vlm_server import make_run  # noqa: E402
-
-from sensei.annotate.job import JobSettings, open_job, run_job  # noqa: E402
-from sensei.annotate.openai_annotator import OpenAIAnnotator  # noqa: E402
-from sensei.annotate.prompts import load_prompt  # noqa: E402
+from sensei.labeling.job import JobSettings, open_job, run_job  # noqa: E402
+from sensei.labeling.openai_annotator import OpenAIAnnotator  # noqa: E402
+from sensei.labeling.prompts import load_prompt  # noqa: E402
 
 
 def measure(run_dir: Path, base_url: str, concurrency: int, pairs: int, prompt_name: str, image_format: str,
@@ -72,7 +71,8 @@ def main() -> None:
             make_run(run_dir, episodes=40, episode_len=50, size=args.size, tiles=not args.noise)
             print(f"latency {args.latency} s, frames {args.size}x{args.size} {'noise' if args.noise else 'tiles'} "
                   f"as {args.image_format}, prompt {args.prompt}, load average {os.getloadavg()[0]:.1f}")
-            print(f"{'concurrency':>11}  {'pairs':>5}  {'pairs/s':>8}  {'ideal':>7}  {'cpu ms/pair':>11}  {'encoded':>7}")
+            print(f"{'concurrency':>11}  {'pairs':>5}  {'pairs/s':>8}  {'ideal':>7}  "
+                  f"{'cpu ms/pair':>11}  {'encoded':>7}")
             for concurrency in args.concurrency:
                 pairs = max(8, args.rounds * concurrency)
                 r = measure(run_dir, base_url, concurrency, pairs, args.prompt, args.image_format, args.jpeg_quality)

@@ -61,7 +61,8 @@ def time_updates(size: str, precision: str, compile_: bool, args: argparse.Names
 
     overrides = [f"agent.size={size}", f"agent.batch_size={args.batch_size}", f"agent.batch_length={args.batch_length}",
                  f"agent.ensemble_size={args.ensemble_size}", "behavior.name=p2e", "behavior.task_policy=true",
-                 f"agent.device={args.device}", f"agent.precision={precision}", f"agent.compile={str(compile_).lower()}"]
+                 f"agent.device={args.device}", f"agent.precision={precision}",
+                 f"agent.compile={str(compile_).lower()}"]
     if args.smoke:  # one thread: a shared CPU's contention hurts 2 threads of tiny ops most
         overrides.append("agent.threads=1")
     cfg = load_config("debug" if args.smoke else "default", overrides)
@@ -151,10 +152,12 @@ def describe(result: dict) -> str:
         return f"{label}: {'failed' if 'error' in result else 'skipped'} ({what})"
     if result["kind"] == "update":
         mode = "compile" if result["compile"] else "eager"
-        return (f"update {result['size']:>5} {result['precision']} {mode:>7}: {result['updates_per_sec']:7.2f} updates/s "
+        return (f"update {result['size']:>5} {result['precision']} {mode:>7}: "
+                f"{result['updates_per_sec']:7.2f} updates/s "
                 f"({result['sec_per_update'] * 1e3:.1f} ms; warm-up {result['warmup_s']:.1f} s)")
     fps = result["env_steps_per_sec"]
-    return (f"explore {result['env']} size {result['size']} {result['precision']} train ratio {result['train_ratio']:g}: "
+    return (f"explore {result['env']} size {result['size']} {result['precision']} "
+            f"train ratio {result['train_ratio']:g}: "
             f"{'-' if fps is None else f'{fps:.1f}'} env steps/s after the prefill "
             f"(paper: {PAPER_ENV_STEPS_PER_S} on an A100, goal >= {TARGET_ENV_STEPS_PER_S:g}); "
             f"{result['updates']} updates in {result['wall_s']:.0f} s")
@@ -184,7 +187,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--explore", action=argparse.BooleanOptionalAction, default=True)
     parser.add_argument("--explore-precision", default="bf16", choices=("fp32", "bf16"))
     parser.add_argument("--explore-prefill", type=int, default=None, help="random steps first (default 1024; 64 smoke)")
-    parser.add_argument("--explore-steps", type=int, default=None, help="steps after the prefill (default 2048; 48 smoke)")
+    parser.add_argument("--explore-steps", type=int, default=None,
+                        help="steps after the prefill (default 2048; 48 smoke)")
     parser.add_argument("--explore-log-every", type=int, default=None, help="default 256 (16 smoke)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
     args = parser.parse_args(argv)

@@ -83,7 +83,6 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from gpu import make_scorer
-
     from sensei.agent.agent import resolve_device
     from sensei.config import load_config
     from sensei.run import Trainer
@@ -98,7 +97,8 @@ def main(argv: list[str] | None = None) -> int:
                            scorer=make_scorer(str(resolve_device(cfg.agent.device)))).run()
         wall, cpu = time.perf_counter() - start, time.process_time() - start_cpu
     train_wall, train_cpu, updates = totals["train step"]
-    print(f"{args.preset} {args.env} {args.behavior}: {counters['env_steps']} env steps, {counters['updates']} updates, "
+    print(f"{args.preset} {args.env} {args.behavior}: {counters['env_steps']} env steps, "
+          f"{counters['updates']} updates, "
           f"{wall:.1f} s wall, {cpu:.1f} s CPU; load average {load_start:.1f} -> {os.getloadavg()[0]:.1f}")
     print(f"{'stage':<26} {'wall s':>8} {'cpu s':>8} {'cpu %':>6} {'calls':>6}")
     for label, (stage_wall, stage_cpu, calls) in sorted(totals.items(), key=lambda kv: -kv[1][1]):

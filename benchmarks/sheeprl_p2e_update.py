@@ -39,7 +39,6 @@ def compose_config(size: str, batch_size: int, batch_length: int, ensemble_size:
     """sheeprl's resolved config for exp=p2e_dv3_exploration at our matched sizes (a sheeprl dotdict)."""
     from hydra import compose, initialize_config_module
     from omegaconf import OmegaConf
-
     from sheeprl.cli import check_configs
     from sheeprl.utils.utils import dotdict
 
@@ -100,7 +99,6 @@ def run(fabric, cfg, args) -> dict:
     import gymnasium as gym
     import hydra
     import numpy as np
-
     from sheeprl.algos.dreamer_v3.utils import Moments
     from sheeprl.algos.p2e_dv3.agent import build_agent
     from sheeprl.algos.p2e_dv3.p2e_dv3_exploration import train
@@ -165,7 +163,8 @@ def run(fabric, cfg, args) -> dict:
     elapsed, elapsed_cpu = time.perf_counter() - start, time.process_time() - start_cpu
     params = sum(
         p.numel()
-        for m in [world_model, ensembles, actor_task, critic_task, actor_expl] + [c["module"] for c in critics_expl.values()]
+        for m in [world_model, ensembles, actor_task, critic_task, actor_expl]
+        + [c["module"] for c in critics_expl.values()]
         for p in m.parameters()
     )
     return {

@@ -14,8 +14,15 @@ import copy
 import torch
 from torch import Tensor, nn
 
-from sensei.agent.distributions import (TwoHot, bounded_normal, categorical_entropy, mode_onehot, sample_onehot,
-                                        unimix_logits, unimix_probs)
+from sensei.agent.distributions import (
+    TwoHot,
+    bounded_normal,
+    categorical_entropy,
+    mode_onehot,
+    sample_onehot,
+    unimix_logits,
+    unimix_probs,
+)
 from sensei.agent.nets import MLP, lerp_params_
 from sensei.agent.optim import Optimizer
 from sensei.config import AgentConfig
@@ -187,7 +194,7 @@ class ActorCritic(nn.Module):
 
         feat = traj["feat"][:-1].detach()
         critic_loss = 0.0
-        for name, (ret, value) in returns.items():
+        for name, (ret, _value) in returns.items():
             log_probs = torch.log_softmax(self.critics[name](feat).float(), -1)  # (H, N, bins)
             with torch.no_grad():
                 slow_value = self.twohot.decode(self.slow_critics[name](feat))  # (H, N)

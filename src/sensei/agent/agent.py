@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import os
-from typing import Iterator
+from collections.abc import Iterator
 
 import gymnasium as gym
 import numpy as np
@@ -14,8 +14,14 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from sensei.agent.actor_critic import ActorCritic
-from sensei.agent.behaviors import (ExplorationReward, behavior_spec, imagined_rewards, resolve_variant,
-                                    reward_head_gradient, reward_sources)
+from sensei.agent.behaviors import (
+    ExplorationReward,
+    behavior_spec,
+    imagined_rewards,
+    resolve_variant,
+    reward_head_gradient,
+    reward_sources,
+)
 from sensei.agent.ensemble import Ensemble, transition_pairs
 from sensei.agent.optim import Optimizer
 from sensei.agent.precision import choose_precision
@@ -94,7 +100,8 @@ class Agent:
 
         vector_space = obs_space.spaces.get("vector")
         vector_dim = int(np.prod(vector_space.shape)) if vector_space is not None else 0
-        vector_binary = bool(vector_space is not None and np.all(vector_space.low >= 0) and np.all(vector_space.high <= 1))
+        vector_binary = bool(vector_space is not None and np.all(vector_space.low >= 0)
+                             and np.all(vector_space.high <= 1))
         spec, sources = behavior_spec(behavior_cfg.name), reward_sources(behavior_cfg)
         heads = {"reward": reward_head_gradient(behavior_cfg)}
         if spec.needs_motif:
@@ -314,7 +321,7 @@ class Agent:
         atomic_save(path, lambda tmp: torch.save(payload, tmp))
 
     @classmethod
-    def load(cls, path: str | os.PathLike, device: str | None = None) -> "Agent":
+    def load(cls, path: str | os.PathLike, device: str | None = None) -> Agent:
         """Rebuild an agent written by :meth:`save` (optionally on another ``device``, e.g. "cpu")."""
         if not os.path.exists(path):
             raise SenseiError(f"no saved agent at {path}; write one with Agent.save(path)")

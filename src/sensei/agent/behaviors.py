@@ -21,7 +21,8 @@ Where the paper's text and the authors' code differ, :data:`sensei.variants.VARI
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Callable, Mapping
+from collections.abc import Callable, Mapping
+from typing import TYPE_CHECKING, Any
 
 import torch
 from torch import Tensor, nn
@@ -29,9 +30,18 @@ from torch import Tensor, nn
 from sensei.agent.actor_critic import ReturnNormalizer
 from sensei.agent.nets import LatentFeat
 from sensei.config import BehaviorConfig
+
 # The behaviour table is torch-free data in sensei.config.behaviors; its names stay importable from here.
-from sensei.config.behaviors import BEHAVIOR_TABLE, BEHAVIORS, SEMANTIC_BEHAVIORS, BehaviorSpec  # noqa: F401
-from sensei.config.behaviors import behavior_spec, reward_head_gradient, reward_sources, source_weights  # noqa: F401
+from sensei.config.behaviors import (  # noqa: F401  # noqa: F401
+    BEHAVIOR_TABLE,
+    BEHAVIORS,
+    SEMANTIC_BEHAVIORS,
+    BehaviorSpec,
+    behavior_spec,
+    reward_head_gradient,
+    reward_sources,
+    source_weights,
+)
 from sensei.errors import ConfigError
 from sensei.variants import VARIANTS, resolve_variant  # noqa: F401  (re-exported)
 
@@ -47,14 +57,14 @@ RewardFn = Callable[["WorldModel", "Ensemble | None", dict], Tensor]
 def head_reward(name: str) -> RewardFn:
     """The source read from the world model's scalar head ``name`` at s_{t+1}: (H, N)."""
 
-    def reward(world_model: "WorldModel", ensemble: "Ensemble | None", traj: dict) -> Tensor:
+    def reward(world_model: WorldModel, ensemble: Ensemble | None, traj: dict) -> Tensor:
         return world_model.predict(name, traj["feat"][1:])
 
     reward.__doc__ = f"Head {name!r} at s_1..s_H of an imagined trajectory."
     return reward
 
 
-def disagreement_reward(world_model: "WorldModel", ensemble: "Ensemble | None", traj: dict) -> Tensor:
+def disagreement_reward(world_model: WorldModel, ensemble: Ensemble | None, traj: dict) -> Tensor:
     """r_dis of (h_t, z_t, a_t) for t = 0..H-1: (H, N).
 
     Computed without gradient except for a dynamics-backprop actor, where it reaches the action
@@ -79,7 +89,7 @@ REWARD_FNS: dict[str, RewardFn] = {
 }
 
 
-def imagined_rewards(sources: tuple[str, ...], world_model: "WorldModel", ensemble: "Ensemble | None",
+def imagined_rewards(sources: tuple[str, ...], world_model: WorldModel, ensemble: Ensemble | None,
                      traj: dict) -> dict[str, Tensor]:
     """{source: (H, N)} rewards of the imagined transitions s_t -> s_{t+1} (trajectory layout of actor_critic)."""
     return {name: REWARD_FNS[name](world_model, ensemble, traj) for name in sources}
@@ -90,7 +100,8 @@ def switch_weights(explore: Tensor, explore_weights: dict[str, float], go_weight
                    ) -> dict[str, Tensor | float]:
     """Per-step weights of the paper's eq. r_expl (full form, Suppl. "Reward weighting").
 
-    r_expl = chi r + (alpha_explore r_sem + beta_explore r_dis  where ``explore``  else  alpha_go r_sem + beta_go r_dis);
+    r_expl = chi r + (alpha_explore r_sem + beta_explore r_dis  where ``explore``
+                      else  alpha_go r_sem + beta_go r_dis);
     ``explore`` (H, N) bool. A source weighted alike in both states keeps a scalar weight.
     """
     weights: dict[str, Tensor | float] = {}
@@ -310,7 +321,8 @@ class SwitchWatch:
                     "imagined steps to 'explore' whatever the offset")
         early = record.get(self.PREFIX + "early_explore")
         if early is not None and float(early) >= 0.5:
-            return (f"the r_sem head's spread across imagined states ({_fmt(record.get(self.PREFIX + 'r_sem_spread'))}, "
+            spread = _fmt(record.get(self.PREFIX + "r_sem_spread"))
+            return (f"the r_sem head's spread across imagined states ({spread}, "
                     f"{_fmt(record.get(self.PREFIX + 'r_sem_spread_ratio'))} of R_psi's on D_init) is below "
                     "behavior.min_spread, so SENSEI explores by disagreement until the head has learnt to tell "
                     "states apart (the early phase; --set behavior.min_spread=0 switches anyway)")

@@ -56,7 +56,7 @@ def configure_cache(directory: str | os.PathLike | None = None) -> Path:
     return Path(os.environ["TORCHINDUCTOR_CACHE_DIR"])
 
 
-def compile_agent(agent: "Agent", pieces: tuple[str, ...] = PIECES, cache: str | None = None) -> tuple[str, ...]:
+def compile_agent(agent: Agent, pieces: tuple[str, ...] = PIECES, cache: str | None = None) -> tuple[str, ...]:
     """Replace ``pieces`` of ``agent`` by compiled versions in place; returns the pieces compiled
     (none, with one warning, where no C++ compiler is found for a CPU run)."""
     unknown = sorted(set(pieces) - set(PIECES))

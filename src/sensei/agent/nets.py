@@ -33,21 +33,21 @@ class LatentFeat:
         self.deter, self.index, self.classes = deter, index, classes  # (..., deter), (..., stoch) long
 
     @classmethod
-    def from_dense(cls, deter: Tensor, stoch: Tensor, classes: int) -> "LatentFeat":
+    def from_dense(cls, deter: Tensor, stoch: Tensor, classes: int) -> LatentFeat:
         """From h and the flattened, exactly one-hot z (..., stoch*classes), e.g. a straight-through sample."""
         # The class index of a one-hot row is its dot product with 0..classes-1: one matvec, ~8x faster than argmax.
         values = torch.arange(classes, dtype=torch.float32, device=stoch.device)
         index = torch.matmul(stoch.detach().unflatten(-1, (-1, classes)).float(), values)
         return cls(deter, index.round_().long(), classes)
 
-    def __getitem__(self, item) -> "LatentFeat":
+    def __getitem__(self, item) -> LatentFeat:
         return LatentFeat(self.deter[item], self.index[item], self.classes)
 
     @property
     def shape(self) -> torch.Size:
         return self.deter.shape
 
-    def detach(self) -> "LatentFeat":
+    def detach(self) -> LatentFeat:
         return LatentFeat(self.deter.detach(), self.index, self.classes)
 
     def dense(self, dtype: torch.dtype | None = None) -> Tensor:
@@ -112,7 +112,9 @@ class MLP(nn.Module):
         """
         if (torch.is_grad_enabled() and weight.requires_grad) or torch.compiler.is_compiling():
             block = weight[:, start:start + size].t()  # (compiled: the graph fuses the copy)
-            return block.to(dtype, memory_format=torch.contiguous_format) if block.dtype != dtype else block.contiguous()
+            if block.dtype != dtype:
+                return block.to(dtype, memory_format=torch.contiguous_format)
+            return block.contiguous()
         key = (weight.data_ptr(), weight._version, start, size, dtype)
         cached = getattr(self, "_z_cache", None)
         if cached is None or cached[0] != key:

@@ -225,7 +225,8 @@ class WorldModel(nn.Module):
             vector_out = self.vector_decoder(flat_feat).float()
             vector = data["vector"].flatten(0, 1).float()
             if self.vector_binary:
-                parts["vector"] = F.binary_cross_entropy_with_logits(vector_out, vector, reduction="none").sum(-1).mean()
+                bce = F.binary_cross_entropy_with_logits(vector_out, vector, reduction="none")
+                parts["vector"] = bce.sum(-1).mean()
             else:
                 parts["vector"] = (vector_out - symlog(vector)).pow(2).sum(-1).mean()
         cont_target = (~data["is_terminal"]).flatten().float()
