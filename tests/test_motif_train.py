@@ -12,15 +12,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from test_motif_helpers import oracle_pairs, write_label_store, write_synthetic_replay
 
+from sensei.cli.motif import register
+from sensei.config import DistillConfig, load_config
 from sensei.errors import ConfigError, SenseiError
 from sensei.motif import load_reward_model
-from sensei.motif.cli import register
 from sensei.motif.data import apply_split, load_preferences, load_split
-from sensei.config import DistillConfig, load_config
 from sensei.motif.train import evaluate, train_reward_model
 from sensei.utils import read_jsonl
+from test_motif_helpers import oracle_pairs, write_label_store, write_synthetic_replay
 
 FAST = DistillConfig(epochs=10, lr=2e-3, channels_max=16, batch_size=32, val_fraction=0.2)
 
@@ -91,10 +91,18 @@ def test_kill_9_during_training_resumes_and_keeps_the_best_checkpoint(labelled_r
 
     data = load_preferences([db])
     cfg = DistillConfig(epochs=epochs, lr=1e-3, channels_max=16, val_fraction=0.2)
-    resumed = train_reward_model(data, out, cfg, progress=False)
+    # One thread here as in the killed process: another thread count sums in another order, and
+    # training amplifies that to percents within ten epochs (this test then depended on whether an
+    # earlier test in the same process had changed torch's thread count).
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        resumed = train_reward_model(data, out, cfg, progress=False)
+        uninterrupted = train_reward_model(data, tmp_path / "straight", cfg, progress=False)
+    finally:
+        torch.set_num_threads(threads)
     history = read_jsonl(out / "metrics.jsonl")
     assert [r["epoch"] for r in history] == list(range(epochs))  # every epoch exactly once
-    uninterrupted = train_reward_model(data, tmp_path / "straight", cfg, progress=False)
     np.testing.assert_allclose([r["val_loss"] for r in history],
                                [r["val_loss"] for r in uninterrupted.history], rtol=1e-4)
     model = load_reward_model(out)
