@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from sensei.annotate import openai_annotator
-from sensei.annotate.openai_annotator import ImageEncoder, image_data_url, to_openai_messages
-from sensei.annotate.prompts import Message
 from sensei.errors import ConfigError
+from sensei.labeling import openai_annotator
+from sensei.labeling.openai_annotator import ImageEncoder, image_data_url, to_openai_messages
+from sensei.labeling.prompts import Message
 
 
 def decode(url: str) -> tuple[str, np.ndarray]:

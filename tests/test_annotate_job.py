@@ -6,14 +6,14 @@ import sqlite3
 import pytest
 
 from fake_vlm_server import make_run
-from sensei.annotate.annotators import Annotator, Answer, Query
-from sensei.annotate.job import JobSettings, open_job, parse_models, run_job
-from sensei.annotate.pricing import estimate, image_tokens, load_prices
-from sensei.annotate.prompts import load_prompt
-from sensei.annotate.store import job_path
 from sensei.cli import main
 from sensei.data.chunks import StepRef, frame_at, load_chunk
 from sensei.errors import ConfigError
+from sensei.labeling.annotators import Annotator, Answer, Query, parse_models
+from sensei.labeling.job import JobSettings, open_job, run_job
+from sensei.labeling.pricing import estimate, image_tokens, load_prices
+from sensei.labeling.prompts import load_prompt
+from sensei.labeling.store import job_path
 
 
 def labels(run_dir, job):

@@ -5,8 +5,8 @@ import sqlite3
 import pytest
 
 from fake_vlm_server import make_run
-from sensei.annotate.store import job_path
 from sensei.cli import main
+from sensei.labeling.store import job_path
 
 transformers = pytest.importorskip("transformers")
 tokenizers = pytest.importorskip("tokenizers")
@@ -22,8 +22,15 @@ CHAT_TEMPLATE = (
 
 def build_tiny_llava(folder, zero_output: bool) -> None:
     import torch
-    from transformers import (CLIPImageProcessor, CLIPVisionConfig, LlamaConfig, LlavaConfig,
-                              LlavaForConditionalGeneration, LlavaProcessor, PreTrainedTokenizerFast)
+    from transformers import (
+        CLIPImageProcessor,
+        CLIPVisionConfig,
+        LlamaConfig,
+        LlavaConfig,
+        LlavaForConditionalGeneration,
+        LlavaProcessor,
+        PreTrainedTokenizerFast,
+    )
 
     vocab = {w: i for i, w in enumerate(WORDS)}
     backend = tokenizers.Tokenizer(tokenizers.models.WordLevel(vocab=vocab, unk_token="<unk>"))

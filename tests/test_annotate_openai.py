@@ -13,9 +13,9 @@ from pathlib import Path
 import pytest
 
 from fake_vlm_server import FakeVLMServer, Faults, ServerState, make_run
-from sensei.annotate.pricing import load_prices
-from sensei.annotate.store import LabelStore, job_path
 from sensei.cli import main
+from sensei.labeling.pricing import load_prices
+from sensei.labeling.store import LabelStore, job_path
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 
@@ -135,7 +135,7 @@ def test_a_rejected_key_stops_the_job_with_the_servers_message(tmp_path, server,
 def test_rate_limit_spaces_requests():
     import asyncio
 
-    from sensei.annotate.openai_annotator import RateLimiter
+    from sensei.labeling.openai_annotator import RateLimiter
 
     async def five_waits():
         limiter = RateLimiter(20.0)

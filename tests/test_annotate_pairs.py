@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from fake_vlm_server import make_run
-from sensei.annotate.pairs import index_steps, sample_pairs
 from sensei.data.chunks import load_chunk, save_chunk
 from sensei.errors import SenseiError
+from sensei.labeling.pairs import index_steps, sample_pairs
 
 
 @pytest.fixture(scope="module")

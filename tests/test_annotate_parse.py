@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sensei.annotate.parse import canonical_label, parse_answer
+from sensei.labeling.parse import canonical_label, parse_answer
 
 digits = st.sampled_from("0123")
 decorations = st.sampled_from(["{}", " {} ", "**{}**", "{}.", "`{}`", "'{}'", "\"{}\"", "({})", "[{}]", "{}!",

@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sensei.annotate.prompts import BUILTIN_PROMPTS, default_prompt, load_prompt, pick_context
 from sensei.errors import ConfigError
+from sensei.labeling.prompts import BUILTIN_PROMPTS, default_prompt, load_prompt, pick_context
 
 # The paper's LaTeX source of each prompt box, as printed in the supplement.
 PAPER = {

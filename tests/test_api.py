@@ -43,18 +43,31 @@ def test_help_of_the_package_lists_the_api():
         assert name in sensei.__all__
 
 
-def test_importing_the_submodules_keeps_the_phase_functions():
+def test_the_phases_are_plain_functions_of_one_shape():
+    import inspect
+
     import sensei
-    import sensei.annotate.store  # noqa: F401  (the subpackage named like the phase)
-    import sensei.pipeline  # noqa: F401
-    from sensei.annotate.store import LabelStore
-    from sensei.pipeline import Pipeline
+    import sensei.labeling.store  # noqa: F401  (importing the subpackages leaves the phases as they are)
+    import sensei.stages  # noqa: F401
 
-    import sensei.annotate.store as store_module  # every import form of the submodules still works
-    from sensei import phases
+    for name in ("collect", "explore", "train", "annotate", "distill", "finetune", "reannotate", "pipeline", "demo"):
+        phase = getattr(sensei, name)
+        assert inspect.isfunction(phase) and phase.__name__ == name, name
+        params = list(inspect.signature(phase).parameters.values())
+        assert [p.name for p in params[:2]] == ["run_dir", "cfg"], name
+        assert all(p.kind in (p.KEYWORD_ONLY, p.VAR_KEYWORD) for p in params[2:]), name
+        assert inspect.signature(phase).return_annotation.endswith("Result"), name
+        assert phase.__doc__, name
+    for name in ("RunResult", "AnnotateResult", "TrainResult", "ReannotateResult", "PipelineResult"):
+        assert getattr(sensei, name).__module__ == "sensei.results"
 
-    assert callable(sensei.annotate) and callable(sensei.pipeline)
-    assert store_module.LabelStore is LabelStore and sensei.pipeline.Pipeline is Pipeline
-    with pytest.raises(TypeError, match="missing 1 required positional argument: 'run_dir'"):
-        sensei.annotate()  # the call reaches sensei.phases.annotate
-    assert phases.annotate.__name__ == "annotate"
+
+def test_a_config_passed_as_run_dir_names_the_order():
+    import sensei
+
+    cfg = sensei.load_config("debug")
+    for name in ("collect", "explore", "train", "pipeline"):
+        with pytest.raises(TypeError, match=rf"the order is run_dir first: {name}\(run_dir, cfg\)"):
+            getattr(sensei, name)(cfg, "runs/x", **({"motif": "m"} if name == "explore" else {}))
+    with pytest.raises(TypeError, match="cfg must be a Config or None, got int"):
+        sensei.finetune("runs/x", 2000, task="reward", steps=10)

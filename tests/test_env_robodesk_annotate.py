@@ -7,7 +7,7 @@ pytest.importorskip("robodesk")
 
 import sensei  # noqa: E402
 from fake_vlm_server import FakeVLMServer, ServerState  # noqa: E402
-from sensei.annotate.store import LabelStore  # noqa: E402
+from sensei.labeling.store import LabelStore  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -16,7 +16,7 @@ def desk_run(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("desk")
     cfg = sensei.load_config("debug", ["env.id=robodesk:desk", "env.max_steps=12", "run.progress=false",
                                        "replay.frame_every=1"])
-    assert sensei.train(cfg, run_dir, behavior="random", steps=36).env_steps == 36
+    assert sensei.train(run_dir, cfg, behavior="random", steps=36).env_steps == 36
     return run_dir
 
 

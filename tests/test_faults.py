@@ -22,7 +22,7 @@ pytest.importorskip("minigrid")
 from fake_vlm_server import FakeVLMServer, ServerState, make_run  # noqa: E402
 from kill_helpers import SUBPROCESS_ENV  # noqa: E402
 from reliability_helpers import ENV, assert_consistent, cli  # noqa: E402
-from sensei.annotate.store import job_path  # noqa: E402
+from sensei.labeling.store import job_path  # noqa: E402
 from sensei.rundir import RunFolder  # noqa: E402
 from sensei.utils import read_jsonl  # noqa: E402
 

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sensei.annotate.store import SCHEMA
 from sensei.data.chunks import REPLAY_DIR, StepRef, load_chunk, new_episode_id, save_chunk
+from sensei.labeling.store import SCHEMA
 
 
 def synthetic_frame(rng: np.random.Generator, size: int, key: bool, chest: bool) -> np.ndarray:

@@ -5,17 +5,17 @@ import argparse
 import numpy as np
 import pytest
 from PIL import Image
-from test_motif_helpers import collect, oracle_pairs, write_label_store, write_synthetic_replay
 
+from sensei.cli.motif import register
+from sensei.config import DistillConfig
 from sensei.data.reader import episode_ids
 from sensei.errors import SenseiError
 from sensei.motif import load_reward_model
-from sensei.motif.cli import register
 from sensei.motif.data import load_preferences
 from sensei.motif.plot import choose_steps, load_episode
 from sensei.motif.relabel import relabel
-from sensei.config import DistillConfig
 from sensei.motif.train import train_reward_model
+from test_motif_helpers import collect, oracle_pairs, write_label_store, write_synthetic_replay
 
 
 def _cli(argv):

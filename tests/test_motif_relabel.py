@@ -5,15 +5,15 @@ import argparse
 import numpy as np
 import pytest
 import torch
-from test_motif_helpers import write_synthetic_replay
 
 import sensei.motif.relabel as relabel_module
+from sensei.cli.motif import register
 from sensei.data.chunks import list_chunks, load_chunk
 from sensei.data.reader import chunk_names, read_chunk
 from sensei.motif import RewardNet, load_reward_model, save_reward_model
-from sensei.motif.cli import register
 from sensei.motif.model import Architecture
 from sensei.motif.relabel import model_inputs, read_manifest, relabel
+from test_motif_helpers import write_synthetic_replay
 
 
 def _model(folder, seed, vector_dim=1):

@@ -106,8 +106,8 @@ def test_every_config_key_has_help_text():
 
 
 def test_envs_renders_rich_markup(monkeypatch, capsys):
+    from sensei.cli.envs import show_envs
     from sensei.envs import base
-    from sensei.envs.cli import show_envs
 
     fake = base.FamilyInfo(family="fakefam", description="a family [not] installed", extra="fake",
                            ids=("fakefam:x",), missing=("pip install fake",))
@@ -118,16 +118,16 @@ def test_envs_renders_rich_markup(monkeypatch, capsys):
 
 
 def test_demo_accepts_set(monkeypatch):
-    import sensei.phases
+    import sensei.stages
     from sensei.cli import main
 
     seen = {}
 
-    def fake_pipeline(cfg, root):
+    def fake_pipeline(root, cfg):
         seen["cfg"] = cfg
         return argparse.Namespace(report="r.md")
 
-    monkeypatch.setattr(sensei.phases, "pipeline", fake_pipeline)
+    monkeypatch.setattr(sensei.stages, "pipeline", fake_pipeline)
     assert main(["demo", "--run-dir", "d", "--no-progress", "--set", "agent.threads=1",
                  "--set", "pipeline.explore_steps=10"]) == 0
     assert seen["cfg"].agent.threads == 1 and seen["cfg"].pipeline.explore_steps == 10
@@ -155,7 +155,7 @@ def _tiny_run(run_dir: Path, env_id: str = "minigrid:DoorKey-5x5", steps: int = 
     overrides = [f"env.id={env_id}", "env.max_steps=30", "run.prefill=48", "agent.train_ratio=8",
                  "run.progress=false", "run.log_every=48", "run.checkpoint_every=48",
                  *(f"{k}={v}" for k, v in extra.items())]
-    sensei.train(sensei.load_config("debug", overrides), run_dir, behavior="p2e", steps=steps)
+    sensei.train(run_dir, sensei.load_config("debug", overrides), behavior="p2e", steps=steps)
     return run_dir
 
 

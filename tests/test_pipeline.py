@@ -9,12 +9,14 @@ import pytest
 pytest.importorskip("minigrid")
 
 from sensei.cli import main  # noqa: E402
-from sensei.config import read_config  # noqa: E402
+from sensei.config import (
+    load_config,  # noqa: E402
+    read_config,  # noqa: E402
+)
 from sensei.data import chunks  # noqa: E402
 from sensei.errors import ConfigError  # noqa: E402
-from sensei.config import load_config  # noqa: E402
-from sensei.pipeline import Pipeline  # noqa: E402
 from sensei.rundir import RunFolder  # noqa: E402
+from sensei.stages import Pipeline  # noqa: E402
 
 FLAGS = ["--env", "minigrid:DoorKey-5x5", "--preset", "debug", "--set", "env.max_steps=40",
          "--set", "run.prefill=48", "--set", "agent.train_ratio=8", "--collect-steps", "200", "--pairs", "150",
@@ -109,7 +111,7 @@ def test_r_sem_in_the_sensei_replay_equals_r_psi_on_those_frames(finished):
 
 
 def test_reannotate_generation_2(finished, capsys):
-    from sensei.annotate.store import LabelStore
+    from sensei.labeling.store import LabelStore
     from sensei.motif import load_reward_model
 
     run_dir = finished / "explore" / "sensei-s0"

@@ -6,8 +6,9 @@ import argparse
 
 import pytest
 
-from sensei.config import PRESETS, add_config_arguments, config_from_args, load_config, to_dict
-from sensei.pipeline_cli import PIPELINE_DEFAULTS
+from sensei.cli.args import add_config_arguments, config_from_args
+from sensei.cli.stages import PIPELINE_DEFAULTS
+from sensei.config import PRESETS, load_config, to_dict
 
 
 def _args(preset: str) -> argparse.Namespace:

@@ -17,15 +17,25 @@ import torch
 pytest.importorskip("minigrid")
 
 from fake_vlm_server import FakeVLMServer, ServerState, make_run  # noqa: E402
-from reliability_helpers import (ENV, QUICK, QUICK_FLAGS, Killed, assert_consistent, cli, error_line,  # noqa: E402
-                                 garble, kill_at_checkpoint, replay_steps)
+from reliability_helpers import (  # noqa: E402
+    ENV,
+    QUICK,
+    QUICK_FLAGS,
+    Killed,
+    assert_consistent,
+    cli,
+    error_line,
+    garble,
+    kill_at_checkpoint,
+    replay_steps,
+)
+from sensei import paths  # noqa: E402
 from sensei.config import load_config, save_config  # noqa: E402
 from sensei.errors import ConfigError, SenseiError  # noqa: E402
 from sensei.motif import RewardNet, save_reward_model  # noqa: E402
 from sensei.motif.model import Architecture  # noqa: E402
-from sensei.pipeline import STAGES, Pipeline  # noqa: E402
-from sensei import paths  # noqa: E402
 from sensei.run import Trainer  # noqa: E402
+from sensei.stages import STAGES, Pipeline  # noqa: E402
 from sensei.utils import read_jsonl  # noqa: E402
 
 
@@ -98,8 +108,8 @@ def test_3_a_typo_in_the_env_id_leaves_the_run_folder_usable(tmp_path, capsys):
 
 def test_3_a_typo_in_a_pipeline_leaves_its_folder_usable(tmp_path, capsys):
     from sensei.cli import build_parser
-    from sensei.config import config_from_args
-    from sensei.pipeline_cli import PIPELINE_DEFAULTS, PIPELINE_FLAGS
+    from sensei.cli.args import config_from_args
+    from sensei.cli.stages import PIPELINE_DEFAULTS, PIPELINE_FLAGS
 
     root = tmp_path / "pipe"
     flags = ["--preset", "debug", "--no-progress", "--collect-steps", 8, "--set", "env.max_steps=30"]
@@ -139,8 +149,8 @@ def test_4_more_steps_extend_a_finished_pipeline_from_the_stage_they_change(tmp_
 
 # 5. Silent loss and silent wrong results -------------------------------------------------------
 def test_5_a_label_store_deleted_mid_job_stops_the_job(tmp_path, monkeypatch, capsys):
-    from sensei.annotate.annotators import OracleAnnotator
-    from sensei.annotate.store import job_path
+    from sensei.labeling.annotators import OracleAnnotator
+    from sensei.labeling.store import job_path
 
     make_run(tmp_path, episodes=4)
     original = OracleAnnotator.annotate
@@ -294,7 +304,7 @@ def test_8_a_refused_connection_names_the_url_and_the_reason(tmp_path, monkeypat
 
 # 9. The API key is never printed or stored ---------------------------------------------------------
 def test_9_a_key_echoed_by_the_server_is_redacted_everywhere(tmp_path, monkeypatch, capsys):
-    from sensei.annotate.store import job_path
+    from sensei.labeling.store import job_path
 
     secret = "sk-reject-0123456789abcdefghij"
     monkeypatch.setenv("SENSEI_TEST_KEY", secret)
@@ -350,7 +360,7 @@ def test_10_distill_says_when_it_resumes(tmp_path, capsys):
 
 
 def test_label_store_readers_find_the_replay_next_to_the_store_even_if_meta_points_elsewhere(tmp_path):
-    from sensei.annotate.store import job_path
+    from sensei.labeling.store import job_path
     from sensei.motif.data import load_preferences
 
     make_run(tmp_path / "a", episodes=4)

@@ -20,8 +20,8 @@ pytest.importorskip("minigrid")
 from fake_vlm_server import FakeVLMServer, ServerState, make_run  # noqa: E402
 from kill_helpers import SUBPROCESS_ENV  # noqa: E402
 from reliability_helpers import ENV, QUICK_FLAGS, assert_consistent, cli, error_line  # noqa: E402
-from sensei.annotate.store import job_path  # noqa: E402
 from sensei import paths  # noqa: E402
+from sensei.labeling.store import job_path  # noqa: E402
 from sensei.rundir import RunFolder  # noqa: E402
 from sensei.utils import read_jsonl  # noqa: E402
 
@@ -132,7 +132,6 @@ def test_1_a_lock_left_by_a_killed_process_never_blocks(tmp_path, capsys):
 
 def test_1_the_lock_is_re_entrant_within_a_process_and_counts_its_holds(tmp_path):
     from reliability_helpers import QUICK
-
     from sensei import guard
     from sensei.config import load_config
     from sensei.run import Trainer
@@ -317,8 +316,8 @@ def test_5_more_pairs_than_exist_is_one_line_in_under_a_second(tmp_path, capsys)
 def test_5_the_pair_count_matches_what_sampling_can_draw(tmp_path):
     import itertools
 
-    from sensei.annotate.pairs import count_pairs, index_steps, sample_pairs
     from sensei.data.chunks import load_chunk, save_chunk
+    from sensei.labeling.pairs import count_pairs, index_steps, sample_pairs
 
     make_run(tmp_path, episodes=3, episode_len=6, chunk_len=6)
     path = tmp_path / "replay/stream0/000000.npz"

@@ -185,7 +185,7 @@ def test_fixed_keys_alone_are_compared_and_a_key_saved_before_it_existed_is_not(
 
 
 def test_the_pipeline_rules_refuse_a_shrink_and_reopen_the_grown_stage(tmp_path):
-    from sensei.pipeline import PIPELINE_RULES, StageTracker
+    from sensei.stages import PIPELINE_RULES, StageTracker
 
     cfg = load_config("debug", ["pipeline.collect_steps=20"])
     tracker = StageTracker(tmp_path / "pipeline.json", to_dict(cfg), "pipeline", rules=PIPELINE_RULES)

@@ -9,8 +9,8 @@ import pytest
 import torch
 
 from sensei.agent.behaviors import ExplorationReward, SwitchWatch
-from sensei.config import (Config, add_config_arguments, config_from_args, from_dict, load_config, read_config,
-                           save_config, to_dict)
+from sensei.cli.args import add_config_arguments, config_from_args
+from sensei.config import Config, from_dict, load_config, read_config, save_config, to_dict
 from sensei.phases import finetune_config
 from sensei.utils import read_jsonl
 from sensei.variants import VARIANTS, resolve_variant, variant_values

@@ -178,7 +178,7 @@ def _check_counters(run_dir: Path, checkpoint: Path | None, state: dict | None, 
 
 
 def _check_label_stores(run_dir: Path) -> tuple[int, list[Finding]]:
-    from sensei.annotate.store import LabelStore
+    from sensei.labeling.store import LabelStore
 
     findings = []
     stores = paths.label_store_paths(run_dir)

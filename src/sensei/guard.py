@@ -12,7 +12,7 @@ folder and the trainer it calls on that folder share one lock.
 Ray send) raise :class:`Terminated`, a ``KeyboardInterrupt``: every Ctrl-C path (checkpoint, commit
 what is done) runs for it too, and the CLI exits with :data:`TERMINATED_EXIT` (143). A training loop
 defers it to its next step boundary (:func:`check_terminated`), so its checkpoint never holds half a
-step; an annotation job stops sending and stores the answers in flight (``sensei.annotate.job``).
+step; an annotation job stops sending and stores the answers in flight (``sensei.labeling.job``).
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ from typing import Iterator
 
 from sensei.errors import SenseiError, redact
 from sensei.paths import LOCK_FILE
+
 #: The exit status of a run stopped by SIGTERM (128 + 15, what the shell reports).
 TERMINATED_EXIT = 143
 

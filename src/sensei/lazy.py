@@ -4,23 +4,6 @@ from __future__ import annotations
 
 import importlib
 import sys
-import types
-
-
-def make_module_callable(module_name: str, function_path: str) -> None:
-    """Make the module ``module_name`` callable as the function ``function_path`` ("pkg.mod:name").
-
-    ``sensei.annotate`` and ``sensei.pipeline`` are both a (sub)module and a phase function of the
-    public API; Python sets a submodule as an attribute of its parent on import, so the module
-    itself is made callable instead of letting the import replace the function.
-    """
-    module_path, name = function_path.split(":")
-
-    class _CallableModule(types.ModuleType):
-        def __call__(self, *args, **kwargs):
-            return getattr(importlib.import_module(module_path), name)(*args, **kwargs)
-
-    sys.modules[module_name].__class__ = _CallableModule
 
 
 def lazy_getattr(package: str, names: dict[str, str]):

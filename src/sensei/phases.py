@@ -1,50 +1,50 @@
-"""One Python function per phase of the method; the CLI and the pipeline are thin layers over these.
+"""One Python function per phase of the method; the CLI and :mod:`sensei.stages` are thin layers over these.
 
-Every function works in a run folder and resumes when called again on the same folder::
+Every phase has one shape, ``phase(run_dir, cfg=None, *, keywords) -> result`` (the results live in
+:mod:`sensei.results`), works in a run folder and resumes when called again on the same folder::
 
-    collect(cfg, run_dir)              D_init with Plan2Explore            -> RunResult
-    annotate(run_dir, annotator=...)   label pairs of a run's replay       -> AnnotateResult
-    distill(run_dir)                   train R_psi on the labels           -> TrainResult (RUN/motif)
-    explore(cfg, run_dir, motif=...)   SENSEI (or motif / fixed) with R_psi -> RunResult
-    train(cfg, run_dir, behavior=...)  any behaviour (dreamer, p2e, random, ...) -> RunResult
-    finetune(run_dir, steps=...)       a downstream task from an explored world model -> RunResult
-    reannotate(run_dir, steps=...)     generation 2                        -> ReannotateResult
-    pipeline(cfg, root)                all of it, stage by stage           -> PipelineResult
+    collect(run_dir, cfg)                D_init with Plan2Explore              -> RunResult
+    annotate(run_dir, annotator=...)     label pairs of a run's replay         -> AnnotateResult
+    distill(run_dir)                     train R_psi on the labels             -> TrainResult (RUN/motif)
+    explore(run_dir, cfg, motif=...)     SENSEI (or motif / fixed) with R_psi  -> RunResult
+    train(run_dir, cfg, behavior=...)    any behaviour (dreamer, p2e, random, ...) -> RunResult
+    finetune(run_dir, steps=...)         a downstream task from an explored world model -> RunResult
+
+The multi-stage phases (``pipeline``, ``demo``, ``reannotate``) compose these in :mod:`sensei.stages`.
+``cfg`` is a :class:`Config` (None: the defaults, or the folder's saved config for ``finetune``).
 """
 
 from __future__ import annotations
 
-import time
-from dataclasses import dataclass
+from os import PathLike
 from pathlib import Path
 from typing import Any
 
-from sensei.config import AnnotateConfig, Changes, Config, DistillConfig, load_config, typed_changes
+from sensei import paths
+from sensei.baselines import train_baseline
+from sensei.config import AnnotateConfig, Changes, Config, DistillConfig, load_config, read_config, typed_changes
 from sensei.config.behaviors import SEMANTIC_BEHAVIORS, behavior_spec
 from sensei.errors import ConfigError, SenseiError
+from sensei.labeling.session import run_annotation
+from sensei.results import AnnotateResult, ReannotateResult, RunResult, TrainResult
+
+#: A run folder as the phases take it.
+Folder = str | PathLike[str]
 
 
-@dataclass
-class RunResult:
-    """What a training-type phase (collect / train / explore / finetune) leaves: its folder and counters."""
-
-    run_dir: Path
-    env_steps: int
-    updates: int
-    episodes: int
-
-
-@dataclass
-class AnnotateResult:
-    """The state of an annotation job after a call: pairs by status, requests and money spent."""
-
-    store: Path
-    done: int
-    invalid: int
-    pending: int
-    sent: int
-    failed: int
-    spent: float
+def check_call(phase: str, run_dir: Any, cfg: Any = None, cfg_types: tuple[type, ...] = (Config,)) -> Path:
+    """``run_dir`` as a Path; a TypeError naming the call shape when the arguments are not a folder and a
+    config (e.g. ``collect(cfg, run_dir)``, the order before the phases took ``run_dir`` first)."""
+    shape = f"sensei.{phase}(run_dir, cfg=None, *, ...)"
+    if not isinstance(run_dir, (str, PathLike)):
+        hint = (f"; the order is run_dir first: {phase}(run_dir, cfg)" if isinstance(run_dir, (Config, *cfg_types))
+                else "")
+        raise TypeError(f"{shape}: run_dir must be a folder path (str or Path), got {type(run_dir).__name__}{hint}")
+    if cfg is not None and not isinstance(cfg, cfg_types):
+        names = " or ".join(t.__name__ for t in cfg_types)
+        hint = "; pass the other arguments by keyword" if not isinstance(cfg, (str, PathLike)) else ""
+        raise TypeError(f"{shape}: cfg must be a {names} or None, got {type(cfg).__name__} {cfg!r}{hint}")
+    return Path(run_dir)
 
 
 def _with(cfg: Config, **changes: Any) -> Config:
@@ -52,46 +52,50 @@ def _with(cfg: Config, **changes: Any) -> Config:
     return load_config([], changes, base=cfg)
 
 
-def _run(cfg: Config, run_dir: str | Path, kind: str, **trainer_kw: Any) -> RunResult:
-    from sensei.run import Trainer
+def _or_defaults(cfg: Config | None) -> Config:
+    return cfg if cfg is not None else load_config()
+
+
+def _run(cfg: Config, run_dir: Path, kind: str, **trainer_kw: Any) -> RunResult:
+    from sensei.run import Trainer  # torch: loaded when a phase runs, not on `import sensei`
 
     counters = Trainer(cfg, run_dir, kind=kind, **trainer_kw).run()
-    return RunResult(Path(run_dir), counters["env_steps"], counters["updates"], counters["episodes"])
+    return RunResult(run_dir, counters["env_steps"], counters["updates"], counters["episodes"])
 
 
-def train(cfg: Config, run_dir: str | Path, behavior: str | None = None, steps: int | None = None) -> RunResult:
+def train(run_dir: Folder, cfg: Config | None = None, *, behavior: str | None = None,
+          steps: int | None = None) -> RunResult:
     """Train an agent with ``behavior`` (default ``cfg.behavior.name``) for ``steps`` env steps
     (default ``run.steps``)."""
+    folder = check_call("train", run_dir, cfg)
     changes: dict[str, Any] = {}
     if behavior is not None:
         changes["behavior.name"] = behavior
     if steps is not None:
         changes["run.steps"] = steps
-    cfg = _with(cfg, **changes) if changes else cfg
+    cfg = _with(_or_defaults(cfg), **changes) if changes else _or_defaults(cfg)
     if behavior_spec(cfg.behavior.name).model_free:  # ppo, rnd: Stable-Baselines3 runs its own loop
-        from sensei.baselines import train_baseline
-
-        counters = train_baseline(cfg, run_dir, kind="train")
-        return RunResult(Path(run_dir), counters["env_steps"], counters["updates"], counters["episodes"])
-    return _run(cfg, run_dir, "train")
+        counters = train_baseline(cfg, folder, kind="train")
+        return RunResult(folder, counters["env_steps"], counters["updates"], counters["episodes"])
+    return _run(cfg, folder, "train")
 
 
-def collect(cfg: Config, run_dir: str | Path, steps: int | None = None) -> RunResult:
+def collect(run_dir: Folder, cfg: Config | None = None, *, steps: int | None = None) -> RunResult:
     """Phase 1: collect the initial dataset D_init with Plan2Explore (a p2e run marked as D_init)."""
+    folder = check_call("collect", run_dir, cfg)
     changes: dict[str, Any] = {"behavior.name": "p2e", "run.initial_dataset": True}
     if steps is not None:
         changes["run.steps"] = steps
-    return _run(_with(cfg, **changes), run_dir, "collect")
+    return _run(_with(_or_defaults(cfg), **changes), folder, "collect")
 
 
-def explore(cfg: Config, run_dir: str | Path, motif: str | Path, behavior: str = "sensei",
+def explore(run_dir: Folder, cfg: Config | None = None, *, motif: Folder, behavior: str = "sensei",
             steps: int | None = None) -> RunResult:
     """Phase 4: explore with a behaviour that needs R_psi (``sensei``, ``motif``, ``fixed``) from ``motif``."""
+    folder = check_call("explore", run_dir, cfg)
     if behavior not in SEMANTIC_BEHAVIORS:
         raise ConfigError(f"explore needs a behaviour that uses R_psi ({', '.join(SEMANTIC_BEHAVIORS)}), "
                           f"got {behavior!r}; use `sensei train --behavior {behavior}`")
-    from sensei import paths
-
     motif = Path(motif)
     if not (motif / paths.MOTIF_METADATA_FILE).exists():
         raise SenseiError(f"{motif} is not a reward model folder (no {paths.MOTIF_METADATA_FILE}); "
@@ -99,10 +103,11 @@ def explore(cfg: Config, run_dir: str | Path, motif: str | Path, behavior: str =
     changes: dict[str, Any] = {"behavior.name": behavior, "motif.checkpoint": str(motif.resolve())}
     if steps is not None:
         changes["run.steps"] = steps
-    return _run(_with(cfg, **changes), run_dir, "explore")
+    return _run(_with(_or_defaults(cfg), **changes), folder, "explore")
 
 
-def finetune_config(source_cfg: Config, task: str, steps: int, scratch: bool, overrides: Changes = ()) -> Config:
+def finetune_config(source_cfg: Config, task: str, steps: int, scratch: bool,
+                    overrides: Changes | None = None) -> Config:
     """The config of a downstream run: the explored run's env and model, a fresh DreamerV3 task behaviour;
     ``overrides`` (typed, or ``key=value`` texts) go on top."""
     changes: dict[str, Any] = {"behavior.name": "dreamer", "behavior.task_policy": False, "behavior.chi": 1.0,
@@ -113,23 +118,21 @@ def finetune_config(source_cfg: Config, task: str, steps: int, scratch: bool, ov
     return load_config([], {**changes, **dict(typed_changes(overrides))}, base=source_cfg)
 
 
-def finetune(run_dir: str | Path, steps: int, task: str = "reward", scratch: bool = False,
-             out: str | Path | None = None, overrides: Changes = ()) -> RunResult:
+def finetune(run_dir: Folder, cfg: Config | None = None, *, steps: int, task: str = "reward", scratch: bool = False,
+             out: Folder | None = None, overrides: Changes | None = None) -> RunResult:
     """Phase 5: learn ``task`` with DreamerV3 from the world model and replay of the explored ``run_dir``
-    (``scratch``: the same DreamerV3 from scratch, the baseline). Output in ``out``
-    (default ``RUN_DIR/finetune-TASK[-scratch]``)."""
-    from sensei import paths
-    from sensei.config import read_config
-
-    source = Path(run_dir)
+    (``scratch``: the same DreamerV3 from scratch, the baseline). ``cfg``: the explored run's config
+    (default: the one saved in ``run_dir``). Output in ``out`` (default ``RUN_DIR/finetune-TASK[-scratch]``)."""
+    source = check_call("finetune", run_dir, cfg)
     if not (source / paths.CONFIG_FILE).exists():
         raise SenseiError(f"{source} is not a run folder (no {paths.CONFIG_FILE}); "
                           "pass the folder of an explore/train run")
-    cfg = finetune_config(read_config(source / paths.CONFIG_FILE), task, steps, scratch, overrides)
-    out = Path(out) if out else source / paths.finetune_dir_name(task, scratch)
+    source_cfg = cfg if cfg is not None else read_config(source / paths.CONFIG_FILE)
+    cfg = finetune_config(source_cfg, task, steps, scratch, overrides)
+    target = Path(out) if out else source / paths.finetune_dir_name(task, scratch)
     if scratch:
-        return _run(cfg, out, "finetune-scratch")
-    return _run(cfg, out, "finetune", init_from=source.resolve(), replay_sources=(source.resolve(),))
+        return _run(cfg, target, "finetune-scratch")
+    return _run(cfg, target, "finetune", init_from=source.resolve(), replay_sources=(source.resolve(),))
 
 
 def _annotate_settings(cfg: Config | AnnotateConfig | None, settings: dict[str, Any]) -> AnnotateConfig:
@@ -138,66 +141,28 @@ def _annotate_settings(cfg: Config | AnnotateConfig | None, settings: dict[str, 
     return load_config([], {f"annotate.{k}": v for k, v in settings.items()}, base=wrapper).annotate
 
 
-def annotate(run_dir: str | Path, cfg: Config | AnnotateConfig | None = None, env: str | None = None,
+def annotate(run_dir: Folder, cfg: Config | AnnotateConfig | None = None, *, env: str | None = None,
              **settings: Any) -> AnnotateResult:
     """Phase 2: sample pairs from ``run_dir``'s replay and label them (``settings``: AnnotateConfig fields,
     e.g. ``annotator="oracle", pairs=500``). Re-running resumes; asking for more pairs extends the job."""
-    from sensei.annotate.session import run_annotation
+    folder = check_call("annotate", run_dir, cfg, (Config, AnnotateConfig))
+    return run_annotation(folder, _annotate_settings(cfg, settings), env_id=env)
 
-    return run_annotation(Path(run_dir), _annotate_settings(cfg, settings), env_id=env)
 
-
-def distill(run_dir: str | Path, cfg: Config | DistillConfig | None = None, labels: list[str | Path] | None = None,
-            out: str | Path | None = None, grid: bool = False, workers: int = 1, progress: bool = True,
-            **settings: Any):
+def distill(run_dir: Folder, cfg: Config | DistillConfig | None = None, *, labels: list[Folder] | None = None,
+            out: Folder | None = None, grid: bool = False, workers: int = 1, progress: bool = True,
+            **settings: Any) -> TrainResult:
     """Phase 3: train R_psi on the label store(s) of ``run_dir`` (or ``labels``) into ``out``
     (default ``RUN_DIR/motif``); ``settings`` are DistillConfig fields, e.g. ``epochs=10``.
     Returns the training result (best epoch, validation loss and accuracy)."""
-    from sensei.motif.distill import distill as distill_rewards
+    from sensei.motif.distill import distill as distill_rewards  # torch: loaded when the phase runs
 
+    folder = check_call("distill", run_dir, cfg, (Config, DistillConfig))
     base = cfg.distill if isinstance(cfg, Config) else cfg
     wrapper = Config(distill=base if base is not None else DistillConfig())  # load_config copies it
     resolved = load_config([], {f"distill.{k}": v for k, v in settings.items()}, base=wrapper)
-    return distill_rewards(run_dir, labels, out, resolved.distill, grid=grid, workers=workers, progress=progress)
+    return distill_rewards(folder, labels, out, resolved.distill, grid=grid, workers=workers, progress=progress)
 
 
-@dataclass
-class ReannotateResult:
-    """Generation 2: the run folder (explored further) and the new R_psi."""
-
-    run_dir: Path
-    motif_dir: Path
-
-
-def reannotate(run_dir: str | Path, steps: int, pairs: int = 1000, epochs: int = 10, progress: bool = True,
-               **annotate_settings: Any) -> ReannotateResult:
-    """Phase 6 (generation 2, paper: Pokemon Red): label pairs from a SENSEI run's own replay with the
-    same annotator and prompt, retrain R_psi on old + new labels, relabel the replay, explore ``steps``
-    more. ``annotate_settings``: extra AnnotateConfig fields (e.g. ``base_url=...``). Resumable."""
-    from sensei.pipeline import reannotate as run_generation_2
-
-    motif_dir = run_generation_2(Path(run_dir), steps, pairs, annotate_settings, epochs, progress)
-    return ReannotateResult(Path(run_dir), motif_dir)
-
-
-def pipeline(cfg: Config, root: str | Path):
-    """Everything: collect -> annotate -> distill -> explore (SENSEI + ``pipeline.baselines``) ->
-    finetune -> report, in one folder; complete stages are skipped. Returns a PipelineResult."""
-    from sensei.pipeline import Pipeline
-
-    return Pipeline(root, cfg).run()
-
-
-def demo(root: str | Path = "runs/demo", progress: bool = True, overrides: Changes | None = None):
-    """The `demo` preset's pipeline (SENSEI vs Plan2Explore on MiniGrid DoorKey-5x5, oracle annotator);
-    ``overrides``: changes on top of the preset (typed, or the CLI's ``--set`` texts)."""
-    cfg = load_config(["demo"], {"run.progress": progress, "annotate.progress": progress,
-                                 **dict(typed_changes(overrides))})
-    start = time.time()
-    result = pipeline(cfg, root)
-    result.seconds = time.time() - start
-    return result
-
-
-__all__ = ["RunResult", "AnnotateResult", "ReannotateResult", "train", "collect", "explore", "finetune",
-           "finetune_config", "annotate", "distill", "reannotate", "pipeline", "demo"]
+__all__ = ["AnnotateResult", "ReannotateResult", "RunResult", "TrainResult", "annotate", "check_call", "collect",
+           "distill", "explore", "finetune", "finetune_config", "train"]

@@ -11,6 +11,7 @@ Layout of a pipeline folder ``P``::
                                (and ``scratch-s<seed>``: DreamerV3 from scratch)
     P/report/report.md         the report and its plots
 
+The phases made of stages live here: :func:`pipeline`, :func:`demo` and :func:`reannotate` (generation 2).
 Every stage calls a phase function of :mod:`sensei.phases` (each resumable on its own) through one
 :class:`StageTracker`; a complete stage is skipped, an interrupted one is re-run and resumes where it
 stopped, a stage that produced nothing (no labelled pair) fails instead of being marked done. More
@@ -22,15 +23,24 @@ from __future__ import annotations
 
 import copy
 import json
-from dataclasses import dataclass, field
+import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from sensei import guard, paths
-from sensei.config import Config, to_dict
+from sensei.config import Changes, Config, load_config, read_config, to_dict, typed_changes
+from sensei.config.behaviors import SEMANTIC_BEHAVIORS
 from sensei.errors import SenseiError
-from sensei.rundir import ResumeRules
-from sensei.utils import atomic_write_text, ensure_dir, make_module_callable
+from sensei.labeling.store import job_path, unlabelled_pairs
+from sensei.phases import Folder, annotate, check_call, collect, distill, explore, finetune, train
+from sensei.report.markdown import write_report
+from sensei.report.pictures import run_pictures
+from sensei.report.plots import plot_curves
+from sensei.results import PipelineResult, ReannotateResult
+from sensei.rundir import ResumeRules, RunFolder
+from sensei.utils import atomic_write_text, ensure_dir, read_jsonl
+from sensei.variants import reward_options
 
 STAGES = ("collect", "annotate", "distill", "explore", "finetune", "report")
 #: A resumed pipeline may change how it runs, not what it computes; more steps or epochs (never fewer)
@@ -101,17 +111,6 @@ class StageTracker:
             self.save()
 
 
-@dataclass
-class PipelineResult:
-    """A finished pipeline: its folder, the report, the run folders per method."""
-
-    root: Path
-    report: Path
-    explore: dict[str, list[Path]] = field(default_factory=dict)
-    finetune: dict[str, list[Path]] = field(default_factory=dict)
-    seconds: float = 0.0
-
-
 class Pipeline:
     """Runs the stages for the resolved ``cfg`` (its ``pipeline``, ``annotate`` and ``distill`` sections,
     and the training sections for every run) in ``root``; :meth:`run` resumes."""
@@ -160,14 +159,9 @@ class Pipeline:
                               {m: [self.explore_dir(m, s) for s in seeds] for m in self.methods()}, finetune)
 
     def _stage_collect(self) -> None:
-        from sensei.phases import collect
-
-        collect(self._seeded(self.cfg.pipeline.seeds[0]), self.collect_dir, steps=self.cfg.pipeline.collect_steps)
+        collect(self.collect_dir, self._seeded(self.cfg.pipeline.seeds[0]), steps=self.cfg.pipeline.collect_steps)
 
     def _stage_annotate(self) -> None:
-        from sensei.annotate.store import unlabelled_pairs
-        from sensei.phases import annotate
-
         result = annotate(self.collect_dir, self.cfg)
         if result.done == 0:
             raise SenseiError(f"no pair of {self.collect_dir} was labelled ({result.invalid} invalid, {result.pending} "
@@ -178,14 +172,9 @@ class Pipeline:
                               "re-run the pipeline to retry them")
 
     def _stage_distill(self) -> None:
-        from sensei.phases import distill
-
         distill(self.collect_dir, self.cfg, out=self.motif_dir, progress=self.cfg.run.progress)
 
     def _stage_explore(self) -> None:
-        from sensei.agent.behaviors import SEMANTIC_BEHAVIORS
-        from sensei.phases import explore, train
-
         steps = self.cfg.pipeline.explore_steps
         for seed in self.cfg.pipeline.seeds:
             cfg = self._seeded(seed)
@@ -193,28 +182,23 @@ class Pipeline:
                 run_dir = self.explore_dir(method, seed)
                 print(f"[pipeline:explore] {method} seed {seed} -> {run_dir}", flush=True)
                 if method in SEMANTIC_BEHAVIORS:
-                    explore(cfg, run_dir, motif=self.motif_dir, behavior=method, steps=steps)
+                    explore(run_dir, cfg, motif=self.motif_dir, behavior=method, steps=steps)
                 else:
-                    train(cfg, run_dir, behavior=method, steps=steps)
+                    train(run_dir, cfg, behavior=method, steps=steps)
 
     def _stage_finetune(self) -> None:
-        from sensei.phases import finetune
-
         p = self.cfg.pipeline
         if p.finetune_steps <= 0:
             return
-        common = dict(task=p.task, overrides=[f"run.progress={str(self.cfg.run.progress).lower()}"])
+        common: dict[str, Any] = dict(steps=p.finetune_steps, task=p.task,
+                                      overrides={"run.progress": self.cfg.run.progress})
         for seed in p.seeds:
             for method in self.methods():
-                finetune(self.explore_dir(method, seed), p.finetune_steps, out=self.finetune_dir(method, seed),
-                         **common)
-            finetune(self.explore_dir("sensei", seed), p.finetune_steps, scratch=True,
-                     out=self.finetune_dir("scratch", seed), **common)
+                finetune(self.explore_dir(method, seed), out=self.finetune_dir(method, seed), **common)
+            finetune(self.explore_dir("sensei", seed), scratch=True, out=self.finetune_dir("scratch", seed),
+                     **common)
 
     def _stage_report(self) -> None:
-        from sensei.report.markdown import write_report
-        from sensei.report.plots import plot_curves
-
         p = self.cfg.pipeline
         out = self.root / paths.REPORT_DIR
         explore = {m: [self.explore_dir(m, seed) for seed in p.seeds] for m in self.methods()}
@@ -229,8 +213,6 @@ class Pipeline:
         notes = [f"Environment `{self.cfg.env.id}`, annotator `{self.cfg.annotate.annotator}`, "
                  f"{self.cfg.annotate.pairs} pairs, {p.collect_steps} collection steps, {p.explore_steps} "
                  f"exploration steps per run, {p.finetune_steps} finetuning steps, seeds {p.seeds}."]
-        from sensei.report.pictures import run_pictures
-
         pictures, picture_notes = run_pictures(explore, out, {"SENSEI": self.explore_dir("sensei", p.seeds[0])})
         images.update(pictures)
         notes += picture_notes
@@ -240,8 +222,7 @@ class Pipeline:
 
     def _r_sem_plot(self, out_png: Path) -> Path | None:
         """r_sem over the SENSEI episode (first seed) with the most interactions."""
-        from sensei.motif.plot import load_episode, plot_episode
-        from sensei.utils import read_jsonl
+        from sensei.motif.plot import load_episode, plot_episode  # matplotlib: loaded when the report is written
 
         run_dir = self.explore_dir("sensei", self.cfg.pipeline.seeds[0])
         episodes = read_jsonl(run_dir / paths.EPISODES_FILE)
@@ -258,18 +239,38 @@ class Pipeline:
 GEN2_STAGES = ("annotate", "distill", "relabel", "explore")
 
 
-def reannotate(run_dir: str | Path, steps: int, pairs: int, annotate_settings: dict[str, Any] | None = None,
-               epochs: int = 10, progress: bool = True) -> Path:
-    """Generation 2 (paper, Pokemon Red): label pairs from a SENSEI run's own replay with the same
-    annotator and prompt, retrain R_psi on old + new labels, relabel the replay, explore ``steps`` more.
+def pipeline(run_dir: Folder, cfg: Config | None = None) -> PipelineResult:
+    """Everything: collect -> annotate -> distill -> explore (SENSEI + ``pipeline.baselines``) ->
+    finetune -> report, in the folder ``run_dir``; complete stages are skipped."""
+    root = check_call("pipeline", run_dir, cfg)
+    return Pipeline(root, cfg if cfg is not None else load_config()).run()
 
-    Stages are tracked in ``RUN_DIR/reannotate.json``; re-running resumes. Returns the new R_psi folder.
-    """
-    from sensei.config import read_config
-    from sensei.rundir import RunFolder
 
-    run_dir = Path(run_dir)
-    cfg = read_config(run_dir / paths.CONFIG_FILE) if (run_dir / paths.CONFIG_FILE).exists() else None
+def demo(run_dir: Folder = "runs/demo", cfg: Config | None = None, *, progress: bool = True,
+         overrides: Changes | None = None) -> PipelineResult:
+    """The `demo` preset's pipeline (SENSEI vs Plan2Explore on MiniGrid DoorKey-5x5, oracle annotator);
+    ``cfg``: a config in place of the preset; ``overrides``: changes on top (typed, or ``--set`` texts)."""
+    check_call("demo", run_dir, cfg)
+    changes = {"run.progress": progress, "annotate.progress": progress, **dict(typed_changes(overrides))}
+    cfg = load_config([], changes, base=cfg) if cfg is not None else load_config(["demo"], changes)
+    start = time.time()
+    result = pipeline(run_dir, cfg)
+    result.seconds = time.time() - start
+    return result
+
+
+def reannotate(run_dir: Folder, cfg: Config | None = None, *, steps: int, pairs: int = 1000, epochs: int = 10,
+               progress: bool = True, **annotate_settings: Any) -> ReannotateResult:
+    """Phase 6 (generation 2, paper: Pokemon Red): label pairs from a SENSEI run's own replay with the
+    same annotator and prompt, retrain R_psi on old + new labels, relabel the replay, explore ``steps``
+    more. ``cfg``: the run's config (default: the one saved in ``run_dir``); ``annotate_settings``: extra
+    AnnotateConfig fields (e.g. ``base_url=...``). Stages are tracked in ``RUN_DIR/reannotate.json``;
+    re-running resumes."""
+    run_dir = check_call("reannotate", run_dir, cfg)
+    if cfg is not None:
+        cfg = copy.deepcopy(cfg)  # its explore stage sets the new R_psi and step target on it
+    elif (run_dir / paths.CONFIG_FILE).exists():
+        cfg = read_config(run_dir / paths.CONFIG_FILE)
     if cfg is None or not cfg.motif.checkpoint:
         raise SenseiError(f"{run_dir} is not a SENSEI run with a reward model (motif.checkpoint)",
                           fix="run `sensei explore` first")
@@ -289,8 +290,6 @@ def reannotate(run_dir: str | Path, steps: int, pairs: int, annotate_settings: d
     gen2 = run_dir / paths.MOTIF_GEN2_DIR
 
     def stage_annotate() -> None:
-        from sensei.phases import annotate
-
         settings = {"annotator": state["annotator"], "job": "gen2", "pairs": pairs, "views": [state["view"]],
                     "progress": progress}
         if state["annotator"] != "oracle":
@@ -298,23 +297,18 @@ def reannotate(run_dir: str | Path, steps: int, pairs: int, annotate_settings: d
         annotate(run_dir, **{**settings, **(annotate_settings or {})})
 
     def stage_distill() -> None:
-        from sensei.annotate.store import job_path
-        from sensei.phases import distill
-
         labels = [*state["old_labels"], str(job_path(run_dir, "gen2"))]
         distill(run_dir, labels=labels, out=gen2, progress=progress, epochs=epochs)
 
     def stage_relabel() -> None:
-        from sensei.motif.model import load_reward_model
+        from sensei.motif.model import load_reward_model  # torch: loaded when the stage runs
         from sensei.motif.relabel import relabel
-
-        from sensei.variants import reward_options
 
         relabel(run_dir, load_reward_model(gen2), **reward_options(cfg), checkpoint=str(gen2.resolve()),
                 progress=progress)
 
     def stage_explore() -> None:
-        from sensei.run import Trainer
+        from sensei.run import Trainer  # torch: loaded when the stage runs
 
         cfg.motif.checkpoint, cfg.run.steps, cfg.run.progress = str(gen2.resolve()), state["target_steps"], progress
         print(f"[pipeline:reannotate:explore] continuing {run_dir} to step {cfg.run.steps} with {gen2}", flush=True)
@@ -323,7 +317,5 @@ def reannotate(run_dir: str | Path, steps: int, pairs: int, annotate_settings: d
     stages = dict(annotate=stage_annotate, distill=stage_distill, relabel=stage_relabel, explore=stage_explore)
     with guard.hold(run_dir), guard.sigterm_as_interrupt():  # the explore stage's trainer shares this lock
         tracker.run([(name, stages[name]) for name in GEN2_STAGES])
-    return gen2
+    return ReannotateResult(run_dir, gen2)
 
-
-make_module_callable(__name__, "sensei.phases:pipeline")  # sensei.pipeline(...) = sensei.phases.pipeline

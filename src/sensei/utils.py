@@ -12,7 +12,6 @@ from typing import Any
 import numpy as np
 
 from sensei.errors import StorageError, os_error_message
-from sensei.lazy import make_module_callable  # noqa: F401  (kept importable from here)
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:

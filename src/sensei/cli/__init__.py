@@ -15,13 +15,13 @@ from sensei.errors import SenseiError, os_error_message
 
 # Modules with ``register(subparsers)``; each adds its subcommands and sets ``func``.
 COMMAND_MODULES = [
-    "sensei.envs.cli",
-    "sensei.run_cli",
-    "sensei.annotate.cli",
-    "sensei.motif.cli",
-    "sensei.pipeline_cli",
-    "sensei.report.cli",
-    "sensei.experiment.cli",
+    "sensei.cli.envs",
+    "sensei.cli.run",
+    "sensei.cli.labeling",
+    "sensei.cli.motif",
+    "sensei.cli.stages",
+    "sensei.cli.report",
+    "sensei.cli.experiment",
     "sensei.doctor",
 ]
 

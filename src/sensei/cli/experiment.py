@@ -14,7 +14,7 @@ def spec_docs() -> tuple[str, str]:
     import ast
     import textwrap
 
-    doc = ast.get_docstring(ast.parse((Path(__file__).with_name("spec.py")).read_text())) or ""
+    doc = ast.get_docstring(ast.parse((Path(__file__).parents[1] / "experiment" / "spec.py").read_text())) or ""
     intro, _, rest = doc.partition("::\n")
     lines = rest.splitlines()
     block = []

@@ -1,6 +1,6 @@
 """``sensei annotate RUN_DIR``: label observation pairs of a collected run with a VLM or the oracle.
 
-A thin layer over :mod:`sensei.annotate.session`: the flags are shortcuts for ``annotate.*`` config
+A thin layer over :mod:`sensei.labeling.session`: the flags are shortcuts for ``annotate.*`` config
 keys (``--pairs 500`` = ``--set annotate.pairs=500``).
 """
 
@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from sensei.config import add_config_arguments, config_from_args
+from sensei.cli.args import add_config_arguments, config_from_args
 
 # argparse dest -> config key, for the flags that are config shortcuts.
 FLAGS = {name: f"annotate.{name}" for name in (
@@ -72,7 +72,7 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run, dry-run or report one annotation job."""
-    from sensei.annotate.session import dry_run, print_report, run_annotation
+    from sensei.labeling.session import dry_run, print_report, run_annotation
 
     run_dir = Path(args.run_dir)
     extra = {"annotate.progress": False} if args.no_progress else {}

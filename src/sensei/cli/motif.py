@@ -5,9 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from sensei.config import add_config_arguments, config_from_args
+from sensei.cli.args import add_config_arguments, config_from_args
+from sensei.config import read_config
 from sensei.errors import SenseiError
 from sensei.paths import CONFIG_FILE, MOTIF_DIR, PLOTS_DIR
+from sensei.variants import reward_options
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -62,10 +64,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _distill(args: argparse.Namespace) -> int:
-    from sensei.phases import distill
+    from sensei.phases import distill  # lazy for start-up time (numpy)
 
     cfg = config_from_args(args, flags={"epochs": "distill.epochs"})
-    result = distill(args.run_dir, cfg, args.labels, args.out, grid=args.grid, workers=args.workers,
+    result = distill(args.run_dir, cfg, labels=args.labels, out=args.out, grid=args.grid, workers=args.workers,
                      progress=not args.no_progress)
     print(f"R_psi: best epoch {result.best_epoch}, val loss {result.val_loss:.4f}, "
           f"val accuracy {result.val_accuracy:.3f} -> {args.out or args.run_dir / MOTIF_DIR}")
@@ -73,15 +75,12 @@ def _distill(args: argparse.Namespace) -> int:
 
 
 def _relabel(args: argparse.Namespace) -> int:
-    from sensei.motif.model import load_reward_model
+    from sensei.motif.model import load_reward_model  # lazy for start-up time (torch)
     from sensei.motif.relabel import relabel
 
     model = load_reward_model(args.motif, device=args.device)
     normalize, clip, center = True, None, False
     if (args.run_dir / CONFIG_FILE).exists():  # score as the run's exploration did
-        from sensei.config import read_config
-        from sensei.variants import reward_options
-
         options = reward_options(read_config(args.run_dir / CONFIG_FILE))
         normalize, clip, center = options["normalize"], options["clip"], options["center"]
     if args.raw is not None:
@@ -97,7 +96,7 @@ def _relabel(args: argparse.Namespace) -> int:
 
 
 def _plot(args: argparse.Namespace) -> int:
-    from sensei.data.reader import episode_ids
+    from sensei.data.reader import episode_ids  # lazy for start-up time (numpy, torch)
     from sensei.motif.model import load_reward_model
     from sensei.motif.plot import load_episode, plot_episode
 

@@ -4,17 +4,16 @@ from __future__ import annotations
 
 import argparse
 
-from sensei.config import add_config_arguments, config_from_args
+from sensei.cli.args import add_config_arguments, config_from_args
+from sensei.config import keys_help, to_dict
+from sensei.config.behaviors import BEHAVIORS, SEMANTIC_BEHAVIORS
+from sensei.errors import did_you_mean
 
 
 def _behavior(semantic: bool = False):
-    """An argparse ``type`` checking a behaviour name against the behaviour table when the command runs
-    (the table lives with the agent, which imports torch: ``--help`` must not)."""
+    """An argparse ``type`` checking a behaviour name against the behaviour table."""
 
     def check(name: str) -> str:
-        from sensei.agent.behaviors import BEHAVIORS, SEMANTIC_BEHAVIORS
-        from sensei.errors import did_you_mean
-
         known = SEMANTIC_BEHAVIORS if semantic else BEHAVIORS
         if name not in known:
             raise argparse.ArgumentTypeError(f"unknown behaviour {name!r}{did_you_mean(name, known)} "
@@ -85,34 +84,32 @@ def register(sub) -> None:
 
 
 def _train(args) -> int:
-    from sensei.phases import train
+    from sensei.phases import train  # lazy for start-up time (numpy)
 
-    result = train(config_from_args(args), args.run_dir, behavior=args.behavior)
+    result = train(args.run_dir, config_from_args(args), behavior=args.behavior)
     print(f"done: {result.env_steps} env steps, {result.updates} updates -> {result.run_dir}")
     return 0
 
 
 def _explore(args) -> int:
-    from sensei.phases import explore
+    from sensei.phases import explore  # lazy for start-up time (numpy)
 
     extra = {"motif.allow_env_mismatch": True} if args.allow_env_mismatch else None
-    result = explore(config_from_args(args, extra), args.run_dir, motif=args.motif, behavior=args.behavior)
+    result = explore(args.run_dir, config_from_args(args, extra), motif=args.motif, behavior=args.behavior)
     print(f"explored {result.env_steps} steps ({result.episodes} episodes) -> {result.run_dir}")
     return 0
 
 
 def _collect(args) -> int:
-    from sensei.phases import collect
+    from sensei.phases import collect  # lazy for start-up time (numpy)
 
-    result = collect(config_from_args(args), args.run_dir)
+    result = collect(args.run_dir, config_from_args(args))
     print(f"collected {result.env_steps} steps ({result.episodes} episodes) -> {result.run_dir}")
     return 0
 
 
 def _config(args) -> int:
-    import yaml
-
-    from sensei.config import keys_help, to_dict
+    import yaml  # lazy for start-up time
 
     if args.keys:
         for key, default, text in keys_help():
@@ -124,9 +121,9 @@ def _config(args) -> int:
 
 
 def _finetune(args) -> int:
-    from sensei.phases import finetune
+    from sensei.phases import finetune  # lazy for start-up time (numpy)
 
-    result = finetune(args.run_dir, args.steps, task=args.task, scratch=args.scratch, out=args.out,
+    result = finetune(args.run_dir, steps=args.steps, task=args.task, scratch=args.scratch, out=args.out,
                       overrides=args.overrides)
     print(f"finetuned {args.task} for {result.env_steps} steps -> {result.run_dir}")
     return 0

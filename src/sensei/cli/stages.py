@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from sensei.config import add_config_arguments, config_from_args, parse_override
+from sensei.cli.args import add_config_arguments, config_from_args
+from sensei.config import parse_override
 from sensei.errors import ConfigError
 
 # The pipeline command's own defaults (a short CPU-sized run with the oracle), below presets and flags.
@@ -77,19 +78,19 @@ def _progress_overrides(args) -> dict:
 
 
 def _pipeline(args) -> int:
-    from sensei.phases import pipeline
+    from sensei.stages import pipeline  # lazy for start-up time (numpy)
 
     extra = _progress_overrides(args)
     for key, value in (("pipeline.baselines", _csv(args.baselines)), ("pipeline.seeds", _csv(args.seeds, int))):
         if value is not None:
             extra[key] = value
     cfg = config_from_args(args, extra, flags=PIPELINE_FLAGS, defaults=PIPELINE_DEFAULTS)
-    print(f"report: {pipeline(cfg, args.run_dir).report}")
+    print(f"report: {pipeline(args.run_dir, cfg).report}")
     return 0
 
 
 def _demo(args) -> int:
-    from sensei.phases import demo
+    from sensei.stages import demo  # lazy for start-up time (numpy)
 
     result = demo(args.run_dir, progress=not args.no_progress, overrides=args.overrides)
     print(f"demo finished in {result.seconds / 60:.1f} min; report: {result.report}")
@@ -97,7 +98,7 @@ def _demo(args) -> int:
 
 
 def _reannotate(args) -> int:
-    from sensei.phases import reannotate
+    from sensei.stages import reannotate  # lazy for start-up time (numpy)
 
     settings = {}
     for text in args.overrides:
@@ -105,6 +106,7 @@ def _reannotate(args) -> int:
         if not key.startswith("annotate."):
             raise ConfigError(f"reannotate --set takes annotate.* keys only, got {key!r}")
         settings[key.removeprefix("annotate.")] = value
-    result = reannotate(args.run_dir, args.steps, args.pairs, args.epochs, progress=not args.no_progress, **settings)
+    result = reannotate(args.run_dir, steps=args.steps, pairs=args.pairs, epochs=args.epochs,
+                        progress=not args.no_progress, **settings)
     print(f"generation 2 reward model: {result.motif_dir}; exploration continued in {result.run_dir}")
     return 0

@@ -9,12 +9,11 @@ returns a :class:`Config`. ``save_config`` writes the resolved config as YAML in
 The modules, each one job: :mod:`~sensei.config.schema` (the dataclasses; help text and range in
 each field's metadata), :mod:`~sensei.config.presets` (``presets.yaml``), :mod:`~sensei.config.values`
 (type checks, command-line text), :mod:`~sensei.config.loader`, :mod:`~sensei.config.validate`,
-:mod:`~sensei.config.serialize` (YAML and diffs), :mod:`~sensei.config.helptext`,
-:mod:`~sensei.config.behaviors` (the behaviour table) and :mod:`~sensei.config.args` (argparse).
+:mod:`~sensei.config.serialize` (YAML and diffs), :mod:`~sensei.config.helptext`
+and :mod:`~sensei.config.behaviors` (the behaviour table); the argparse glue is :mod:`sensei.cli.args`.
 Nothing here imports torch or the agent.
 """
 
-from sensei.config.args import add_config_arguments, config_from_args
 from sensei.config.helptext import field_help, keys_help
 from sensei.config.loader import Changes, apply_presets, from_dict, load_config, resolve_sizes, set_key, typed_changes
 from sensei.config.presets import PRESETS
@@ -43,7 +42,7 @@ __all__ = [
     "PRESETS", "SIZES", "TRAINING_SECTIONS",
     "AgentConfig", "AnnotateConfig", "BaselineConfig", "BehaviorConfig", "Changes", "Config", "DistillConfig",
     "EnvConfig", "MotifConfig", "PipelineConfig", "ReplayConfig", "RunConfig",
-    "add_config_arguments", "all_keys", "apply_presets", "changed_keys", "coerce", "config_from_args",
+    "all_keys", "apply_presets", "changed_keys", "coerce",
     "describe_changes", "field_help", "flat_dict", "from_dict", "keys_help", "load_config", "parse_override",
     "parse_value", "ranges", "read_config", "resolve_sizes", "save_config", "set_key", "setting", "to_dict",
     "typed_changes", "validate",

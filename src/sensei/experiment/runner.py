@@ -85,7 +85,7 @@ def _die_with_parent() -> None:
 
 
 def _check_labels(step: Step) -> None:
-    from sensei.annotate.store import unlabelled_pairs
+    from sensei.labeling.store import unlabelled_pairs
 
     for path, pending in unlabelled_pairs(step.folder).items():
         raise SenseiError(f"{pending} pairs of {path} are still unlabelled (requests failed); "

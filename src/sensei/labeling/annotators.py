@@ -3,19 +3,20 @@
 Every annotator (``openai``, ``oracle``, ``transformers``) implements :class:`Annotator`. The
 answer is *as presented*: 0 = the image shown first is more interesting, 1 = the second,
 2 = both/equal, 3 = no clue; None when the reply could not be parsed (label 3, raw kept).
-Undoing the presentation order is the job's business (:func:`sensei.annotate.parse.canonical_label`).
+Undoing the presentation order is the job's business (:func:`sensei.labeling.parse.canonical_label`).
 """
 
 from __future__ import annotations
 
 import abc
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
-from sensei.annotate.prompts import Message
-from sensei.errors import SenseiError
+from sensei.errors import ConfigError, SenseiError
+from sensei.labeling.prompts import Message
 
 
 class AnnotatorError(SenseiError):
@@ -114,3 +115,43 @@ class OracleAnnotator(Annotator):
         if answer not in query.answers:  # binary prompts have no "both"
             answer = 0 if first >= second else 1
         return Answer(answer, f"oracle {first:.6g} vs {second:.6g}", started=started, finished=time.time())
+
+
+#: One annotator for every view, or one per view (view -> annotator).
+Annotators = Annotator | Mapping[str, Annotator]
+
+
+def parse_models(text: str, views: tuple[str, ...]) -> dict[str, str]:
+    """``--model``: one model id for every view, or ``VIEW=MODEL,...`` naming each view once."""
+    if "=" not in text:
+        return {view: text.strip() for view in views}
+    models: dict[str, str] = {}
+    for item in (part.strip() for part in text.split(",") if part.strip()):
+        view, sep, model = (s.strip() for s in item.partition("="))
+        if not sep or not view or not model or view in models:
+            raise ConfigError(f"--model {text!r}: write one model id, or VIEW=MODEL pairs naming each view "
+                              f"once, e.g. {','.join(f'{v}=gpt-4o' for v in views)}")
+        models[view] = model
+    return _check_views(models, views, "--model")
+
+
+def view_annotators(annotator: Annotators, views: tuple[str, ...]) -> dict[str, Annotator]:
+    """The annotator of each view: the one given for all, or a mapping that names each view."""
+    if isinstance(annotator, Annotator):
+        return {view: annotator for view in views}
+    return _check_views(dict(annotator), views, "the annotators")
+
+
+def _check_views(per_view: dict, views: tuple[str, ...], what: str) -> dict:
+    missing = [v for v in views if v not in per_view]
+    extra = [v for v in per_view if v not in views]
+    if missing or extra:
+        problems = ([f"no entry for {missing}"] if missing else []) + ([f"{extra} not in --views"] if extra else [])
+        raise ConfigError(f"{what} must name each of the views {list(views)} once: {'; '.join(problems)}")
+    return {view: per_view[view] for view in views}
+
+
+def per_view_text(values: Mapping[str, str]) -> str:
+    """One value when every view shares it, else ``VIEW=VALUE,...`` (a valid ``--model`` argument)."""
+    distinct = set(values.values())
+    return distinct.pop() if len(distinct) == 1 else ",".join(f"{k}={v}" for k, v in values.items())

@@ -9,7 +9,7 @@ in the same presentation order, and kept only when every view gives the same ans
 may have its own annotator (the paper's Robodesk labels: GPT-4 Turbo on one camera, GPT-4o on
 the other); the label store records the model of every view in meta ``models``.
 
-Prompts are built in :mod:`sensei.annotate.prompts`, costs estimated in :mod:`sensei.annotate.pricing`,
+Prompts are built in :mod:`sensei.labeling.prompts`, costs estimated in :mod:`sensei.labeling.pricing`,
 and the steps of the pairs read with :mod:`sensei.data.reader`.
 """
 
@@ -19,26 +19,25 @@ import asyncio
 import json
 import os
 import signal
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Callable, Mapping, Union
 
 import numpy as np
 
-from sensei.annotate.annotators import Annotator, Query
-from sensei.annotate.pairs import PairRef, count_pairs, index_steps, sample_pairs
-from sensei.annotate.parse import canonical_label
-from sensei.annotate.prompts import PromptTemplate, pick_context
-from sensei.annotate.store import LabelStore, PendingPair, job_path
+from sensei.config import read_config
 from sensei.data.reader import ReplayReader, StepData
 from sensei.errors import ConfigError, SenseiError, redact
 from sensei.guard import Terminated
+from sensei.labeling.annotators import Annotators, Query, per_view_text, view_annotators
+from sensei.labeling.pairs import PairRef, count_pairs, index_steps, sample_pairs
+from sensei.labeling.parse import canonical_label
+from sensei.labeling.prompts import PromptTemplate, pick_context
+from sensei.labeling.store import LabelStore, PendingPair, job_path
 from sensei.paths import CONFIG_FILE
 from sensei.rundir import ResumeRules
 
-#: One annotator for every view, or one per view (view -> annotator).
-Annotators = Union[Annotator, Mapping[str, Annotator]]
 #: The per-step values a query reads besides the frames.
 QUERY_KEYS = ("oracle_score", "vector")
 
@@ -78,47 +77,9 @@ class JobProgress:
     last_error: str = ""  # why the last failed request failed
 
 
-def parse_models(text: str, views: tuple[str, ...]) -> dict[str, str]:
-    """``--model``: one model id for every view, or ``VIEW=MODEL,...`` naming each view once."""
-    if "=" not in text:
-        return {view: text.strip() for view in views}
-    models: dict[str, str] = {}
-    for item in (part.strip() for part in text.split(",") if part.strip()):
-        view, sep, model = (s.strip() for s in item.partition("="))
-        if not sep or not view or not model or view in models:
-            raise ConfigError(f"--model {text!r}: write one model id, or VIEW=MODEL pairs naming each view "
-                              f"once, e.g. {','.join(f'{v}=gpt-4o' for v in views)}")
-        models[view] = model
-    return _check_views(models, views, "--model")
-
-
-def view_annotators(annotator: Annotators, views: tuple[str, ...]) -> dict[str, Annotator]:
-    """The annotator of each view: the one given for all, or a mapping that names each view."""
-    if isinstance(annotator, Annotator):
-        return {view: annotator for view in views}
-    return _check_views(dict(annotator), views, "the annotators")
-
-
-def _check_views(per_view: dict, views: tuple[str, ...], what: str) -> dict:
-    missing = [v for v in views if v not in per_view]
-    extra = [v for v in per_view if v not in views]
-    if missing or extra:
-        problems = ([f"no entry for {missing}"] if missing else []) + ([f"{extra} not in --views"] if extra else [])
-        raise ConfigError(f"{what} must name each of the views {list(views)} once: {'; '.join(problems)}")
-    return {view: per_view[view] for view in views}
-
-
-def per_view_text(values: Mapping[str, str]) -> str:
-    """One value when every view shares it, else ``VIEW=VALUE,...`` (a valid ``--model`` argument)."""
-    distinct = set(values.values())
-    return distinct.pop() if len(distinct) == 1 else ",".join(f"{k}={v}" for k, v in values.items())
-
-
 def env_id_of(run_dir: str | os.PathLike) -> str:
     """The env id recorded in the run's config.yaml, or '' if the run has none (a ConfigError naming the
     file when it is unreadable)."""
-    from sensei.config import read_config
-
     path = Path(run_dir) / CONFIG_FILE
     return read_config(path).env.id if path.exists() else ""
 

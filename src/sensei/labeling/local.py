@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from sensei.annotate.annotators import Annotator, AnnotatorError, Answer, Completion, Query
-from sensei.annotate.parse import parse_answer
-from sensei.annotate.prompts import Message
 from sensei.errors import ConfigError
+from sensei.labeling.annotators import Annotator, AnnotatorError, Answer, Completion, Query
+from sensei.labeling.parse import parse_answer
+from sensei.labeling.prompts import Message
 
 
 def to_hf_messages(messages: list[Message]) -> tuple[list[dict], list[np.ndarray]]:

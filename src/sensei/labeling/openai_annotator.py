@@ -31,11 +31,11 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 from PIL import Image
 
-from sensei.annotate.annotators import Annotator, AnnotatorError, Answer, Completion, Query
-from sensei.annotate.parse import parse_answer
-from sensei.annotate.pricing import PriceTable, load_prices
-from sensei.annotate.prompts import Message
 from sensei.errors import ConfigError, redact, register_secret
+from sensei.labeling.annotators import Annotator, AnnotatorError, Answer, Completion, Query
+from sensei.labeling.parse import parse_answer
+from sensei.labeling.pricing import PriceTable, load_prices
+from sensei.labeling.prompts import Message
 
 RETRYABLE_STATUS = (408, 409, 429)
 IMAGE_FORMATS = ("png", "jpeg")

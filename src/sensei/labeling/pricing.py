@@ -15,8 +15,8 @@ from typing import Mapping
 
 import yaml
 
-from sensei.annotate.prompts import PromptTemplate
 from sensei.errors import ConfigError
+from sensei.labeling.prompts import PromptTemplate
 
 DEFAULT_PRICES: dict[str, tuple[float, float]] = {
     "gpt-4o": (2.5, 10.0),

@@ -124,7 +124,7 @@ def pick_context(answers: list[str], pair_id: int, seed: int) -> str:
 def load_prompt(name_or_path: str) -> PromptTemplate:
     """A built-in template by name, or a user's YAML / plain-text prompt file."""
     if name_or_path in BUILTIN_PROMPTS:
-        text = resources.files("sensei.annotate").joinpath(f"prompts/{name_or_path}.yaml").read_text()
+        text = resources.files("sensei.labeling").joinpath(f"prompts/{name_or_path}.yaml").read_text()
         return _parse_template(text, name_or_path, source=f"builtin:{name_or_path}")
     path = Path(name_or_path)
     if not path.exists():
@@ -149,7 +149,7 @@ def _parse_template(text: str, default_name: str, source: str) -> PromptTemplate
     except yaml.YAMLError as err:
         raise ConfigError(f"prompt file {source} is not valid YAML: {err}") from err
     if not isinstance(data, dict) or not isinstance(data.get("pair"), str):
-        raise ConfigError(f"prompt file {source} needs a 'pair' text (see sensei/annotate/prompts/*.yaml)")
+        raise ConfigError(f"prompt file {source} needs a 'pair' text (see sensei/labeling/prompts/*.yaml)")
     answers = tuple(int(a) for a in data.get("answers", (0, 1, 2, 3)))
     if not set(answers) <= {0, 1, 2, 3} or not {0, 1} <= set(answers):
         raise ConfigError(f"prompt file {source}: answers must include 0 and 1 and lie in 0..3, got {answers}")

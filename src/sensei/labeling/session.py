@@ -10,16 +10,23 @@ import time
 from pathlib import Path
 
 from sensei import guard, paths
-from sensei.annotate.annotators import Annotator, OracleAnnotator
-from sensei.annotate.job import (Annotators, JobProgress, JobSettings, env_id_of, open_job, parse_models, plan_pairs,
-                                 run_job)
-from sensei.annotate.pricing import estimate, load_prices
-from sensei.annotate.prompts import PromptTemplate, default_prompt, load_prompt
-from sensei.annotate.store import LabelStore, job_path
 from sensei.config import AnnotateConfig
 from sensei.data.reader import read_steps
 from sensei.errors import ConfigError, SenseiError, redact
+from sensei.labeling.annotators import Annotator, Annotators, OracleAnnotator, parse_models
+from sensei.labeling.job import (
+    JobProgress,
+    JobSettings,
+    env_id_of,
+    open_job,
+    plan_pairs,
+    run_job,
+)
+from sensei.labeling.pricing import estimate, load_prices
+from sensei.labeling.prompts import PromptTemplate, default_prompt, load_prompt
+from sensei.labeling.store import LabelStore, job_path
 from sensei.progress import ProgressBar
+from sensei.results import AnnotateResult
 
 
 def job_settings(cfg: AnnotateConfig) -> JobSettings:
@@ -60,13 +67,13 @@ def make_annotators(cfg: AnnotateConfig, max_tokens: int) -> Annotators:
     if cfg.annotator == "oracle":
         return OracleAnnotator(margin=cfg.margin)
     if cfg.annotator == "transformers":
-        from sensei.annotate.local import TransformersAnnotator
+        from sensei.labeling.local import TransformersAnnotator
 
         if not cfg.model_path:
             raise ConfigError("--annotator transformers needs --model-path FOLDER (a saved transformers VLM)")
         return TransformersAnnotator(cfg.model_path, device=cfg.device, max_new_tokens=max_tokens,
                                      temperature=cfg.temperature)
-    from sensei.annotate.openai_annotator import OpenAIAnnotator
+    from sensei.labeling.openai_annotator import OpenAIAnnotator
 
     prices = load_prices(cfg.prices)
     models = view_models(cfg)
@@ -82,10 +89,8 @@ def make_annotators(cfg: AnnotateConfig, max_tokens: int) -> Annotators:
     return {view: by_model[model] for view, model in models.items()}
 
 
-def run_annotation(run_dir: Path, cfg: AnnotateConfig, env_id: str | None = None, log=print):
+def run_annotation(run_dir: Path, cfg: AnnotateConfig, env_id: str | None = None, log=print) -> AnnotateResult:
     """Label the job's pending pairs (creating or extending the job first); returns an AnnotateResult."""
-    from sensei.phases import AnnotateResult
-
     _check_run(run_dir)
     settings = job_settings(cfg)
     env_id = env_id or env_id_of(run_dir)

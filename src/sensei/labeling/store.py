@@ -23,9 +23,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Iterator
 
-from sensei.annotate.annotators import Answer
-from sensei.annotate.pairs import PairRef
 from sensei.errors import SenseiError, StorageError, os_error_message, redact
+from sensei.labeling.annotators import Answer
+from sensei.labeling.pairs import PairRef
 from sensei.paths import ANNOTATIONS_DIR, QUARANTINE_DIR
 from sensei.paths import label_store_path as job_path  # noqa: F401 (re-exported)
 from sensei.utils import ensure_dir

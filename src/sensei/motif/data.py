@@ -1,7 +1,7 @@
 """Preference data for R_psi: label stores (SQLite) joined with the frames of the replay.
 
 A label store is the SQLite file an annotation job writes, read here through
-:class:`sensei.annotate.store.LabelStore` (only ``meta`` and the done pairs); the frames come
+:class:`sensei.labeling.store.LabelStore` (only ``meta`` and the done pairs); the frames come
 from the replay through :mod:`sensei.data.reader`. Labels are canonical:
 0 = a more interesting, 1 = b, 2 = both/equal, 3 = no clue; ``swapped`` only records the
 presentation order, which the annotator has already undone. A row that cannot be used (a
@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from sensei.annotate.store import LabelStore
 from sensei.data.reader import try_read_steps
 from sensei.errors import SenseiError
+from sensei.labeling.store import LabelStore
 from sensei.paths import ANNOTATIONS_DIR, MOTIF_SPLIT_FILE, REPLAY_DIR
 from sensei.utils import atomic_write_text
 

@@ -5,13 +5,14 @@ from __future__ import annotations
 import warnings
 from pathlib import Path
 
+from sensei.config import DistillConfig
 from sensei.errors import SenseiError
 from sensei.motif.data import load_preferences
 from sensei.motif.grid import grid_search
-from sensei.config import DistillConfig
-from sensei.motif.train import TrainResult, train_reward_model
+from sensei.motif.train import train_reward_model
 from sensei.paths import ANNOTATIONS_DIR, MOTIF_DIR
 from sensei.paths import label_store_paths as find_label_stores
+from sensei.results import TrainResult
 
 
 def distill(run_dir: str | Path, label_paths: list[str | Path] | None = None, out_dir: str | Path | None = None,

@@ -20,10 +20,11 @@ from typing import Any
 
 import torch
 
+from sensei.config import DistillConfig
 from sensei.motif.data import PreferenceData, load_split, make_split, save_split
 from sensei.motif.model import METADATA_FILE, WEIGHTS_FILE
-from sensei.config import DistillConfig
-from sensei.motif.train import TrainResult, train_reward_model
+from sensei.motif.train import train_reward_model
+from sensei.results import TrainResult
 from sensei.utils import atomic_save, atomic_write_text
 
 RESULTS_CSV = "grid_results.csv"

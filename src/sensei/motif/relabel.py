@@ -97,7 +97,7 @@ def relabel(run_dir: str | Path, model: RewardModel, normalize: bool = True, bat
     ``sensei.variants.reward_options(run_cfg)`` so the
     relabelled r_sem matches what exploration stores); at most ``limit`` chunks. A model distilled on
     another env than the run's is refused unless ``allow_env_mismatch``."""
-    from sensei.annotate.job import env_id_of
+    from sensei.labeling.job import env_id_of
     from sensei.motif.model import check_env
 
     run_dir = Path(run_dir)

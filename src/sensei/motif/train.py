@@ -14,7 +14,6 @@ import datetime as dt
 import json
 import os
 import warnings
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -25,12 +24,27 @@ import torch.nn.functional as F
 from sensei import __version__
 from sensei.config import DistillConfig
 from sensei.errors import SenseiError
-from sensei.motif.data import (LABEL_A, LABEL_B, LABEL_TIE, PreferenceData, apply_split, load_split,
-                               make_split, save_split)
-from sensei.motif.model import (Architecture, RewardNet, RewardStats, checkpoint_is_complete,
-                                raw_rewards, save_reward_model)
+from sensei.motif.data import (
+    LABEL_A,
+    LABEL_B,
+    LABEL_TIE,
+    PreferenceData,
+    apply_split,
+    load_split,
+    make_split,
+    save_split,
+)
+from sensei.motif.model import (
+    Architecture,
+    RewardNet,
+    RewardStats,
+    checkpoint_is_complete,
+    raw_rewards,
+    save_reward_model,
+)
 from sensei.paths import METRICS_FILE, MOTIF_METADATA_FILE, MOTIF_SPLIT_FILE, MOTIF_STATE_FILE
 from sensei.progress import ProgressBar
+from sensei.results import TrainResult
 from sensei.rundir import ResumeRules
 from sensei.utils import atomic_torch_save, atomic_write_text, clean_tmp_files, resolve_device, verified_torch_load
 
@@ -84,19 +98,6 @@ def pair_accuracy(reward_a: torch.Tensor, reward_b: torch.Tensor, labels: torch.
         return float("nan")
     correct = (reward_a > reward_b) == (labels == LABEL_A)
     return float(correct[decided].float().mean())
-
-
-@dataclass
-class TrainResult:
-    """Outcome of one training folder."""
-
-    out_dir: Path
-    best_epoch: int
-    val_loss: float
-    val_accuracy: float
-    epochs_done: int
-    history: list[dict[str, Any]]
-    config: DistillConfig
 
 
 def _train_settings(cfg: DistillConfig) -> dict[str, Any]:
