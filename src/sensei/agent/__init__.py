@@ -10,7 +10,7 @@ Public API (what the loop calls)::
     actions, state = agent.act(obs, is_first, state, mode="explore")   # or "task" / "eval"
         # obs["image"] uint8 (N, 64, 64, 3), obs["vector"] float32 (N, D); is_first bool (N,)
         # -> actions float32 (N, A), the policy's normalised actions: one-hot for Discrete, [-1, 1]
-        #    for Box (sensei.run.ActionCodec converts them to env units; the replay stores them as is)
+        #    for Box (sensei.envs.codec.ActionCodec converts them to env units; the replay stores them as is)
     metrics = agent.train_step(batch)             # dict[str, float]; batch of (B, T) CPU tensors:
         # image uint8 (B,T,64,64,3), [vector float32 (B,T,D)], action float32 (B,T,A) taken BEFORE
         # each observation (zeros where is_first), reward float32 (B,T), is_first / is_terminal bool

@@ -194,7 +194,7 @@ class Agent:
         """Filter the new observations and pick actions: (N, A) float32 policy actions and the next state.
 
         Actions are the policy's normalised ones (one-hot for Discrete, [-1, 1] for Box), as the
-        replay stores them; :class:`sensei.run.ActionCodec` converts them to env units.
+        replay stores them; :class:`sensei.envs.codec.ActionCodec` converts them to env units.
         ``explore`` samples the exploration policy; ``task`` samples the task policy (the
         exploration policy when no task policy is trained); ``eval`` takes its mode.
         """
