@@ -24,7 +24,8 @@ from pathlib import Path
 from typing import Callable
 
 from sensei import paths
-from sensei.errors import SenseiError
+from sensei.config import from_dict, read_config, save_config
+from sensei.errors import ConfigError, SenseiError
 from sensei.rundir import RunFolder, load_checkpoint
 
 FIX_QUARANTINE = f"move it to {paths.QUARANTINE_DIR}/"
@@ -53,9 +54,6 @@ def _quarantine_finding(run_dir: Path, path: Path, problem: str) -> Finding:
 
 def check_run_dir(run_dir: Path) -> tuple[int, list[Finding]]:
     """(files checked, findings) of one run folder."""
-    from sensei.config import read_config, save_config
-    from sensei.errors import ConfigError
-
     checked, findings = 0, []
     states: dict[str, dict | None] = {}
     for name in (paths.CHECKPOINT_FILE, paths.PREVIOUS_CHECKPOINT_FILE):
@@ -75,8 +73,6 @@ def check_run_dir(run_dir: Path) -> tuple[int, list[Finding]]:
         except ConfigError as err:
             problem = err.problem
             if good_state is not None:
-                from sensei.config import from_dict
-
                 cfg = from_dict(good_state["config"])
                 findings.append(Finding(config, problem, "write it again from the checkpoint's config",
                                         lambda: save_config(cfg, config)))

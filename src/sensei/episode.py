@@ -9,6 +9,8 @@ from typing import Any, Callable
 import numpy as np
 
 from sensei.data import chunks
+from sensei.utils import resolve_device
+from sensei.variants import reward_options
 
 
 @dataclass
@@ -85,10 +87,7 @@ class FrameScorer:
         its variant resolved); one that scores nothing without a checkpoint."""
         if not cfg.motif.checkpoint:
             return cls(None)
-        from sensei.motif import load_reward_model
-        from sensei.motif.model import check_env
-        from sensei.utils import resolve_device
-        from sensei.variants import reward_options
+        from sensei.motif.model import check_env, load_reward_model  # torch: only a run with R_psi loads it
 
         model = load_reward_model(cfg.motif.checkpoint, device=resolve_device(cfg.agent.device))
         check_env(model, cfg.env.id, cfg.motif.allow_env_mismatch)

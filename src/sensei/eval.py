@@ -23,7 +23,11 @@ import torch
 from sensei import paths
 from sensei.config import Config, read_config
 from sensei.errors import SenseiError
+from sensei.motif import load_reward_model
+from sensei.report.video import frames_with_curves, write_video
+from sensei.rundir import RunFolder
 from sensei.utils import atomic_write_text
+from sensei.variants import reward_options
 
 #: ``--policy`` -> the Agent's acting mode: the task policy's mode (as the loop's evaluation), or
 #: the exploration policy sampled as during exploration.
@@ -39,7 +43,6 @@ def load_agent(run_dir: str | os.PathLike, cfg: Config | None = None):
     """
     from sensei.agent import Agent
     from sensei.envs.base import make_env
-    from sensei.rundir import RunFolder
 
     folder = RunFolder(run_dir)
     if cfg is None:
@@ -64,8 +67,6 @@ def _scorer(cfg: Config, device):
     """R_psi's score of one frame (and vector), or None when the run has no reward model."""
     if not cfg.motif.checkpoint:
         return None
-    from sensei.motif import load_reward_model
-    from sensei.variants import reward_options
 
     model = load_reward_model(cfg.motif.checkpoint, device=device)
     view = model.metadata.get("train_view", "main")
@@ -131,7 +132,6 @@ def evaluate(run_dir: str | os.PathLike, episodes: int = 1, policy: str = "task"
              out_dir: str | os.PathLike | None = None, seed: int = EVAL_SEED, fps: float = 8.0) -> dict[str, Any]:
     """Run ``episodes`` episodes of the saved ``policy``; writes eval.json (and videos) and returns its content."""
     from sensei.envs.codec import ActionCodec
-    from sensei.report.video import frames_with_curves, write_video
 
     if policy not in POLICY_MODES:
         raise SenseiError(f"--policy must be one of {', '.join(POLICY_MODES)}, got {policy!r}")

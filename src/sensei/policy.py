@@ -23,7 +23,9 @@ from typing import Any
 
 import numpy as np
 
+from sensei import paths
 from sensei.errors import SenseiError
+from sensei.utils import verified_torch_load
 
 WHICH = ("task", "explore")
 
@@ -50,7 +52,7 @@ class Policy:
 
     def make_env(self, **kwargs: Any):
         """A fresh env of the run's config (``kwargs`` override its constructor arguments); close it after use."""
-        from sensei.envs import make_env
+        from sensei.envs import make_env  # gymnasium: loaded when an env is made, not on `import sensei`
 
         env = self.cfg.env
         return make_env(env.id, **{"max_steps": env.max_steps, **env.kwargs, **kwargs})
@@ -100,10 +102,8 @@ def load_policy(path: str | os.PathLike, which: str = "task", device: str | None
     run's ``agent.device``)."""
     from sensei.agent import Agent
     from sensei.agent.agent import SAVE_FORMAT
-    from sensei import paths
     from sensei.config import from_dict, read_config
     from sensei.rundir import RunFolder
-    from sensei.utils import verified_torch_load
 
     if which not in WHICH:
         raise SenseiError(f"which must be one of {', '.join(WHICH)}, got {which!r}")
@@ -136,7 +136,7 @@ def load_policy(path: str | os.PathLike, which: str = "task", device: str | None
         raise SenseiError(f"{path} holds no config and has no config.yaml beside it")
     if device is not None:
         cfg.agent.device = device
-    from sensei.envs import make_env
+    from sensei.envs import make_env  # gymnasium
 
     env = make_env(cfg.env.id, max_steps=cfg.env.max_steps, **cfg.env.kwargs)  # for its spaces
     try:

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from sensei import guard, paths
+from sensei.agent import Agent
 from sensei.agent.behaviors import SwitchWatch, behavior_spec, reward_sources
 from sensei.config import Config, to_dict
 from sensei.data import chunks
@@ -29,6 +30,7 @@ from sensei.episode import EpisodeStats, FrameScorer, Transition
 from sensei.errors import ConfigError, SenseiError, warn
 from sensei.progress import ProgressBar
 from sensei.report.logger import RunLogger
+from sensei.report.openloop import log_openloop
 from sensei.rundir import RunFolder
 from sensei.schedule import Every, Ratio
 from sensei.utils import JsonlWriter, seed_everything
@@ -117,8 +119,6 @@ class Trainer:
     def _start(self, envs: VectorEnv, state: dict[str, Any] | None) -> dict[str, int]:
         """Build the agent and the replay, rewind the folder to ``state`` and restore it (None: a fresh
         start), open the logs, start every env's episode, pin the folder; returns the counters."""
-        from sensei.agent import Agent
-
         cfg = self.cfg
         self.envs, self.codec = envs, ActionCodec(envs.action_space)
         self.agent = Agent(envs.observation_space, envs.action_space, cfg)
@@ -268,8 +268,6 @@ class Trainer:
         self.tb.add_scalar("eval/return", record["eval/return"], step)
 
     def _report(self) -> None:
-        from sensei.report.openloop import log_openloop
-
         log_openloop(self.tb, self.agent, self.run_dir, self.counters["env_steps"])
 
     def _save_checkpoint(self) -> None:

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from sensei.errors import StorageError, os_error_message
+from sensei.errors import ConfigError, StorageError, os_error_message
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
@@ -177,8 +177,6 @@ def seed_everything(seed: int) -> None:
 def resolve_device(name: str):
     """``auto`` -> cuda if available else cpu; anything else as torch spells it (a clear error when absent)."""
     import torch
-
-    from sensei.errors import ConfigError
 
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")

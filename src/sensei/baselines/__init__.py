@@ -9,10 +9,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from sensei.errors import SenseiError
+
+
 def train_baseline(cfg, run_dir: str | Path, kind: str = "train") -> dict[str, Any]:
     """Train ``cfg.behavior.name`` (ppo | rnd) in ``run_dir`` until ``run.steps``; resumes; returns the counters."""
-    from sensei.errors import SenseiError
-
     try:
         import stable_baselines3  # noqa: F401
     except ImportError as err:

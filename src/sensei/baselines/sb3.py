@@ -26,6 +26,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
+from sensei import guard
+from sensei.agent.agent import resolve_device
 from sensei.agent.behaviors import behavior_spec
 from sensei.baselines.rnd import RNDReward
 from sensei.config import Config, to_dict
@@ -217,14 +219,10 @@ class BaselineTrainer:
 
     def run(self) -> dict[str, Any]:
         """Train until ``run.steps`` env steps; returns the final counters (the folder locked, SIGTERM as Ctrl-C)."""
-        from sensei import guard
-
         with guard.hold(self.run_dir), guard.sigterm_as_interrupt():
             return self._run()
 
     def _run(self) -> dict[str, Any]:
-        from sensei.agent.agent import resolve_device
-
         cfg, b = self.cfg, self.cfg.baseline
         if cfg.agent.threads:
             torch.set_num_threads(cfg.agent.threads)

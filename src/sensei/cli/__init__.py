@@ -1,8 +1,9 @@
-"""The ``sensei`` command line. Each phase module registers its own subcommands.
+"""The ``sensei`` command line: one module of this package per group of subcommands, each with
+``register(subparsers)``; they import the phases only when a command runs, so ``--help`` is fast.
 
 A failure a user can act on (a :class:`SenseiError`, or an OS error such as a full disk) is printed as one
-redacted line, what is wrong then how to fix it (``problem; fix``), exit status 2; Ctrl-C exits with 130, SIGTERM (handled the same way) with 143, and the same
-command resumes.
+redacted line, what is wrong then how to fix it (``problem; fix``), exit status 2; Ctrl-C exits with 130,
+SIGTERM (handled the same way) with 143, and the same command resumes.
 """
 
 from __future__ import annotations
@@ -11,7 +12,10 @@ import argparse
 import importlib
 import sys
 
+from sensei import __version__
 from sensei.errors import SenseiError, os_error_message
+from sensei.guard import TERMINATED_EXIT, Terminated, sigterm_as_interrupt
+from sensei.paths import LOCK_FILE
 
 # Modules with ``register(subparsers)``; each adds its subcommands and sets ``func``.
 COMMAND_MODULES = [
@@ -39,8 +43,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _version() -> str:
-    from sensei import __version__
-
     return __version__
 
 
@@ -74,8 +76,6 @@ def _remove_if_empty(folder) -> None:
     """Delete ``folder`` when it holds nothing but empty folders and lock files."""
     import shutil
 
-    from sensei.paths import LOCK_FILE
-
     if not folder.is_dir() or any(p.is_file() and p.name != LOCK_FILE for p in folder.rglob("*")):
         return
     shutil.rmtree(folder, ignore_errors=True)
@@ -85,7 +85,6 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``sensei`` console script."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    from sensei.guard import TERMINATED_EXIT, Terminated, sigterm_as_interrupt
 
     try:
         with sigterm_as_interrupt():  # SIGTERM (schedulers, timeout, Docker) takes the Ctrl-C path
@@ -101,6 +100,3 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sensei: {what}; re-run the same command to resume", file=sys.stderr)
         return TERMINATED_EXIT if isinstance(err, Terminated) else 130
 
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -8,6 +8,7 @@ from collections import Counter
 from pathlib import Path
 
 from sensei.errors import EnvError, SenseiError
+from sensei.progress import ProgressBar
 
 # gymnasium, numpy, rich and the env families are imported by the commands, not at parser build time.
 
@@ -51,7 +52,7 @@ def show_envs(args: argparse.Namespace) -> int:
     from rich.markup import escape
     from rich.table import Table
 
-    from sensei.envs.base import list_envs, make_env
+    from sensei.envs.base import list_envs, make_env  # lazy for start-up time (numpy, gymnasium)
 
     console = Console()
     console.print("Every env gives a 64x64x3 uint8 'image'; try one with `sensei env-check ID`.")
@@ -84,8 +85,7 @@ def env_check(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    from sensei.envs.base import make_env
-    from sensei.progress import ProgressBar
+    from sensei.envs.base import make_env  # lazy for start-up time (numpy, gymnasium)
 
     if args.steps < 1:
         raise SenseiError(f"--steps must be at least 1, got {args.steps}")
@@ -154,7 +154,7 @@ def env_check(args: argparse.Namespace) -> int:
 
 
 def _check(env, obs: dict, info: dict, step: int) -> None:
-    from sensei.envs.base import check_contract
+    from sensei.envs.base import check_contract  # lazy for start-up time (numpy, gymnasium)
 
     try:
         check_contract(env, obs, info)

@@ -58,12 +58,12 @@ def _experiment(args) -> int:
         raise SenseiError("sensei experiment needs a spec YAML: sensei experiment SPEC.yaml "
                           "(`sensei experiment --example > SPEC.yaml` writes one to start from)")
     try:
-        from sensei.experiment.report import write_experiment_report
+        from sensei.experiment.report import write_experiment_report  # lazy for start-up time (numpy)
         from sensei.experiment.runner import current_summary, print_summary, run_experiment
     except ImportError as err:
         raise SenseiError(f"sensei experiment needs Ray Tune and rliable ({err.name} is missing): "
                           "pip install 'sensei[experiment]'") from err
-    from sensei.experiment.spec import load_spec, output_dir
+    from sensei.experiment.spec import load_spec, output_dir  # lazy for start-up time (torch)
 
     spec = load_spec(args.spec)
     out = output_dir(spec, args.spec)

@@ -72,7 +72,7 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run, dry-run or report one annotation job."""
-    from sensei.labeling.session import dry_run, print_report, run_annotation
+    from sensei.labeling.session import dry_run, print_report, run_annotation  # lazy for start-up time (numpy)
 
     run_dir = Path(args.run_dir)
     extra = {"annotate.progress": False} if args.no_progress else {}

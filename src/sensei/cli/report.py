@@ -40,7 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _report(args) -> int:
-    from sensei.report.markdown import write_report
+    from sensei.report.markdown import write_report  # lazy for start-up time (numpy)
     from sensei.report.pictures import run_pictures
 
     for run_dir in args.run_dirs:
@@ -55,7 +55,7 @@ def _report(args) -> int:
 
 
 def _eval(args) -> int:
-    from sensei.eval import evaluate
+    from sensei.eval import evaluate  # lazy for start-up time (torch)
 
     summary = evaluate(args.run_dir, episodes=args.episodes, policy=args.policy, video=args.video,
                        out_dir=args.out, seed=args.seed)

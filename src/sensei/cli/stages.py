@@ -1,4 +1,4 @@
-"""``sensei pipeline``, ``sensei demo`` and ``sensei reannotate``: thin layers over :mod:`sensei.phases`."""
+"""``sensei pipeline``, ``sensei demo`` and ``sensei reannotate``: thin layers over :mod:`sensei.stages`."""
 
 from __future__ import annotations
 

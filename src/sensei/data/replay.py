@@ -22,7 +22,7 @@ import numpy as np
 from sensei.config import ReplayConfig
 from sensei.data import chunks
 from sensei.data.reader import read_chunk_file
-from sensei.errors import SenseiError
+from sensei.errors import ConfigError, SenseiError
 
 #: Keys kept in memory and returned by :meth:`Replay.sample`.
 TRAIN_KEYS = ("image", "vector", "action", "reward", "is_first", "is_terminal", "r_sem")
@@ -231,8 +231,6 @@ def check_batch_length(cfg, sources: tuple = ()) -> None:
     steps, so that the world model would never get one update (e.g. a batch length above the run's
     length). A run with replay ``sources`` (finetuning) samples their streams too: not checked."""
     import math
-
-    from sensei.errors import ConfigError
 
     if sources or cfg.run.prefill >= cfg.run.steps:
         return  # nothing trains (prefill covers the run), or the reused replay has streams of its own

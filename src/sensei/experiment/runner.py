@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from sensei import paths
+from sensei import guard, paths
 from sensei.errors import SenseiError
 from sensei.experiment.report import trial_warnings
 from sensei.experiment.spec import ExperimentSpec
@@ -179,8 +179,6 @@ def run_experiment(spec: ExperimentSpec, out: Path, address: str | None = None,
                    num_cpus: int | None = None) -> dict[str, Any]:
     """Run every unfinished trial of ``spec`` into ``out`` on Ray (local unless ``address``); returns the summary.
     The experiment folder is locked for the run: a second ``sensei experiment`` on it is refused."""
-    from sensei import guard
-
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     with guard.hold(out, "experiment folder"):  # each trial's worker locks the run folder it drives

@@ -41,6 +41,8 @@ from typing import Any, Optional
 import yaml
 
 from sensei.agent.behaviors import BEHAVIOR_TABLE, BEHAVIORS, SEMANTIC_BEHAVIORS
+from sensei.config import load_config
+from sensei.envs.base import split_id
 from sensei.errors import ConfigError
 
 #: Methods whose exploration needs R_psi (the shared collect -> annotate -> distill stages).
@@ -94,8 +96,6 @@ _OLD_KEYS = {"annotate_args": "annotate", "distill_args": "distill"}
 
 def stage_settings(spec: ExperimentSpec, section: str) -> dict[str, Any]:
     """The spec's ``annotate``/``distill`` mapping, checked and typed by :func:`sensei.config.load_config`."""
-    from sensei.config import load_config
-
     given = getattr(spec, section)
     if not isinstance(given, dict):
         raise ConfigError(f"spec: {section} maps {section}.* config keys to values, e.g. "
@@ -111,8 +111,6 @@ def stage_settings(spec: ExperimentSpec, section: str) -> dict[str, Any]:
 
 
 def _check(spec: ExperimentSpec) -> ExperimentSpec:
-    from sensei.envs.base import split_id
-
     for name in _INTS:
         if not isinstance(getattr(spec, name), int) or isinstance(getattr(spec, name), bool):
             raise ConfigError(f"spec: {name} must be an integer, got {getattr(spec, name)!r}")
@@ -152,8 +150,6 @@ def _check(spec: ExperimentSpec) -> ExperimentSpec:
 def _check_overrides(spec: ExperimentSpec) -> None:
     """The presets and ``overrides`` every trial shares, resolved now: a bad value fails here, before any Ray work
     (a method's or variant's own overrides fail that trial only, reported in the summary)."""
-    from sensei.config import load_config
-
     if not all(isinstance(x, str) for x in [*spec.presets, *spec.overrides]):
         raise ConfigError(f"spec: presets and overrides are lists of names and KEY=VALUE strings, got "
                           f"{spec.presets} and {spec.overrides}")

@@ -23,9 +23,9 @@ from pathlib import Path
 from typing import Any, Optional
 
 from sensei import paths
+from sensei.config import load_config, to_dict
 from sensei.errors import ConfigError
-from sensei.experiment.spec import (MODEL_FREE_METHODS, SEMANTIC_METHODS, ExperimentSpec, method_behavior,
-                                   stage_settings)
+from sensei.experiment.spec import MODEL_FREE_METHODS, SEMANTIC_METHODS, ExperimentSpec, method_behavior, stage_settings
 
 #: Phases whose ``cfg`` keyword is a whole config (sent as :func:`sensei.config.to_dict`).
 CONFIG_PHASES = ("collect", "train", "explore")
@@ -99,8 +99,6 @@ def env_slug(env_id: str) -> str:
 def _train_step(name: str, phase: str, spec: ExperimentSpec, env: str, seed: int, extra: list[str],
                 folder: Path, steps: int, **kwargs: Any) -> Step:
     """A training-type step whose config is resolved now from the spec (the CLI's order: flags, then ``--set``)."""
-    from sensei.config import load_config, to_dict
-
     overrides = [f"env.id={env}", f"run.seed={seed}", f"env.seed={seed}", *spec.overrides, *extra,
                  "run.progress=false", f"agent.threads={spec.cpus_per_trial}"]
     kwargs = {"run_dir": str(folder), "steps": steps, **kwargs}

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from sensei.errors import SenseiError
+from sensei.guard import TERMINATED_EXIT, Terminated, sigterm_as_interrupt
 
 
 def run_step_data(data: dict[str, Any]) -> Any:
@@ -35,7 +36,6 @@ def main(args: list[str]) -> int:
     if len(args) != 1:
         print("usage: python -m sensei.experiment.worker STEP.json", file=sys.stderr)
         return 2
-    from sensei.guard import TERMINATED_EXIT, Terminated, sigterm_as_interrupt
 
     try:
         with sigterm_as_interrupt():

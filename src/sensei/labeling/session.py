@@ -22,6 +22,7 @@ from sensei.labeling.job import (
     plan_pairs,
     run_job,
 )
+from sensei.labeling.local import TransformersAnnotator
 from sensei.labeling.pricing import estimate, load_prices
 from sensei.labeling.prompts import PromptTemplate, default_prompt, load_prompt
 from sensei.labeling.store import LabelStore, job_path
@@ -67,8 +68,6 @@ def make_annotators(cfg: AnnotateConfig, max_tokens: int) -> Annotators:
     if cfg.annotator == "oracle":
         return OracleAnnotator(margin=cfg.margin)
     if cfg.annotator == "transformers":
-        from sensei.labeling.local import TransformersAnnotator
-
         if not cfg.model_path:
             raise ConfigError("--annotator transformers needs --model-path FOLDER (a saved transformers VLM)")
         return TransformersAnnotator(cfg.model_path, device=cfg.device, max_new_tokens=max_tokens,

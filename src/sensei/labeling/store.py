@@ -26,7 +26,7 @@ from typing import Iterable, Iterator
 from sensei.errors import SenseiError, StorageError, os_error_message, redact
 from sensei.labeling.annotators import Answer
 from sensei.labeling.pairs import PairRef
-from sensei.paths import ANNOTATIONS_DIR, QUARANTINE_DIR
+from sensei.paths import ANNOTATIONS_DIR, QUARANTINE_DIR, label_store_paths
 from sensei.paths import label_store_path as job_path  # noqa: F401 (re-exported)
 from sensei.utils import ensure_dir
 
@@ -357,8 +357,6 @@ def _identity(path: Path) -> tuple[int, int] | None:
 def unlabelled_pairs(run_dir: str | os.PathLike) -> dict[Path, int]:
     """The pairs still pending (requests that failed) in each label store of a run folder; stores
     with none pending are left out. A stage that needs every pair labelled refuses to go on."""
-    from sensei.paths import label_store_paths
-
     out: dict[Path, int] = {}
     for path in label_store_paths(run_dir):
         with LabelStore(path) as store:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import warnings
 from pathlib import Path
 
+from sensei import guard
 from sensei.config import DistillConfig
 from sensei.errors import SenseiError
 from sensei.motif.data import load_preferences
@@ -31,7 +32,6 @@ def distill(run_dir: str | Path, label_paths: list[str | Path] | None = None, ou
     with warnings.catch_warnings():
         warnings.simplefilter("always")
         data = load_preferences(list(label_paths), run_dir=run_dir)
-    from sensei import guard
 
     with guard.hold(out_dir, "reward model folder"), guard.sigterm_as_interrupt():  # one process per folder
         if grid:

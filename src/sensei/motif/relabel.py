@@ -16,10 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
+from sensei import guard
 from sensei.data.reader import Steps, add_step_key, chunk_names, read_chunk
 from sensei.envs.base import resize
 from sensei.errors import SenseiError
-from sensei.motif.model import RewardModel
+from sensei.motif.model import RewardModel, check_env
 from sensei.paths import RELABEL_MANIFEST_FILE, REPLAY_DIR
 from sensei.progress import ProgressBar
 from sensei.utils import atomic_write_text
@@ -98,7 +99,6 @@ def relabel(run_dir: str | Path, model: RewardModel, normalize: bool = True, bat
     relabelled r_sem matches what exploration stores); at most ``limit`` chunks. A model distilled on
     another env than the run's is refused unless ``allow_env_mismatch``."""
     from sensei.labeling.job import env_id_of
-    from sensei.motif.model import check_env
 
     run_dir = Path(run_dir)
     names = chunk_names(run_dir)
@@ -116,7 +116,6 @@ def relabel(run_dir: str | Path, model: RewardModel, normalize: bool = True, bat
         rest = []
     manifest.update({"model": key, "checkpoint": checkpoint, "normalize": normalize, "center": center})
     from_frames = from_image = 0
-    from sensei import guard
 
     with guard.hold(run_dir), ProgressBar(len(todo), "relabel", enabled=progress) as bar:  # no trainer meanwhile
         for name in todo:

@@ -19,6 +19,7 @@ import numpy as np
 
 from sensei import paths
 from sensei.config import Config
+from sensei.report.plots import pyplot
 from sensei.report.replay_io import episode_records, position_steps
 from sensei.utils import atomic_save
 
@@ -102,8 +103,6 @@ def plot_coverage(runs: dict[str, list[Path]], cfg: Config, out: str | os.PathLi
                   title: str = "Where the agent went") -> Path:
     """One panel per method (seeds summed): visits per cell as a log heatmap over the map, interactions marked."""
     from matplotlib.colors import LogNorm
-
-    from sensei.report.plots import pyplot
 
     plt = pyplot()
     background = map_image(cfg)

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from sensei import paths
+from sensei.errors import SenseiError
 from sensei.report.plots import Runs, interaction_totals, plot_curves, plot_interactions
 from sensei.report.replay_io import checkpoint_summary, episode_records
 from sensei.utils import atomic_write_text
@@ -22,7 +23,6 @@ def run_facts(run_dir: str | os.PathLike) -> dict[str, str]:
     """What a run is, as the report's first table shows it: behaviour, env, model size, env steps, updates,
     episodes ("-" where the folder does not say)."""
     from sensei.config import from_dict, read_config
-    from sensei.errors import SenseiError
 
     run_dir = Path(run_dir)
     summary = checkpoint_summary(run_dir)

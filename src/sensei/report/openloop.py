@@ -17,7 +17,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from sensei.report.plots import pyplot, save_figure
 from sensei.report.replay_io import sequence_windows
+from sensei.report.video import CURVE_COLORS, frames_with_curves, write_video
 from sensei.utils import atomic_write_text
 
 CONTEXT = 5
@@ -126,15 +128,11 @@ def strip(result: OpenLoop, columns: list[int] | None = None) -> np.ndarray:
 
 def plot_strip(result: OpenLoop, out: str | os.PathLike, title: str = "Open-loop world-model predictions") -> Path:
     """The strip with row labels and step numbers, and under it the image error, r_sem and r_dis per step."""
-    from sensei.report.plots import save_figure
-
     return save_figure(_strip_figure(result, title), out)
 
 
 def strip_figure_pixels(result: OpenLoop, title: str = "Open-loop world-model predictions") -> np.ndarray:
     """What :func:`plot_strip` draws, as an (H, W, 3) uint8 array (for loggers)."""
-    from sensei.report.plots import pyplot
-
     fig = _strip_figure(result, title)
     fig.tight_layout()
     fig.canvas.draw()
@@ -144,9 +142,6 @@ def strip_figure_pixels(result: OpenLoop, title: str = "Open-loop world-model pr
 
 
 def _strip_figure(result: OpenLoop, title: str):
-    from sensei.report.plots import pyplot
-    from sensei.report.video import CURVE_COLORS
-
     plt = pyplot()
     columns = strip_columns(result.truth.shape[1], result.context)
     image = strip(result, columns)
@@ -183,8 +178,6 @@ def _strip_figure(result: OpenLoop, title: str):
 def animation_frames(result: OpenLoop) -> np.ndarray:
     """(T, H, W, 3) frames: the K sequences side by side (truth / prediction / |error| rows, labelled at
     the left), curves under."""
-    from sensei.report.video import frames_with_curves
-
     tile, gap = result.truth.shape[2], GAP
     error = np.abs(result.truth.astype(np.int16) - result.prediction.astype(np.int16)).astype(np.uint8)
     count, length = result.truth.shape[:2]
@@ -215,8 +208,6 @@ def _row_labels(height: int, tile: int, gap: int) -> np.ndarray:
 def write_openloop(agent, run_dir: str | os.PathLike, out_dir: str | os.PathLike, count: int = SEQUENCES,
                    context: int = CONTEXT, horizon: int = HORIZON, seed: int = 0) -> dict[str, Path] | None:
     """Write ``openloop.png``, ``openloop.gif`` and ``openloop.json`` for a run; None if no window fits."""
-    from sensei.report.video import write_video
-
     result = openloop_from_run(agent, run_dir, count, context, horizon, seed)
     if result is None:
         return None

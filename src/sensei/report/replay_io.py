@@ -17,8 +17,9 @@ from typing import Any
 import numpy as np
 
 from sensei.data import reader
-from sensei.paths import CHECKPOINT_FILE, EPISODES_FILE, PREVIOUS_CHECKPOINT_FILE, REPLAY_DIR
 from sensei.errors import SenseiError
+from sensei.paths import CHECKPOINT_FILE, EPISODES_FILE, PREVIOUS_CHECKPOINT_FILE, REPLAY_DIR
+from sensei.utils import read_jsonl
 
 
 @functools.lru_cache(maxsize=64)
@@ -63,8 +64,6 @@ def counted_chunk_names(run_dir: str | os.PathLike) -> list[str]:
 
 def episode_records(run_dir: str | os.PathLike) -> list[dict[str, Any]]:
     """The finished episodes of ``episodes.jsonl`` up to the checkpoint's env step (all without one)."""
-    from sensei.utils import read_jsonl
-
     records = read_jsonl(Path(run_dir) / EPISODES_FILE)
     summary = checkpoint_summary(run_dir)
     if summary is None or "env_steps" not in summary["counters"]:

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sensei.report.plots import pyplot
 from sensei.utils import atomic_write_bytes
 
 CURVE_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
@@ -53,8 +54,6 @@ def curve_panel(curves: dict[str, np.ndarray], width: int, height_per_curve: int
     (e.g. the steps where an interaction happened); ``boundary`` draws a dashed line
     before that step (the end of an open-loop context).
     """
-    from sensei.report.plots import pyplot
-
     plt = pyplot()
     names = list(curves)
     length = int(np.asarray(curves[names[0]]).shape[-1])
