@@ -29,6 +29,7 @@ does not load torch.
 from __future__ import annotations
 
 import importlib
+from typing import Any
 
 __version__ = "0.1.0"
 
@@ -52,7 +53,7 @@ __all__ = ["Agent", "AnnotateResult", "Config", "ConfigError", "EnvError", "Pipe
            "reannotate", "save_config", "train"]
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> Any:
     if name in _LAZY:
         value = getattr(importlib.import_module(_LAZY[name]), name)
         globals()[name] = value

@@ -135,34 +135,54 @@ def finetune(run_dir: Folder, cfg: Config | None = None, *, steps: int, task: st
     return _run(cfg, target, "finetune", init_from=source.resolve(), replay_sources=(source.resolve(),))
 
 
-def _annotate_settings(cfg: Config | AnnotateConfig | None, settings: dict[str, Any]) -> AnnotateConfig:
+def section_changes(phase: str, section: str, overrides: Changes | None,
+                    **named: Any) -> dict[str, Any]:
+    """Typed ``{section.key: value}`` changes: ``overrides`` (typed, or ``key=value`` texts; only keys of
+    ``section``), then the ``named`` keywords that are not None on top."""
+    changes = dict(typed_changes(overrides))
+    for key in changes:
+        if not key.startswith(f"{section}."):
+            raise ConfigError(f"{phase} overrides take {section}.* keys only, got {key!r}")
+    return {**changes, **{f"{section}.{k}": v for k, v in named.items() if v is not None}}
+
+
+def _annotate_config(cfg: Config | AnnotateConfig | None, changes: dict[str, Any]) -> AnnotateConfig:
     base = cfg.annotate if isinstance(cfg, Config) else cfg
     wrapper = Config(annotate=base if base is not None else AnnotateConfig())  # load_config copies it
-    return load_config([], {f"annotate.{k}": v for k, v in settings.items()}, base=wrapper).annotate
+    return load_config([], changes, base=wrapper).annotate
 
 
 def annotate(run_dir: Folder, cfg: Config | AnnotateConfig | None = None, *, env: str | None = None,
-             **settings: Any) -> AnnotateResult:
-    """Phase 2: sample pairs from ``run_dir``'s replay and label them (``settings``: AnnotateConfig fields,
-    e.g. ``annotator="oracle", pairs=500``). Re-running resumes; asking for more pairs extends the job."""
+             annotator: str | None = None, job: str | None = None, pairs: int | None = None,
+             views: list[str] | None = None, model: str | None = None, prompt: str | None = None,
+             base_url: str | None = None, concurrency: int | None = None, progress: bool | None = None,
+             overrides: Changes | None = None) -> AnnotateResult:
+    """Phase 2: sample pairs from ``run_dir``'s replay and label them. The keywords (None: the config's value)
+    and ``overrides`` (any other ``annotate.*`` key) go on top of ``cfg``'s annotate section. Re-running
+    resumes; asking for more pairs extends the job."""
     folder = check_call("annotate", run_dir, cfg, (Config, AnnotateConfig))
-    return run_annotation(folder, _annotate_settings(cfg, settings), env_id=env)
+    changes = section_changes("annotate", "annotate", overrides, annotator=annotator, job=job, pairs=pairs,
+                              views=views, model=model, prompt=prompt, base_url=base_url, concurrency=concurrency,
+                              progress=progress)
+    return run_annotation(folder, _annotate_config(cfg, changes), env_id=env)
 
 
 def distill(run_dir: Folder, cfg: Config | DistillConfig | None = None, *, labels: list[Folder] | None = None,
             out: Folder | None = None, grid: bool = False, workers: int = 1, progress: bool = True,
-            **settings: Any) -> TrainResult:
+            epochs: int | None = None, batch_size: int | None = None, lr: float | None = None,
+            overrides: Changes | None = None) -> TrainResult:
     """Phase 3: train R_psi on the label store(s) of ``run_dir`` (or ``labels``) into ``out``
-    (default ``RUN_DIR/motif``); ``settings`` are DistillConfig fields, e.g. ``epochs=10``.
-    Returns the training result (best epoch, validation loss and accuracy)."""
+    (default ``RUN_DIR/motif``); ``epochs``, ``batch_size``, ``lr`` (None: the config's) and ``overrides``
+    (any other ``distill.*`` key) go on top of ``cfg``'s distill section. Returns the training result."""
     from sensei.motif.distill import distill as distill_rewards  # torch: loaded when the phase runs
 
     folder = check_call("distill", run_dir, cfg, (Config, DistillConfig))
+    changes = section_changes("distill", "distill", overrides, epochs=epochs, batch_size=batch_size, lr=lr)
     base = cfg.distill if isinstance(cfg, Config) else cfg
     wrapper = Config(distill=base if base is not None else DistillConfig())  # load_config copies it
-    resolved = load_config([], {f"distill.{k}": v for k, v in settings.items()}, base=wrapper)
+    resolved = load_config([], changes, base=wrapper)
     return distill_rewards(folder, labels, out, resolved.distill, grid=grid, workers=workers, progress=progress)
 
 
 __all__ = ["AnnotateResult", "ReannotateResult", "RunResult", "TrainResult", "annotate", "check_call", "collect",
-           "distill", "explore", "finetune", "finetune_config", "train"]
+           "distill", "explore", "finetune", "finetune_config", "section_changes", "train"]

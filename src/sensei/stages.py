@@ -33,7 +33,7 @@ from sensei.config import Changes, Config, load_config, read_config, to_dict, ty
 from sensei.config.behaviors import SEMANTIC_BEHAVIORS
 from sensei.errors import SenseiError
 from sensei.labeling.store import job_path, unlabelled_pairs
-from sensei.phases import Folder, annotate, check_call, collect, distill, explore, finetune, train
+from sensei.phases import Folder, annotate, check_call, collect, distill, explore, finetune, section_changes, train
 from sensei.report.markdown import write_report
 from sensei.report.pictures import run_pictures
 from sensei.report.plots import plot_curves
@@ -260,13 +260,14 @@ def demo(run_dir: Folder = "runs/demo", cfg: Config | None = None, *, progress: 
 
 
 def reannotate(run_dir: Folder, cfg: Config | None = None, *, steps: int, pairs: int = 1000, epochs: int = 10,
-               progress: bool = True, **annotate_settings: Any) -> ReannotateResult:
+               progress: bool = True, overrides: Changes | None = None) -> ReannotateResult:
     """Phase 6 (generation 2, paper: Pokemon Red): label pairs from a SENSEI run's own replay with the
     same annotator and prompt, retrain R_psi on old + new labels, relabel the replay, explore ``steps``
-    more. ``cfg``: the run's config (default: the one saved in ``run_dir``); ``annotate_settings``: extra
-    AnnotateConfig fields (e.g. ``base_url=...``). Stages are tracked in ``RUN_DIR/reannotate.json``;
-    re-running resumes."""
+    more. ``cfg``: the run's config (default: the one saved in ``run_dir``); ``overrides``: ``annotate.*``
+    changes on top of the first generation's annotator, model and prompt (e.g. ``{"annotate.base_url": ...}``).
+    Stages are tracked in ``RUN_DIR/reannotate.json``; re-running resumes."""
     run_dir = check_call("reannotate", run_dir, cfg)
+    extra = section_changes("reannotate", "annotate", overrides)
     if cfg is not None:
         cfg = copy.deepcopy(cfg)  # its explore stage sets the new R_psi and step target on it
     elif (run_dir / paths.CONFIG_FILE).exists():
@@ -294,7 +295,7 @@ def reannotate(run_dir: Folder, cfg: Config | None = None, *, steps: int, pairs:
                     "progress": progress}
         if state["annotator"] != "oracle":
             settings.update(model=state["model"], prompt=state["prompt"])
-        annotate(run_dir, **{**settings, **(annotate_settings or {})})
+        annotate(run_dir, overrides={**{f"annotate.{k}": v for k, v in settings.items()}, **extra})
 
     def stage_distill() -> None:
         labels = [*state["old_labels"], str(job_path(run_dir, "gen2"))]

@@ -100,13 +100,11 @@ def _demo(args) -> int:
 def _reannotate(args) -> int:
     from sensei.stages import reannotate  # lazy for start-up time (numpy)
 
-    settings = {}
-    for text in args.overrides:
-        key, value = parse_override(text)
+    overrides = dict(parse_override(text) for text in args.overrides)
+    for key in overrides:
         if not key.startswith("annotate."):
             raise ConfigError(f"reannotate --set takes annotate.* keys only, got {key!r}")
-        settings[key.removeprefix("annotate.")] = value
     result = reannotate(args.run_dir, steps=args.steps, pairs=args.pairs, epochs=args.epochs,
-                        progress=not args.no_progress, **settings)
+                        progress=not args.no_progress, overrides=overrides)
     print(f"generation 2 reward model: {result.motif_dir}; exploration continued in {result.run_dir}")
     return 0

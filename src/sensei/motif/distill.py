@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import warnings
 from pathlib import Path
 
@@ -16,7 +17,8 @@ from sensei.paths import label_store_paths as find_label_stores
 from sensei.results import TrainResult
 
 
-def distill(run_dir: str | Path, label_paths: list[str | Path] | None = None, out_dir: str | Path | None = None,
+def distill(run_dir: str | os.PathLike[str], label_paths: list[str | os.PathLike[str]] | None = None,
+            out_dir: str | os.PathLike[str] | None = None,
             cfg: DistillConfig | None = None, grid: bool = False, workers: int = 1,
             progress: bool = True) -> TrainResult:
     """Train R_psi on the labels of ``label_paths`` (default: the run's one label store) into ``out_dir``."""
