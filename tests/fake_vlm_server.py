@@ -102,7 +102,7 @@ def _oracle_answer(first: float, second: float) -> str:
 class _Handler(BaseHTTPRequestHandler):
     protocol_version = "HTTP/1.1"
     disable_nagle_algorithm = True  # headers and body go in two writes; do not wait for an ACK
-    server: "FakeVLMServer"
+    server: FakeVLMServer
 
     def log_message(self, *args) -> None:
         pass
@@ -196,7 +196,7 @@ class FakeVLMServer(ThreadingHTTPServer):
     def base_url(self) -> str:
         return f"http://127.0.0.1:{self.server_address[1]}/v1"
 
-    def start(self) -> "FakeVLMServer":
+    def start(self) -> FakeVLMServer:
         self._thread = threading.Thread(target=self.serve_forever, daemon=True)
         self._thread.start()
         return self

@@ -11,8 +11,8 @@ from sensei.agent import Agent
 from sensei.agent.behaviors import imagined_rewards
 from sensei.agent.ensemble import transition_pairs
 from sensei.config import load_config
-from sensei.errors import SenseiError
 from sensei.envs.codec import ActionCodec
+from sensei.errors import SenseiError
 
 B, T, A = 2, 8, 4
 OBS_SPACE = gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (64, 64, 3), np.uint8),

@@ -1,12 +1,20 @@
 """Reward sources per behaviour and SENSEI's Go-Explore switch (paper eq. r_expl, full form)."""
 
+import pytest
 import torch
 
-import pytest
-
-from sensei.agent.behaviors import (BEHAVIOR_TABLE, BehaviorSpec, ExplorationReward, PercentileScale, QuantileEMA,
-                                    behavior_spec, reward_head_gradient, reward_sources, source_weights,
-                                    switch_weights)
+from sensei.agent.behaviors import (
+    BEHAVIOR_TABLE,
+    BehaviorSpec,
+    ExplorationReward,
+    PercentileScale,
+    QuantileEMA,
+    behavior_spec,
+    reward_head_gradient,
+    reward_sources,
+    source_weights,
+    switch_weights,
+)
 from sensei.config import BehaviorConfig, load_config
 from sensei.errors import ConfigError
 

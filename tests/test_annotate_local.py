@@ -90,7 +90,7 @@ def test_random_local_model_replies_are_kept_raw(run_dir, tmp_path):
     db = sqlite3.connect(job_path(run_dir, "random"))
     statuses = [s for (s,) in db.execute("SELECT status FROM pairs")]
     assert len(statuses) == 4 and "pending" not in statuses
-    for answer, raw, error in db.execute("SELECT answer, raw, error FROM requests"):
+    for answer, _raw, error in db.execute("SELECT answer, raw, error FROM requests"):
         assert (answer is None) == (error == "unparseable")
     assert "context" in dict(db.execute("SELECT key, value FROM meta"))  # the multi-turn first turn
 

@@ -53,7 +53,7 @@ def test_faulty_server_every_pair_labelled_or_invalid_and_nothing_resent(tmp_pat
     pairs, requests = read_pairs(tmp_path, "openai")
     faults = server.state.faults
     assert len(pairs) == 60
-    for pair_id, ref_a, ref_b, swapped, status, label in pairs:
+    for _pair_id, ref_a, ref_b, swapped, status, label in pairs:
         key = presented_key(refs, ref_a, ref_b, swapped)
         if faults.kind(key) == "malformed":
             assert status == "invalid" and label == 3
@@ -181,7 +181,7 @@ def test_kill_9_loses_no_label_and_resends_no_completed_pair(tmp_path):
         assert all(p[4] == "done" for p in after) and len(after) == 150
         assert {p[0]: p for p in after if p[0] in labelled} == labelled  # no label lost or changed
         resent = Counter(tuple(r["key"]) for r in srv.state.log[log_at_kill:])
-        for pair_id, ref_a, ref_b, swapped, *_ in labelled.values():
+        for _pair_id, ref_a, ref_b, swapped, *_ in labelled.values():
             assert presented_key(refs, ref_a, ref_b, swapped) not in resent
         # Only the requests in flight at the kill were asked twice.
         all_keys = Counter(tuple(r["key"]) for r in srv.state.log)
@@ -225,7 +225,7 @@ def test_two_views_with_one_model_each_are_recorded_and_costed_per_model(tmp_pat
         assert by_model["gpt-4o"]["cost"] == pytest.approx(per_view["left"])
         assert by_model["gpt-4-turbo"]["cost"] > by_model["gpt-4o"]["cost"] > 0  # turbo is the pricier one
         assert sum(row["requests"] for row in by_model.values()) == report["requests"]
-        for pair_id, ref_a, ref_b, label in done:  # both cameras agreed with the oracle
+        for _pair_id, ref_a, ref_b, label in done:  # both cameras agreed with the oracle
             score_a, score_b = refs[ref_a][1], refs[ref_b][1]
             assert label == (2 if score_a == score_b else 0 if score_a > score_b else 1)
 

@@ -9,6 +9,7 @@ import pytest
 pytest.importorskip("minigrid")
 pytest.importorskip("stable_baselines3")
 
+from kill_helpers import SUBPROCESS_ENV, kill_when_checkpointed  # noqa: E402
 from sensei.baselines import train_baseline  # noqa: E402
 from sensei.baselines.sb3 import SB3Env  # noqa: E402
 from sensei.config import load_config  # noqa: E402
@@ -16,7 +17,6 @@ from sensei.envs.base import make_env  # noqa: E402
 from sensei.errors import ConfigError  # noqa: E402
 from sensei.report.plots import interaction_totals, plot_curves  # noqa: E402
 from sensei.utils import read_jsonl  # noqa: E402
-from kill_helpers import SUBPROCESS_ENV, kill_when_checkpointed  # noqa: E402
 
 ENV = "minigrid:Empty-5x5"
 # Test-sized PPO: 8 envs x 32 steps per rollout, a short horizon, small annotation frames.

@@ -1,7 +1,7 @@
 import pytest
 import yaml
 
-from sensei.config import (PRESETS, SIZES, Config, load_config, read_config, save_config, to_dict)
+from sensei.config import PRESETS, SIZES, Config, load_config, read_config, save_config, to_dict
 from sensei.errors import ConfigError
 
 
@@ -87,7 +87,8 @@ def test_variant_fills_every_key_left_unset_and_keeps_the_ones_set():
 
 def test_defaults_are_the_dreamerv3_2023_spec():
     a = Config().agent
-    assert (a.stoch, a.classes, a.unimix, a.free_nats, a.dyn_scale, a.rep_scale, a.bins) == (32, 32, 0.01, 1.0, 0.5, 0.1, 255)
+    assert ((a.stoch, a.classes, a.unimix, a.free_nats, a.dyn_scale, a.rep_scale, a.bins)
+            == (32, 32, 0.01, 1.0, 0.5, 0.1, 255))
     assert a.horizon == 15 and a.entropy == 3e-4
 
 

@@ -14,8 +14,8 @@ pytest.importorskip("minigrid")
 
 from fake_vlm_server import make_run  # noqa: E402
 from reliability_helpers import ENV, QUICK_FLAGS, TRACEBACK, assert_consistent, cli, error_line, garble  # noqa: E402
-from sensei.config import load_config, save_config  # noqa: E402
 from sensei import paths  # noqa: E402
+from sensei.config import load_config, save_config  # noqa: E402
 from sensei.rundir import RunFolder  # noqa: E402
 
 MODES = ("truncate", "garble", "empty", "delete")
@@ -53,8 +53,8 @@ def _resume(run_dir, capsys, steps=40):
 
 
 FIRST_CHUNK = "first chunk"
-RUN_FILES = [paths.CHECKPOINT_FILE, paths.PREVIOUS_CHECKPOINT_FILE, "config.yaml", "run.json", "metrics.jsonl", "episodes.jsonl",
-             FIRST_CHUNK]
+RUN_FILES = [paths.CHECKPOINT_FILE, paths.PREVIOUS_CHECKPOINT_FILE, "config.yaml", "run.json", "metrics.jsonl",
+             "episodes.jsonl", FIRST_CHUNK]
 
 
 @pytest.mark.parametrize("mode", MODES)

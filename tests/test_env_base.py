@@ -66,7 +66,9 @@ def test_subprocess_vector_env_matches_in_process(tmp_path):
 
 
 def test_public_api_lists_families(crafter_missing, monkeypatch):
-    from sensei.envs import ContractEnv, env_factory as factory, list_envs, make_env as make
+    from sensei.envs import ContractEnv, list_envs
+    from sensei.envs import env_factory as factory
+    from sensei.envs import make_env as make
 
     assert factory is env_factory and make is make_env
     infos = {info.family: info for info in list_envs()}

@@ -100,7 +100,7 @@ def test_scripted_solver_fires_interactions_in_order(name, seeds):
         door = find(grid_env, Door)
         rec.run(plan(grid_env, facing(door)) + [TOGGLE])
         goal = find(grid_env, Goal)
-        rec.run(plan(grid_env, lambda x, y, d: (x, y) == goal))
+        rec.run(plan(grid_env, lambda x, y, d, goal=goal: (x, y) == goal))
 
         obs, reward, terminated, truncated, info = rec.last
         assert terminated and not truncated and reward > 0

@@ -7,9 +7,9 @@ pytest.importorskip("minihack")
 pytest.importorskip("nle")
 
 from sensei.envs import minihack  # noqa: E402
+from sensei.envs.base import check_contract, make_env, resize  # noqa: E402
 from sensei.envs.minihack import env as mh  # noqa: E402
 from sensei.envs.minihack import levels, nethack  # noqa: E402
-from sensei.envs.base import check_contract, make_env, resize  # noqa: E402
 from sensei.errors import EnvError  # noqa: E402
 
 MOVES = levels.MOVES
@@ -64,7 +64,7 @@ def test_tourist_and_stairs_drawn_as_floor(request, name):
     centre = frame[2 * nethack.TILE_PX:3 * nethack.TILE_PX, 2 * nethack.TILE_PX:3 * nethack.TILE_PX]
     np.testing.assert_array_equal(centre, tiles[nethack.TOURIST_GLYPH])
     start = env.level.start
-    for action, (dx, dy) in enumerate(MOVES[:4]):
+    for action, (dx, dy) in enumerate(MOVES[:4]):  # noqa: B007 - the free one is stepped after the loop
         free = not env.level.walls[start[1] + dy, start[0] + dx]
         if free and (start[0] + dx, start[1] + dy) not in env.level.doors:
             break

@@ -8,7 +8,6 @@ import pytest
 pytest.importorskip("pyboy")
 
 from gb_test_rom import BUTTON_BITS, FRAMES, LAST_PRESSED, PRESSED_FRAMES, build_rom  # noqa: E402
-
 from sensei.envs import list_envs  # noqa: E402
 from sensei.envs import pokemon as pk  # noqa: E402
 from sensei.envs.base import check_contract, make_env, resize  # noqa: E402

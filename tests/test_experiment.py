@@ -1,4 +1,5 @@
-"""`sensei experiment`: the spec, the trial graph, the report's numbers and plots, and Ray runs with kill -9 and failures."""
+"""`sensei experiment`: the spec, the trial graph, the report's numbers and plots, and Ray runs with kill -9
+and failures."""
 
 import json
 import os
@@ -13,12 +14,12 @@ import pytest
 pytest.importorskip("ray")
 pytest.importorskip("rliable")
 
+from kill_helpers import SUBPROCESS_ENV  # noqa: E402
 from sensei.config import from_dict  # noqa: E402
 from sensei.errors import ConfigError, SenseiError  # noqa: E402
 from sensei.experiment.report import write_experiment_report  # noqa: E402
 from sensei.experiment.spec import load_spec  # noqa: E402
 from sensei.experiment.tasks import build_tasks, waves  # noqa: E402
-from kill_helpers import SUBPROCESS_ENV  # noqa: E402
 
 
 def _write(path, text):

@@ -1,12 +1,12 @@
 """Acceptance: R_psi distilled from oracle labels on a collected MiniGrid dataset ranks held-out pairs."""
 
 import pytest
-from test_motif_helpers import collect, oracle_pairs, write_label_store
 
+from sensei.config import DistillConfig
 from sensei.motif import load_reward_model
 from sensei.motif.data import apply_split, load_preferences, load_split
-from sensei.config import DistillConfig
 from sensei.motif.train import evaluate, train_reward_model
+from test_motif_helpers import collect, oracle_pairs, write_label_store
 
 pytest.importorskip("minigrid")
 pytest.importorskip("sensei.envs.minigrid")

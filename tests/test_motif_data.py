@@ -4,12 +4,11 @@ import sqlite3
 
 import numpy as np
 import pytest
-from test_motif_helpers import oracle_pairs, write_label_store, write_synthetic_replay
 
 from sensei.data.chunks import load_chunk
 from sensei.errors import SenseiError
-from sensei.motif.data import (SkippedLabelWarning, apply_split, load_preferences, load_split, make_split,
-                               save_split)
+from sensei.motif.data import SkippedLabelWarning, apply_split, load_preferences, load_split, make_split, save_split
+from test_motif_helpers import oracle_pairs, write_label_store, write_synthetic_replay
 
 
 @pytest.fixture

@@ -131,7 +131,8 @@ def test_reannotate_generation_2(finished, capsys):
     # Every stored step, old (relabelled) and new, carries generation 2's reward.
     stored, scored = _stored_vs_scored(run_dir, gen2)
     np.testing.assert_allclose(stored, scored, rtol=1e-4, atol=1e-5)
-    assert json.loads((run_dir / "reannotate.json").read_text())["done"] == ["annotate", "distill", "relabel", "explore"]
+    done = json.loads((run_dir / "reannotate.json").read_text())["done"]
+    assert done == ["annotate", "distill", "relabel", "explore"]
     capsys.readouterr()
     assert main(argv) == 0  # resumes: nothing left to do
     assert "[pipeline:reannotate" not in capsys.readouterr().out

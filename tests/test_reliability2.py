@@ -29,8 +29,9 @@ KEY = "sk-test-Zq8xWvT3kLmN4pRs7uYb2cEf"  # a throwaway key; conftest forgets it
 
 
 def _sensei(*argv, env=None) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "sensei.cli", *map(str, argv)], env={**SUBPROCESS_ENV, **(env or {})},
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen([sys.executable, "-m", "sensei.cli", *map(str, argv)],
+                            env={**SUBPROCESS_ENV, **(env or {})}, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
 
 
 def _wait_for(what, condition, proc: subprocess.Popen | None = None, timeout: float = 180) -> None:
@@ -400,7 +401,8 @@ def test_7_chunks_written_after_the_checkpoint_are_no_problem(tmp_path, capsys):
     from sensei.data import chunks
 
     run_dir = tmp_path / "run"
-    assert cli(["collect", "--run-dir", run_dir, *QUICK_FLAGS, "--steps", 24, "--set", "replay.chunk=4"], capsys)[0] == 0
+    code = cli(["collect", "--run-dir", run_dir, *QUICK_FLAGS, "--steps", 24, "--set", "replay.chunk=4"], capsys)[0]
+    assert code == 0
     source = chunks.list_chunks(run_dir)[0]  # a kill -9 after the checkpoint leaves uncounted, newer chunks
     other = chunks.chunk_path(run_dir, source.parent.name, 99)
     other.write_bytes(source.read_bytes())

@@ -3,6 +3,7 @@ import json
 from sensei.report.markdown import write_report
 from sensei.report.plots import interaction_totals
 
+
 def _fake_run(path, counts, returns):
     path.mkdir(parents=True)
     with open(path / "episodes.jsonl", "w") as fh:

@@ -9,12 +9,12 @@ import torch
 
 pytest.importorskip("minigrid")
 
+from kill_helpers import SUBPROCESS_ENV, kill_when_checkpointed  # noqa: E402
 from sensei.config import load_config  # noqa: E402
 from sensei.data import chunks  # noqa: E402
 from sensei.run import Trainer  # noqa: E402
 from sensei.rundir import RunFolder  # noqa: E402
 from sensei.utils import read_jsonl  # noqa: E402
-from kill_helpers import SUBPROCESS_ENV, kill_when_checkpointed  # noqa: E402
 
 ENV = "minigrid:DoorKey-5x5"
 

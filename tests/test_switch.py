@@ -197,8 +197,10 @@ def test_a_shifted_r_psi_stores_the_same_r_sem_and_switches_alike_under_offset_f
             run_dir = tmp_path / f"{variant}{offset:+g}"
             Trainer(cfg, run_dir).run()
             # one env, one stream: its chunks in order
-            stored[variant, offset] = np.concatenate([c.values["r_sem"] for c in iter_chunks(run_dir, keys=("r_sem",))])
-            shares[variant, offset] = [r["train/expl/sensei/explore_fraction"] for r in read_jsonl(run_dir / "metrics.jsonl")
+            chunks = iter_chunks(run_dir, keys=("r_sem",))
+            stored[variant, offset] = np.concatenate([c.values["r_sem"] for c in chunks])
+            records = read_jsonl(run_dir / "metrics.jsonl")
+            shares[variant, offset] = [r["train/expl/sensei/explore_fraction"] for r in records
                                        if "train/expl/sensei/explore_fraction" in r]
     np.testing.assert_allclose(stored["offset_free", 10.0], stored["offset_free", -10.0], atol=1e-4)
     assert len(shares["offset_free", 10.0]) >= 2

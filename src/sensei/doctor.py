@@ -19,9 +19,9 @@ with every run folder in it.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 from sensei import paths
 from sensei.config import from_dict, read_config, save_config

@@ -3,8 +3,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -82,7 +83,7 @@ class FrameScorer:
         self.reference_spread = reference_spread
 
     @classmethod
-    def for_config(cls, cfg, resolved) -> "FrameScorer":
+    def for_config(cls, cfg, resolved) -> FrameScorer:
         """R_psi of ``cfg.motif.checkpoint`` scoring as the run's variant says (``resolved``: the config with
         its variant resolved); one that scores nothing without a checkpoint."""
         if not cfg.motif.checkpoint:

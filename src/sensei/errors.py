@@ -2,7 +2,8 @@
 exits with status 2.
 
 Every message goes through :func:`redact` (the API key's value, any piece of it of 8 characters or more,
-and any ``sk-``-style token become ``***``), so whatever a server echoes never reaches a terminal, a log or a label store.
+and any ``sk-``-style token become ``***``), so whatever a server echoes never reaches a terminal, a log
+or a label store.
 """
 
 from __future__ import annotations

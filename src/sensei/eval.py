@@ -52,7 +52,8 @@ def load_agent(run_dir: str | os.PathLike, cfg: Config | None = None):
         cfg = read_config(folder / paths.CONFIG_FILE)
     state = folder.read_checkpoint()
     if state is None:
-        raise SenseiError(f"{run_dir} has no checkpoint yet ({folder.latest})", fix="train it first (re-running resumes)")
+        raise SenseiError(f"{run_dir} has no checkpoint yet ({folder.latest})",
+                          fix="train it first (re-running resumes)")
     env = make_env(cfg.env.id, max_steps=cfg.env.max_steps, **cfg.env.kwargs)
     try:
         agent = Agent(env.observation_space, env.action_space, cfg)

@@ -25,8 +25,8 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 from sensei.errors import SenseiError, redact
 from sensei.paths import LOCK_FILE

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -27,13 +27,19 @@ from sensei import paths
 from sensei.errors import SenseiError
 from sensei.utils import verified_torch_load
 
+if TYPE_CHECKING:
+    import gymnasium as gym
+
+    from sensei.agent import Agent
+    from sensei.config import Config
+
 WHICH = ("task", "explore")
 
 
 class Policy:
     """A run's acting policy: :meth:`predict` maps observations to env actions (see the module docstring)."""
 
-    def __init__(self, agent, cfg, which: str = "task", run_dir: str | os.PathLike | None = None,
+    def __init__(self, agent: Agent, cfg: Config, which: str = "task", run_dir: str | os.PathLike[str] | None = None,
                  counters: dict[str, int] | None = None):
         from sensei.envs.codec import ActionCodec
 
@@ -50,15 +56,17 @@ class Policy:
         """Whether the run trained a task policy (else ``which="task"`` acts with the exploration one)."""
         return self.agent.task_ac is not None
 
-    def make_env(self, **kwargs: Any):
+    def make_env(self, **kwargs: Any) -> gym.Env[Any, Any]:
         """A fresh env of the run's config (``kwargs`` override its constructor arguments); close it after use."""
         from sensei.envs import make_env  # gymnasium: loaded when an env is made, not on `import sensei`
 
         env = self.cfg.env
-        return make_env(env.id, **{"max_steps": env.max_steps, **env.kwargs, **kwargs})
+        made: gym.Env[Any, Any] = make_env(env.id, **{"max_steps": env.max_steps, **env.kwargs, **kwargs})
+        return made
 
-    def predict(self, observation: dict[str, np.ndarray], state: dict | None = None,
-                episode_start: bool | np.ndarray | None = None, deterministic: bool = True):
+    def predict(self, observation: dict[str, np.ndarray], state: dict[str, Any] | None = None,
+                episode_start: bool | np.ndarray | None = None,
+                deterministic: bool = True) -> tuple[np.ndarray, dict[str, Any]]:
         """``(action, state)`` for ``observation`` (one env's dict, or a batch); pass ``state`` back in on
         the next step. ``state=None`` or ``episode_start`` true starts a new episode."""
         import torch
@@ -95,7 +103,7 @@ class Policy:
                 + (f", {steps} env steps" if steps is not None else "") + ")")
 
 
-def load_policy(path: str | os.PathLike, which: str = "task", device: str | None = "auto") -> Policy:
+def load_policy(path: str | os.PathLike[str], which: str = "task", device: str | None = "auto") -> Policy:
     """The policy of a trained run: ``path`` is a run folder (its latest readable checkpoint is read,
     ``checkpoints/latest.pt`` else ``previous.pt``), a run's checkpoint file, or a file written by
     :meth:`sensei.Agent.save`. ``device``: where the agent acts (auto: cuda when available; None: the
@@ -108,6 +116,7 @@ def load_policy(path: str | os.PathLike, which: str = "task", device: str | None
     if which not in WHICH:
         raise SenseiError(f"which must be one of {', '.join(WHICH)}, got {which!r}")
     path = Path(path)
+    run_dir: Path | None
     if path.is_dir():
         run_dir, state = path, RunFolder(path).read_checkpoint()
         if state is None:

@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 ETA_TIME_CONSTANT_S = 120.0  # the smoothed rate's memory
 _LABEL_MIN, _BAR_MIN, _BAR_MAX = 12, 6, 30
@@ -180,7 +181,7 @@ class ProgressBar:
             self._bar.stop()
             self.enabled = False
 
-    def __enter__(self) -> "ProgressBar":
+    def __enter__(self) -> ProgressBar:
         return self
 
     def __exit__(self, *exc) -> None:

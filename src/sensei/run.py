@@ -11,8 +11,9 @@ from __future__ import annotations
 import random
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import torch
@@ -90,7 +91,8 @@ class Trainer:
         cfg, counters = self.cfg, self._start(envs, state)
         start = counters["env_steps"]
         train = Ratio(cfg.agent.train_ratio, per=cfg.agent.batch_size * cfg.agent.batch_length, start=cfg.run.prefill)
-        evaluate, report = Every(cfg.run.eval_every, start, anchored=True), Every(cfg.run.report_every, start, anchored=True)
+        evaluate = Every(cfg.run.eval_every, start, anchored=True)
+        report = Every(cfg.run.report_every, start, anchored=True)
         log, checkpoint = Every(cfg.run.log_every, start), Every(cfg.run.checkpoint_every, start)
         try:
             while counters["env_steps"] < cfg.run.steps:

@@ -23,13 +23,22 @@ from __future__ import annotations
 import io
 import json
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from sensei import guard, paths
-from sensei.config import (TRAINING_SECTIONS, Config, changed_keys, describe_changes, flat_dict, from_dict,
-                           read_config, save_config)
+from sensei.config import (
+    TRAINING_SECTIONS,
+    Config,
+    changed_keys,
+    describe_changes,
+    flat_dict,
+    from_dict,
+    read_config,
+    save_config,
+)
 from sensei.errors import ConfigError, SenseiError, warn
 
 

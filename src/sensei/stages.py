@@ -32,7 +32,8 @@ from sensei import guard, paths
 from sensei.config import Changes, Config, load_config, read_config, to_dict, typed_changes
 from sensei.config.behaviors import SEMANTIC_BEHAVIORS
 from sensei.errors import SenseiError
-from sensei.labeling.store import job_path, unlabelled_pairs
+from sensei.labeling.store import unlabelled_pairs
+from sensei.paths import label_store_path as job_path
 from sensei.phases import Folder, annotate, check_call, collect, distill, explore, finetune, section_changes, train
 from sensei.report.markdown import write_report
 from sensei.report.pictures import run_pictures

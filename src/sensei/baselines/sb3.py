@@ -135,7 +135,7 @@ def _check(cfg: Config) -> None:
 class _RunLog(BaseCallback):
     """Writes episodes.jsonl and metrics.jsonl, checkpoints at rollout starts, stops at ``run.steps``."""
 
-    def __init__(self, trainer: "BaselineTrainer", counters: dict, totals: dict, progress: ProgressBar):
+    def __init__(self, trainer: BaselineTrainer, counters: dict, totals: dict, progress: ProgressBar):
         super().__init__()
         self.trainer, self.counters, self.totals, self.progress = trainer, counters, totals, progress
         cfg, start = trainer.cfg, counters["env_steps"]

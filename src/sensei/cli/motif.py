@@ -109,7 +109,7 @@ def _plot(args: argparse.Namespace) -> int:
     try:
         steps = [int(s) for s in args.steps.split(",")] if args.steps else None
     except ValueError:
-        raise SenseiError(f"--steps {args.steps!r} must be comma-separated integers, e.g. 0,12,40")
+        raise SenseiError(f"--steps {args.steps!r} must be comma-separated integers, e.g. 0,12,40") from None
     out = args.out or args.run_dir / PLOTS_DIR / f"r_sem_episode{args.episode}.png"
     plot_episode(episode, out, steps=steps, n_frames=args.frames,
                  title=f"Semantic reward r_sem, episode {args.episode} of {args.run_dir.name}")

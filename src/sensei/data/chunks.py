@@ -95,7 +95,7 @@ class StepRef:
         return f"{self.chunk}#{self.index}"
 
     @classmethod
-    def parse(cls, text: str) -> "StepRef":
+    def parse(cls, text: str) -> StepRef:
         chunk, index = text.rsplit("#", 1)
         return cls(chunk, int(index))
 

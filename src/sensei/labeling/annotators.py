@@ -86,7 +86,7 @@ class Annotator(abc.ABC):
         """A free-text reply to ``messages`` (for multi-turn prompts)."""
         raise AnnotatorError(f"the {self.name} annotator cannot answer multi-turn context questions")
 
-    async def aclose(self) -> None:
+    async def aclose(self) -> None:  # noqa: B027 - optional hook: most annotators hold nothing to release
         """Release connections or models."""
 
 

@@ -312,8 +312,9 @@ class AnnotationJob:
             answers = self.prompt.answers
             flags = None
             if self.prompt.inventory is not None:
-                flags = (_item_flag(first, self.prompt.inventory.flag_index, pair.ref_b if pair.swapped else pair.ref_a),
-                         _item_flag(second, self.prompt.inventory.flag_index, pair.ref_a if pair.swapped else pair.ref_b))
+                index = self.prompt.inventory.flag_index
+                flags = (_item_flag(first, index, pair.ref_b if pair.swapped else pair.ref_a),
+                         _item_flag(second, index, pair.ref_a if pair.swapped else pair.ref_b))
             context = (pick_context(self.context_answers, pair.id, self.settings.seed)
                        if self.prompt.context is not None else None)
             conversation = self.prompt.conversation(images, context_answer=context,

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping
 
 import yaml
 
@@ -71,7 +71,8 @@ def load_prices(path: str | None = None) -> PriceTable:
             for model, entry in (data or {}).items():
                 prices[str(model)] = (float(entry["input"]), float(entry["output"]))
         except (OSError, ValueError, KeyError, TypeError, yaml.YAMLError) as err:
-            raise ConfigError(f"price file {path}: {err}; expected {{model: {{input: USD/1M, output: USD/1M}}}}") from err
+            raise ConfigError(f"price file {path}: {err}; "
+                              "expected {model: {input: USD/1M, output: USD/1M}}") from err
     return PriceTable(prices)
 
 
@@ -123,7 +124,8 @@ def estimate(pairs: int, models: Mapping[str, str], prompt: PromptTemplate | Non
     completion = min(prompt.expected_completion_tokens, max_tokens)
     context_prompt = context_completion = 0
     if prompt.context is not None:
-        question = TOKENS_PER_MESSAGE + text_tokens(prompt.context.question) + (per_image if prompt.context.image else 0)
+        question = (TOKENS_PER_MESSAGE + text_tokens(prompt.context.question)
+                    + (per_image if prompt.context.image else 0))
         # Every pair carries the question and one generated answer in its context.
         prompt_tokens += question + TOKENS_PER_MESSAGE + prompt.context.expected_completion_tokens
         if not context_done:

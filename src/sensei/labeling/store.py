@@ -7,9 +7,10 @@ final label when it is the pair's last view, so a crash loses at most the reques
 
 Distillation opens the store read-only and reads meta ``train_view`` and the done pairs
 (:meth:`LabelStore.done_pairs`) from the replay of the run folder the store lives in (meta
-``run_dir`` only for a store kept outside a run folder, so a copied run reads its own replay); labels are canonical (0 = a more interesting,
-1 = b, 2 = both/equal, 3 = no clue/unparseable). A pair ends ``invalid`` (label 3) when a reply
-was unparseable or two views disagreed. Meta ``models`` (JSON) is the model of each view.
+``run_dir`` only for a store kept outside a run folder, so a copied run reads its own replay); labels
+are canonical (0 = a more interesting, 1 = b, 2 = both/equal, 3 = no clue/unparseable). A pair ends
+``invalid`` (label 3) when a reply was unparseable or two views disagreed. Meta ``models`` (JSON) is the
+model of each view.
 """
 
 from __future__ import annotations
@@ -19,9 +20,9 @@ import json
 import os
 import sqlite3
 import time
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Iterator
 
 from sensei.errors import SenseiError, StorageError, os_error_message, redact
 from sensei.labeling.annotators import Answer
@@ -262,7 +263,7 @@ class LabelStore:
             row["cost"] += float(meta["context_cost"])
         return out
 
-    def __enter__(self) -> "LabelStore":
+    def __enter__(self) -> LabelStore:
         return self
 
     def __exit__(self, *exc: object) -> None:

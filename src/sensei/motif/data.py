@@ -58,7 +58,7 @@ class PreferenceData:
     def vector_dim(self) -> int:
         return 0 if self.vectors is None else int(self.vectors.shape[1])
 
-    def subset(self, rows: np.ndarray) -> "PreferenceData":
+    def subset(self, rows: np.ndarray) -> PreferenceData:
         """The pairs at ``rows`` (indices or a boolean mask), sharing the frame array."""
         rows = np.flatnonzero(rows) if np.asarray(rows).dtype == bool else np.asarray(rows, np.int64)
         return PreferenceData(self.frames, self.vectors, self.index_a[rows], self.index_b[rows],

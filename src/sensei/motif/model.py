@@ -44,7 +44,7 @@ class Architecture:
         return (max(1, self.channels_max // 4), max(1, self.channels_max // 2), self.channels_max)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "Architecture":
+    def from_dict(cls, data: dict[str, Any]) -> Architecture:
         return cls(input_size=tuple(data["input_size"]), channels_max=int(data["channels_max"]),
                    pool=int(data["pool"]), hidden=tuple(data["hidden"]),
                    vector_dim=int(data["vector_dim"]), vector_hidden=tuple(data["vector_hidden"]))
@@ -96,7 +96,7 @@ class RewardStats:
     quantiles: dict[str, float] = field(default_factory=dict)
 
     @classmethod
-    def of(cls, rewards: np.ndarray) -> "RewardStats":
+    def of(cls, rewards: np.ndarray) -> RewardStats:
         qs = np.quantile(rewards, QUANTILES) if len(rewards) else np.zeros(len(QUANTILES))
         return cls(mean=float(np.mean(rewards)), std=float(np.std(rewards)),
                    quantiles={f"{q:g}": float(v) for q, v in zip(QUANTILES, qs)})

@@ -8,6 +8,7 @@ one; every count after it covers what the checkpoints hold (see :mod:`sensei.rep
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -70,7 +71,7 @@ def mean_spread(values: np.ndarray) -> str:
 
 
 def write_report(runs: Runs, out_dir: str | os.PathLike, title: str = "sensei report",
-                 extra_images: dict[str, str | os.PathLike] | None = None,
+                 extra_images: Mapping[str, str | os.PathLike[str]] | None = None,
                  notes: list[str] | None = None) -> Path:
     """Write ``out_dir/report.md`` with its PNGs beside it; returns the report's path."""
     out_dir = Path(out_dir)

@@ -123,8 +123,8 @@ def position_steps(run_dir: str | os.PathLike) -> dict[str, np.ndarray]:
                                                        "is_first", "episode"))
         chunk = steps.values
         if "oracle/agent_x" not in chunk:
-            raise SenseiError(f"{steps.refs[0].rsplit('#', 1)[0]} records no agent position (oracle/agent_x): coverage maps need a grid env "
-                              "(minigrid:*, minihack:*) run with this version of sensei")
+            raise SenseiError(f"{steps.refs[0].rsplit('#', 1)[0]} records no agent position (oracle/agent_x): "
+                              "coverage maps need a grid env (minigrid:*, minihack:*) run with this version of sensei")
         parts.setdefault("x", []).append(chunk["oracle/agent_x"].astype(np.int64))
         parts.setdefault("y", []).append(chunk["oracle/agent_y"].astype(np.int64))
         parts.setdefault("is_first", []).append(chunk["is_first"].astype(bool))
