@@ -108,7 +108,11 @@ class _Handler(BaseHTTPRequestHandler):
         pass
 
     def do_POST(self) -> None:
-        body = json.loads(self.rfile.read(int(self.headers.get("Content-Length", 0))))
+        length = int(self.headers.get("Content-Length", 0))
+        raw = self.rfile.read(length)
+        if len(raw) < length:  # the client hung up mid-request (a cancelled job closes its connections)
+            return
+        body = json.loads(raw)
         state = self.server.state
         if not self.path.endswith("/chat/completions"):
             return self._send(404, {"error": {"message": "not found"}})
@@ -181,16 +185,21 @@ class FakeVLMServer(ThreadingHTTPServer):
     def __init__(self, state: ServerState | None = None):
         super().__init__(("127.0.0.1", 0), _Handler)
         self.state = state or ServerState()
+        self.errors: list[str] = []  # exceptions in request handlers (see handle_error)
         self._thread: threading.Thread | None = None
 
     def handle_error(self, request, client_address) -> None:
-        """A client that hung up (a job cancelled mid-request resets its connections) is not an error; anything
-        else is printed as usual."""
+        """Keep a handler's exception in :attr:`errors` instead of printing it.
+
+        The server runs in the test's process, so a printed traceback would land in the stderr the tests
+        read for sensei's own output. Clients that hang up (a job cancelled mid-request resets its
+        connections, at any point of a request) are expected in these tests; a test that wants a clean
+        server asserts ``srv.errors == []``.
+        """
         import sys
 
-        if isinstance(sys.exc_info()[1], (ConnectionResetError, BrokenPipeError, ConnectionAbortedError)):
-            return
-        super().handle_error(request, client_address)
+        err = sys.exc_info()[1]
+        self.errors.append(f"{type(err).__name__}: {err}")
 
     @property
     def base_url(self) -> str:

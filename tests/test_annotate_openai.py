@@ -239,5 +239,6 @@ def test_two_views_with_one_model_each_are_recorded_and_costed_per_model(tmp_pat
         store = LabelStore(job_path(tmp_path, "one"), readonly=True)
         assert store.models() == {"right": "gpt-4o", "left": "gpt-4o"}
         store.close()
+        assert srv.errors == []  # the fake server keeps handler exceptions instead of printing them
     finally:
         srv.stop()
