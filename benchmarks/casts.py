@@ -20,27 +20,13 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from update_speed import NUM_ACTIONS, SIZES, random_batch  # noqa: E402
-
-
-def build_agent(size: str, precision: str, batch: int, length: int):
-    """The update_speed agent: p2e with a task policy, 8 members."""
-    import gymnasium as gym
-    import numpy as np
-
-    from sensei.agent import Agent
-    from sensei.config import load_config
-
-    cfg = load_config([], [f"agent.size={size}", f"agent.batch_size={batch}", f"agent.batch_length={length}",
-                           "behavior.name=p2e", "behavior.task_policy=true", "agent.device=cpu",
-                           f"agent.precision={precision}"])
-    obs = gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)})
-    return Agent(obs, gym.spaces.Discrete(NUM_ACTIONS), cfg)
+from update_speed import NUM_ACTIONS, SIZES, build_agent, random_batch  # noqa: E402
 
 
 def _uncached_z_weight(self, weight, start, size, dtype):
-    block = weight[:, start:start + size].t()
-    return block.to(dtype, memory_format=torch.contiguous_format) if block.dtype != dtype else block.contiguous()
+    from sensei.agent.nets import z_block
+
+    return z_block(weight, start, size, dtype)
 
 
 def count(size: str, precision: str, batch: int, length: int, swap: bool, cache: bool) -> dict[str, float]:
@@ -53,7 +39,6 @@ def count(size: str, precision: str, batch: int, length: int, swap: bool, cache:
     if not cache:
         MLP._z_weight = _uncached_z_weight
     try:
-        torch.manual_seed(0)
         agent = build_agent(size, precision, batch, length)
         data = random_batch(batch, length, NUM_ACTIONS, 0)
         agent.train_step(data)

@@ -95,9 +95,9 @@ def random_batch(batch_size: int, batch_length: int, num_actions: int, seed: int
     }
 
 
-def measure_ours(size: str, threads: int, warmup: int, iters: int, precision: str, channels_last: bool | None,
-                 batch_size: int, batch_length: int, ensemble_size: int, seed: int, count_flops: bool) -> dict:
-    """Build sensei's p2e agent (with a task policy, as sheeprl's p2e trains one) and time train_step."""
+def build_agent(size: str, precision: str, batch_size: int, batch_length: int, ensemble_size: int = 8,
+                threads: int | None = None, channels_last: bool | None = None, seed: int = 0):
+    """sensei's p2e agent with a task policy (as sheeprl's p2e trains one) on 64x64 images, on the CPU."""
     import gymnasium as gym
     import numpy as np
     import torch
@@ -112,16 +112,26 @@ def measure_ours(size: str, threads: int, warmup: int, iters: int, precision: st
         f"agent.ensemble_size={ensemble_size}",
         "behavior.name=p2e",
         "behavior.task_policy=true",
-        f"agent.threads={threads}",
         "agent.device=cpu",
         f"agent.precision={precision}",
     ]
+    if threads is not None:
+        overrides.append(f"agent.threads={threads}")
     if channels_last is not None:
         overrides.append(f"agent.channels_last={str(channels_last).lower()}")
     cfg = load_config("default", overrides)
     torch.manual_seed(seed)
     obs_space = gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)})
-    agent = Agent(obs_space, gym.spaces.Discrete(NUM_ACTIONS), cfg)
+    return Agent(obs_space, gym.spaces.Discrete(NUM_ACTIONS), cfg)
+
+
+def measure_ours(size: str, threads: int, warmup: int, iters: int, precision: str, channels_last: bool | None,
+                 batch_size: int, batch_length: int, ensemble_size: int, seed: int, count_flops: bool) -> dict:
+    """Build sensei's p2e agent (:func:`build_agent`) and time train_step."""
+    import torch
+
+    agent = build_agent(size, precision, batch_size, batch_length, ensemble_size, threads, channels_last, seed)
+    cfg = agent.cfg
     batch = random_batch(batch_size, batch_length, NUM_ACTIONS, seed)
     gflop, remaining_warmup = None, warmup
     if count_flops:  # the counted update doubles as the first warm-up update

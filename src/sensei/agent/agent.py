@@ -254,19 +254,22 @@ class Agent:
 
         start = {"deter": deter.flatten(0, 1), "stoch": stoch.flatten(0, 1),
                  "cont": (~data["is_terminal"]).flatten().float()}
-        for name, ac, exploration in (("expl", self.expl_ac, True), ("task", self.task_ac, False)):
-            if ac is not None:
-                policy_metrics = self._train_policy(f"{name}_ac", ac, start, exploration)
-                metrics.update({f"{name}/{k}": v for k, v in policy_metrics.items()})
+        wm = self.world_model
+        # Both policies imagine in the same frozen world model: its bf16 copies are made once per update.
+        with frozen(wm, self.ensemble), low_precision_weights(
+                torch.bfloat16 if self.precision.precision == "bf16" else None,
+                wm.rssm, wm.heads, wm.cont_head, self.ensemble):  # what imagination reads
+            for name, ac, exploration in (("expl", self.expl_ac, True), ("task", self.task_ac, False)):
+                if ac is not None:
+                    policy_metrics = self._train_policy(f"{name}_ac", ac, start, exploration)
+                    metrics.update({f"{name}/{k}": v for k, v in policy_metrics.items()})
         return metrics
 
     def _train_policy(self, name: str, ac: ActorCritic, start: dict[str, Tensor],
                       exploration: bool) -> dict[str, Tensor]:
-        """Imagine from every posterior state, score the sources, update ``ac``."""
-        wm = self.world_model
-        with frozen(wm, self.ensemble), self._autocast(), low_precision_weights(
-                torch.bfloat16 if self.precision.precision == "bf16" else None,
-                wm.rssm, wm.heads, wm.cont_head, self.ensemble):  # what imagination reads
+        """Imagine from every posterior state, score the sources, update ``ac`` (the world model and
+        the ensemble frozen by the caller)."""
+        with self._autocast():
             with torch.set_grad_enabled(ac.backprop):
                 traj = self.world_model.imagine(ac.actor, start, ac.backprop,
                                                 cont_mode=self.cfg.behavior.continuation == "mode")

@@ -56,6 +56,11 @@ class LatentFeat:
         return torch.cat([self.deter.to(dtype), onehot(self.index, self.classes, dtype).flatten(-2)], -1)
 
 
+def z_block(weight: Tensor, start: int, size: int, dtype: torch.dtype) -> Tensor:
+    """Columns ``start:start + size`` of ``weight`` transposed to (size, units), contiguous, in ``dtype``."""
+    return weight[:, start:start + size].t().to(dtype, memory_format=torch.contiguous_format)
+
+
 class MLP(nn.Module):
     """``layers`` x (Linear -> LayerNorm -> SiLU), then an optional linear output layer."""
 
@@ -111,15 +116,11 @@ class MLP(nn.Module):
         and cast it once instead of at every step.
         """
         if (torch.is_grad_enabled() and weight.requires_grad) or torch.compiler.is_compiling():
-            block = weight[:, start:start + size].t()  # (compiled: the graph fuses the copy)
-            if block.dtype != dtype:
-                return block.to(dtype, memory_format=torch.contiguous_format)
-            return block.contiguous()
+            return z_block(weight, start, size, dtype)  # (compiled: the graph fuses the copy)
         key = (weight.data_ptr(), weight._version, start, size, dtype)
         cached = getattr(self, "_z_cache", None)
         if cached is None or cached[0] != key:
-            block = weight.detach()[:, start:start + size].t()
-            cached = (key, block.to(dtype, memory_format=torch.contiguous_format))
+            cached = (key, z_block(weight.detach(), start, size, dtype))
             self._z_cache = cached
         return cached[1]
 
