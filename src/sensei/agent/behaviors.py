@@ -237,17 +237,16 @@ class ExplorationReward(nn.Module):
         if self.threshold is None:
             return dict(self.explore_weights), metrics
         s = rewards["r_sem"] if self.cfg.switch_on == "reward" else returns["r_sem"][0]
-        quantile = self.cfg.threshold in ("quantile", "standardized")
-        early = (quantile and self.cfg.min_spread > 0 and bool(self.reference_spread)
-                 and bool(spread < self.cfg.min_spread * self.reference_spread))
+        # The early phase applies to the quantile thresholds, when R_psi's spread is known.
+        phased = isinstance(self.threshold, QuantileEMA) and self.cfg.min_spread > 0 and bool(self.reference_spread)
+        early = phased and bool(spread < self.cfg.min_spread * self.reference_spread)
         if early:  # all "explore"; the quantile EMA is seeded by the first batch after the early phase
-            assert isinstance(self.threshold, QuantileEMA)
             threshold = s.detach().float().min() if self.threshold.standardized else self.threshold.current()
             explore = torch.ones_like(s, dtype=torch.bool)
         else:
             threshold = self.threshold.update(s)
             explore = s.detach() >= threshold
-        if quantile and self.cfg.min_spread > 0 and self.reference_spread:
+        if phased:
             metrics["sensei/early_explore"] = torch.tensor(float(early))
         weights = switch_weights(explore, self.explore_weights, self.go_weights)
         metrics.update({"sensei/threshold": threshold.clone(), "sensei/explore_fraction": explore.float().mean()})
