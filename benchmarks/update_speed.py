@@ -11,6 +11,10 @@ Besides the time, each side reports the GFLOP of one update (torch's FlopCounter
 the first warm-up update) and the GFLOP/s it achieves, next to the machine's matmul peak in fp32
 and bf16 measured in the same run (a 2048^3 matmul, best of several, with the same threads).
 
+``--compile off,on`` also times ours with ``agent.compile`` (``--compile-pieces``, default the config's):
+a first start with an empty inductor cache, then a resumed start reading the cache the first one
+left, each a fresh process; the first update's time (compiling included) is in the table.
+
 Prints a table and writes the results as JSON to ``--out``. Targets (SPEC.md, issue 11): fp32 ours
 >= 3x sheeprl's updates/s at tiny and >= 1.5x at S; bf16 ours >= 8x sheeprl's bf16-mixed at tiny.
 """
@@ -25,6 +29,7 @@ import platform
 import resource
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -96,8 +101,10 @@ def random_batch(batch_size: int, batch_length: int, num_actions: int, seed: int
 
 
 def build_agent(size: str, precision: str, batch_size: int, batch_length: int, ensemble_size: int = 8,
-                threads: int | None = None, channels_last: bool | None = None, seed: int = 0):
-    """sensei's p2e agent with a task policy (as sheeprl's p2e trains one) on 64x64 images, on the CPU."""
+                threads: int | None = None, channels_last: bool | None = None, seed: int = 0,
+                compile_cache: str | None = None, compile_pieces: str | None = None):
+    """sensei's p2e agent with a task policy (as sheeprl's p2e trains one) on 64x64 images, on the CPU;
+    compiled (``agent.compile``) with its inductor cache in ``compile_cache`` when that is given."""
     import gymnasium as gym
     import numpy as np
     import torch
@@ -119,6 +126,10 @@ def build_agent(size: str, precision: str, batch_size: int, batch_length: int, e
         overrides.append(f"agent.threads={threads}")
     if channels_last is not None:
         overrides.append(f"agent.channels_last={str(channels_last).lower()}")
+    if compile_cache is not None:
+        overrides += ["agent.compile=true", f"agent.compile_cache={compile_cache}"]
+        if compile_pieces:
+            overrides.append(f"agent.compile_pieces=[{compile_pieces}]")
     cfg = load_config("default", overrides)
     torch.manual_seed(seed)
     obs_space = gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)})
@@ -126,15 +137,21 @@ def build_agent(size: str, precision: str, batch_size: int, batch_length: int, e
 
 
 def measure_ours(size: str, threads: int, warmup: int, iters: int, precision: str, channels_last: bool | None,
-                 batch_size: int, batch_length: int, ensemble_size: int, seed: int, count_flops: bool) -> dict:
-    """Build sensei's p2e agent (:func:`build_agent`) and time train_step."""
+                 batch_size: int, batch_length: int, ensemble_size: int, seed: int, count_flops: bool,
+                 compile_cache: str | None = None, compile_pieces: str | None = None) -> dict:
+    """Build sensei's p2e agent (:func:`build_agent`) and time train_step (the first update apart: with
+    ``compile_cache`` it compiles, or loads the compiled graphs)."""
     import torch
 
-    agent = build_agent(size, precision, batch_size, batch_length, ensemble_size, threads, channels_last, seed)
+    agent = build_agent(size, precision, batch_size, batch_length, ensemble_size, threads, channels_last, seed,
+                        compile_cache, compile_pieces)
     cfg = agent.cfg
     batch = random_batch(batch_size, batch_length, NUM_ACTIONS, seed)
+    start = time.perf_counter()
+    agent.train_step(batch)
+    first_update = time.perf_counter() - start
     gflop, remaining_warmup = None, warmup
-    if count_flops:  # the counted update doubles as the first warm-up update
+    if count_flops and not agent.compiled:  # the counted update doubles as the first warm-up update
         gflop, remaining_warmup = counted_update(lambda: agent.train_step(batch)), max(warmup - 1, 0)
     for _ in range(remaining_warmup):
         agent.train_step(batch)
@@ -147,6 +164,8 @@ def measure_ours(size: str, threads: int, warmup: int, iters: int, precision: st
         "size": size,
         "precision": precision,
         "channels_last": cfg.agent.channels_last,
+        "compiled": list(agent.compiled),
+        "first_update_sec": first_update,
         "threads": torch.get_num_threads(),
         "batch_size": batch_size,
         "batch_length": batch_length,
@@ -182,8 +201,12 @@ def common_flags(args: argparse.Namespace, size: str, precision: str) -> list[st
     return flags + ([] if args.flops else ["--no-flops"])
 
 
-def ours_command(args: argparse.Namespace, size: str, precision: str) -> list[str]:
+def ours_command(args: argparse.Namespace, size: str, precision: str, compile_cache: str | None = None) -> list[str]:
     command = [sys.executable, str(Path(__file__).resolve()), "--measure-ours", *common_flags(args, size, precision)]
+    if compile_cache is not None:
+        command += ["--compile-cache", compile_cache]
+        if args.compile_pieces:
+            command += ["--compile-pieces", args.compile_pieces]
     if args.channels_last is not None:
         command.append("--channels-last" if args.channels_last else "--no-channels-last")
     return command
@@ -215,9 +238,9 @@ def compare(ours: dict, sheeprl: dict | None, peak: dict | None, precision: str)
     return row
 
 
-def format_table(rows: dict[tuple[str, str], dict]) -> str:
-    """The results as a markdown table, one row per (precision, size)."""
-    columns = ["precision", "size", "ours s/update", "sheeprl s/update", "ratio", "target", "ours GFLOP/update",
+def format_table(rows: dict[tuple[str, str, str], dict]) -> str:
+    """The results as a markdown table, one row per (precision, size, compile)."""
+    columns = ["precision", "size", "compile", "ours first update s", "ours s/update", "sheeprl s/update", "ratio", "target", "ours GFLOP/update",
                "ours GFLOP/s", "ours % of peak", "sheeprl GFLOP/update", "sheeprl GFLOP/s", "sheeprl % of peak",
                "ours peak RSS GB", "sheeprl peak RSS GB", "params ours / sheeprl (M)"]
 
@@ -231,11 +254,11 @@ def format_table(rows: dict[tuple[str, str], dict]) -> str:
         return format(result[key] * scale, fmt)
 
     lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    for (precision, size), row in rows.items():
+    for (precision, size, compiled), row in rows.items():
         ours, sheeprl = row["ours"], row["sheeprl"]
         target = TARGET_RATIO.get((precision, size))
         cells = [
-            precision, size,
+            precision, size, compiled, cell(ours, "first_update_sec", ".1f"),
             cell(ours, "sec_per_update", ".2f"), cell(sheeprl, "sec_per_update", ".2f"),
             "-" if row["ratio"] is None else f"{row['ratio']:.2f}x",
             "-" if target is None else f">= {target:g}x",
@@ -278,6 +301,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         help="count each side's GFLOP per update on its first warm-up update")
     parser.add_argument("--channels-last", action=argparse.BooleanOptionalAction, default=None,
                         help="ours only: agent.channels_last (default: the config's)")
+    parser.add_argument("--compile", default="off",
+                        help="ours: comma-separated from off, on (on: a first start with an empty inductor cache, "
+                             "then a resumed start with the cache it left)")
+    parser.add_argument("--compile-pieces", default=None,
+                        help="comma-separated agent.compile_pieces for --compile on (default: the config's)")
+    parser.add_argument("--compile-cache", default=None, help=argparse.SUPPRESS)  # for --measure-ours
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--sheeprl-python", default=DEFAULT_SHEEPRL_PYTHON,
                         help="python of a venv with sheeprl==0.8.4 installed")
@@ -290,6 +319,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     args.precision_list = [p.strip() for p in args.precision.split(",") if p.strip()]
     if not args.precision_list or any(p not in PRECISIONS for p in args.precision_list):
         parser.error(f"--precision must be a comma-separated list from {', '.join(PRECISIONS)}")
+    args.compile_list = [c.strip() for c in args.compile.split(",") if c.strip()]
+    if not args.compile_list or any(c not in ("off", "on") for c in args.compile_list):
+        parser.error("--compile must be a comma-separated list from off, on")
     args.size_list = [s.strip() for s in args.sizes.split(",") if s.strip()]
     unknown = [s for s in args.size_list if s not in SIZES]
     if unknown:
@@ -304,7 +336,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.measure_ours:
         result = measure_ours(args.size or args.size_list[0], args.threads, args.warmup, args.iters,
                               args.precision_list[0], args.channels_last, args.batch_size, args.batch_length,
-                              args.ensemble_size, args.seed, args.flops)
+                              args.ensemble_size, args.seed, args.flops, args.compile_cache, args.compile_pieces)
         print(json.dumps(result), flush=True)
         return 0
     if args.measure_peak:
@@ -323,20 +355,30 @@ def main(argv: list[str] | None = None) -> int:
     if "error" in peak:
         print(f"peak measurement failed: {peak['error']}", file=sys.stderr)
         peak = None
-    rows: dict[tuple[str, str], dict] = {}
-    for precision in args.precision_list:
-        for size in args.size_list:
-            tag = f"[{precision} {size}]"
-            print(f"{tag} sensei ...", file=sys.stderr, flush=True)
-            ours = run_child(ours_command(args, size, precision), args.threads, args.timeout)
-            sheeprl = None
-            if run_sheeprl and precision != "auto":  # sheeprl has no auto; compare it at fp32 / bf16
-                print(f"{tag} sheeprl ...", file=sys.stderr, flush=True)
-                sheeprl = run_child(sheeprl_command(args, size, precision), args.threads, args.timeout)
-            for name, result in (("sensei", ours), ("sheeprl", sheeprl)):
-                if result and "error" in result:
-                    print(f"{tag} {name} failed: {result['error']}", file=sys.stderr)
-            rows[(precision, size)] = compare(ours, sheeprl, peak, precision)
+    rows: dict[tuple[str, str, str], dict] = {}
+    with tempfile.TemporaryDirectory(prefix="update-speed-inductor-") as caches:
+        for precision in args.precision_list:
+            for size in args.size_list:
+                tag = f"[{precision} {size}]"
+                ours_runs: list[tuple[str, dict]] = []
+                if "off" in args.compile_list:
+                    print(f"{tag} sensei ...", file=sys.stderr, flush=True)
+                    ours_runs.append(("off", run_child(ours_command(args, size, precision), args.threads, args.timeout)))
+                if "on" in args.compile_list:  # both starts read and write one cache of this (precision, size)
+                    cache = str(Path(caches) / f"{precision}-{size}")
+                    for start in ("first start", "resumed start"):
+                        print(f"{tag} sensei compiled, {start} ...", file=sys.stderr, flush=True)
+                        ours_runs.append((f"on, {start}", run_child(ours_command(args, size, precision, cache),
+                                                                     args.threads, args.timeout)))
+                sheeprl = None
+                if run_sheeprl and precision != "auto":  # sheeprl has no auto; compare it at fp32 / bf16
+                    print(f"{tag} sheeprl ...", file=sys.stderr, flush=True)
+                    sheeprl = run_child(sheeprl_command(args, size, precision), args.threads, args.timeout)
+                for name, result in [*((f"sensei ({c})", r) for c, r in ours_runs), ("sheeprl", sheeprl)]:
+                    if result and "error" in result:
+                        print(f"{tag} {name} failed: {result['error']}", file=sys.stderr)
+                for compiled, ours in ours_runs:
+                    rows[(precision, size, compiled)] = compare(ours, sheeprl, peak, precision)
     info["loadavg_1m_end"] = os.getloadavg()[0]
 
     if peak:
@@ -353,7 +395,8 @@ def main(argv: list[str] | None = None) -> int:
         "settings": {k: v for k, v in vars(args).items()
                      if k not in ("measure_ours", "measure_peak", "size", "sizes", "precision", "out")},
         "matmul_peak": peak,
-        "results": [{"precision": precision, "size": size, **row} for (precision, size), row in rows.items()],
+        "results": [{"precision": precision, "size": size, "compile": compiled, **row}
+                    for (precision, size, compiled), row in rows.items()],
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=2, default=str) + "\n")

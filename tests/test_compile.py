@@ -73,3 +73,44 @@ def test_an_unknown_piece_is_a_config_error(tmp_path):
     cfg = load_config("debug", ["agent.device=cpu", "agent.compile=true", "agent.compile_pieces=[decoder]"])
     with pytest.raises(ConfigError, match="agent.compile_pieces"):
         Agent(OBS, gym.spaces.Discrete(3), cfg)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not compiled_mod.compiler_available(), reason="no C++ compiler for inductor")
+def test_compiled_actor_critic_losses_and_gradients_match_eager(tmp_path):
+    """The ``actor_critic`` piece: on one fixed imagined trajectory, the compiled lambda-returns, actor
+    loss and critic loss and the actor's and critics' gradients agree with eager within 1e-4 relative."""
+    from sensei.agent.behaviors import imagined_rewards
+
+    torch.manual_seed(0)
+    cfg = load_config("debug", ["behavior.name=p2e", "agent.device=cpu", "agent.batch_size=2", "agent.batch_length=8",
+                                "agent.compile=true", "agent.compile_pieces=[actor_critic]",
+                                f"agent.compile_cache={tmp_path / 'cache'}"])
+    comp = Agent(OBS, gym.spaces.Discrete(3), cfg)
+    eager = Agent(OBS, gym.spaces.Discrete(3), load_config("debug", [
+        "behavior.name=p2e", "agent.device=cpu", "agent.batch_size=2", "agent.batch_length=8"]))
+    assert comp.compiled == ("actor_critic",)
+    eager.nets.load_state_dict(comp.nets.state_dict())
+    with torch.no_grad():  # one imagined trajectory, shared by both
+        rssm, n = eager.world_model.rssm, 16
+        index = torch.randint(0, rssm.classes, (n, rssm.stoch))
+        start = {"deter": torch.randn(n, rssm.deter), "cont": torch.ones(n),
+                 "stoch": torch.nn.functional.one_hot(index, rssm.classes).float().flatten(1)}
+        traj = eager.world_model.imagine(eager.expl_ac.actor, start, False)
+        rewards = imagined_rewards(eager.expl_ac.sources, eager.world_model, eager.ensemble, traj)
+    out = []
+    for agent in (eager, comp):
+        ac = agent.expl_ac
+        returns = ac.returns(traj, rewards)
+        adv = {name: ret - value[:-1] for name, (ret, value) in returns.items()}
+        actor_loss, _ = ac.actor_loss(traj, sum(adv.values()), traj["weight"])
+        critic_loss, _ = ac.critic_loss(traj["feat"][:-1], {k: r for k, (r, _v) in returns.items()}, traj["weight"])
+        ac.zero_grad()
+        (actor_loss + critic_loss).backward()
+        grads = torch.cat([p.grad.flatten() for p in ac.parameters() if p.grad is not None])
+        out.append((torch.stack([r for r, _ in returns.values()]), actor_loss.detach(), critic_loss.detach(), grads))
+    (r0, a0, c0, g0), (r1, a1, c1, g1) = out
+    torch.testing.assert_close(r1, r0, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(a1, a0, rtol=1e-4, atol=1e-6)
+    torch.testing.assert_close(c1, c0, rtol=1e-4, atol=1e-6)
+    assert g0.abs().sum() > 0 and torch.linalg.vector_norm(g1 - g0) <= 1e-4 * torch.linalg.vector_norm(g0)

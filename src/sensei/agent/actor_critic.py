@@ -175,37 +175,46 @@ class ActorCritic(nn.Module):
             advs[name] = (ret - value[:-1]) / self.normalizers[name].scale()
         return advs
 
+    def actor_loss(self, traj: dict[str, Tensor], adv: Tensor, weight: Tensor) -> tuple[Tensor, Tensor]:
+        """The actor's loss on an imagined trajectory and its entropy (H, N): dynamics backprop of the
+        combined advantage (continuous, ``actor_grad_cont: backprop``) or REINFORCE with its detached value."""
+        entropy_weight = self.cfg.entropy
+        if self.backprop:
+            return -(weight * (adv + entropy_weight * traj["entropy"])).mean(), traj["entropy"].detach()
+        log_prob, entropy = self.actor.log_prob_entropy(traj["feat"][:-1].detach(), traj["action"].detach())
+        return -(weight * (log_prob * adv.detach() + entropy_weight * entropy)).mean(), entropy
+
+    def critic_loss(self, feat: Tensor, rets: dict[str, Tensor], weight: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
+        """Summed over sources: each critic's twohot NLL of its lambda-return plus of its slow copy's
+        value, weighted by the trajectory's discount weight; also each source's term."""
+        losses = {}
+        for name, ret in rets.items():
+            log_probs = torch.log_softmax(self.critics[name](feat).float(), -1)  # (H, N, bins)
+            with torch.no_grad():
+                slow_value = self.twohot.decode(self.slow_critics[name](feat))  # (H, N)
+            loss = self.twohot.nll(log_probs, ret) + self.twohot.nll(log_probs, slow_value)
+            losses[name] = (weight * loss).mean()
+        return sum(losses.values()), losses  # type: ignore[return-value]
+
     def update(self, traj: dict[str, Tensor], returns: dict[str, tuple[Tensor, Tensor]],
                weights: dict[str, float | Tensor], actor_opt: Optimizer, critic_opt: Optimizer) -> dict[str, Tensor]:
         """One actor step and one critic step with the owner's optimisers; returns metrics as 0-d tensors."""
-        cfg = self.cfg
         advs = self.advantages(returns)
         adv = combine_advantages(advs, weights)  # (H, N)
         weight = traj["weight"].detach()
-        if self.backprop:
-            actor_loss = -(weight * (adv + cfg.entropy * traj["entropy"])).mean()
-            entropy = traj["entropy"].detach()
-        else:
-            log_prob, entropy = self.actor.log_prob_entropy(traj["feat"][:-1].detach(), traj["action"].detach())
-            actor_loss = -(weight * (log_prob * adv.detach() + cfg.entropy * entropy)).mean()
+        actor_loss, entropy = self.actor_loss(traj, adv, weight)
         metrics: dict[str, Tensor] = {"actor_loss": actor_loss.detach(), "entropy": entropy.detach().mean()}
         metrics.update(advantage_balance(advs, weights))
         metrics["actor_grad_norm"] = actor_opt.step(actor_loss)
 
-        feat = traj["feat"][:-1].detach()
-        critic_loss = 0.0
-        for name, (ret, _value) in returns.items():
-            log_probs = torch.log_softmax(self.critics[name](feat).float(), -1)  # (H, N, bins)
-            with torch.no_grad():
-                slow_value = self.twohot.decode(self.slow_critics[name](feat))  # (H, N)
-            loss = self.twohot.nll(log_probs, ret.detach()) + self.twohot.nll(log_probs, slow_value)
-            loss = (weight * loss).mean()
-            critic_loss = critic_loss + loss
-            metrics[f"critic_loss/{name}"] = loss.detach()
-            metrics[f"return/{name}"] = ret.detach().mean()
+        rets = {name: ret.detach() for name, (ret, _value) in returns.items()}
+        critic_loss, losses = self.critic_loss(traj["feat"][:-1].detach(), rets, weight)
+        for name, ret in rets.items():
+            metrics[f"critic_loss/{name}"] = losses[name].detach()
+            metrics[f"return/{name}"] = ret.mean()
             metrics[f"return_scale/{name}"] = self.normalizers[name].scale()
         metrics["critic_grad_norm"] = critic_opt.step(critic_loss)
         self.updates += 1
-        if int(self.updates) % cfg.slow_critic_every == 0:
-            lerp_params_(self.slow_critics, self.critics, cfg.slow_critic_fraction)
+        if int(self.updates) % self.cfg.slow_critic_every == 0:
+            lerp_params_(self.slow_critics, self.critics, self.cfg.slow_critic_fraction)
         return metrics

@@ -2,7 +2,8 @@
 
 What is compiled (:data:`PIECES`) are the forward passes that repeat with the same shapes every
 update and whose backward AOTAutograd compiles with them: the world-model loss (encoder, RSSM
-observe loop, decoder, heads), the ensemble loss, and the imagination rollout. The optimiser
+observe loop, decoder, heads), the ensemble loss, the imagination rollout, and each actor-critic's
+lambda-returns, actor loss and critic loss (``actor_critic``). The optimiser
 steps, the return normalisers' EMA updates and SENSEI's switch stay eager (they are cheap and
 full of Python state). On a CPU, inductor's C++ backend needs a C++ compiler; without one the
 agent warns once and runs eagerly.
@@ -27,7 +28,7 @@ from sensei.errors import ConfigError, warn
 if TYPE_CHECKING:
     from sensei.agent.agent import Agent
 
-PIECES = ("world_model", "ensemble", "imagine")
+PIECES = ("world_model", "ensemble", "imagine", "actor_critic")
 
 
 def compiler_available() -> bool:
@@ -78,4 +79,11 @@ def compile_agent(agent: Agent, pieces: tuple[str, ...] = PIECES, cache: str | N
     if "imagine" in pieces:
         wm.imagine = torch.compile(wm.imagine, dynamic=False)
         done.append("imagine")
+    if "actor_critic" in pieces:
+        for ac in (agent.expl_ac, agent.task_ac):
+            if ac is not None:
+                ac.returns = torch.compile(ac.returns, dynamic=False)
+                ac.actor_loss = torch.compile(ac.actor_loss, dynamic=False)
+                ac.critic_loss = torch.compile(ac.critic_loss, dynamic=False)
+        done.append("actor_critic")
     return tuple(done)
