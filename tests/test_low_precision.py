@@ -65,3 +65,16 @@ def test_the_z_block_is_kept_until_the_weight_changes():
         third = mlp(latent)
     assert mlp._z_cache[1] is not block
     assert torch.allclose(third, mlp(latent.dense()).detach(), atol=1e-5)
+
+
+def test_the_z_block_is_contiguous_in_every_dtype():
+    """embedding_bag gathers rows of the block: a strided (transposed-view) block made it 25-50x slower
+    in fp32, where ``Tensor.to`` of the same dtype had kept the view."""
+    from sensei.agent.nets import z_block
+
+    weight = torch.randn(8, 5 + 4 * 6, requires_grad=True)
+    for dtype in (torch.float32, torch.bfloat16):
+        block = z_block(weight, 5, 24, dtype)
+        assert block.shape == (24, 8) and block.is_contiguous() and block.dtype == dtype
+        assert torch.equal(block.float(), weight.detach()[:, 5:].t().to(dtype).float())
+        assert block.requires_grad  # the gradient path (critics on imagined states) still reaches the weight

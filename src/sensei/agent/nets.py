@@ -57,8 +57,12 @@ class LatentFeat:
 
 
 def z_block(weight: Tensor, start: int, size: int, dtype: torch.dtype) -> Tensor:
-    """Columns ``start:start + size`` of ``weight`` transposed to (size, units), contiguous, in ``dtype``."""
-    return weight[:, start:start + size].t().to(dtype, memory_format=torch.contiguous_format)
+    """Columns ``start:start + size`` of ``weight`` transposed to (size, units), contiguous, in ``dtype``.
+
+    ``.contiguous()`` is not redundant: ``Tensor.to`` of an unchanged dtype returns the strided
+    transposed view even when asked for contiguous memory, and ``embedding_bag`` gathering rows of
+    that view is 25-50x slower (measured in fp32, 15360 bags: 275 vs 5-10 ms)."""
+    return weight[:, start:start + size].t().to(dtype).contiguous()
 
 
 class MLP(nn.Module):
