@@ -63,6 +63,8 @@ def time_updates(size: str, precision: str, compile_: bool, args: argparse.Names
                  f"agent.ensemble_size={args.ensemble_size}", "behavior.name=p2e", "behavior.task_policy=true",
                  f"agent.device={args.device}", f"agent.precision={precision}",
                  f"agent.compile={str(compile_).lower()}"]
+    if compile_:  # every piece, the actor-critic losses included (the CPU lesson: measure them all together)
+        overrides.append("agent.compile_pieces=[world_model,ensemble,imagine,actor_critic]")
     if args.smoke:  # one thread: a shared CPU's contention hurts 2 threads of tiny ops most
         overrides.append("agent.threads=1")
     cfg = load_config("debug" if args.smoke else "default", overrides)
@@ -71,7 +73,10 @@ def time_updates(size: str, precision: str, compile_: bool, args: argparse.Names
     agent = Agent(obs_space, gym.spaces.Discrete(NUM_ACTIONS), cfg)
     batch = random_batch(args.batch_size, args.batch_length, NUM_ACTIONS, 0)
     start = time.perf_counter()
-    for _ in range(args.warmup):
+    agent.train_step(batch)  # compiles (or loads the cached graphs) when compiling
+    sync(agent.device)
+    first_update_s = time.perf_counter() - start
+    for _ in range(args.warmup - 1):
         agent.train_step(batch)
     sync(agent.device)
     warmup_s = time.perf_counter() - start
@@ -82,7 +87,8 @@ def time_updates(size: str, precision: str, compile_: bool, args: argparse.Names
     sync(agent.device)
     elapsed = time.perf_counter() - start
     result = {"kind": "update", "size": size, "precision": precision, "compile": compile_, "iters": iters,
-              "sec_per_update": elapsed / iters, "updates_per_sec": iters / elapsed, "warmup_s": warmup_s}
+              "sec_per_update": elapsed / iters, "updates_per_sec": iters / elapsed, "warmup_s": warmup_s,
+              "first_update_s": first_update_s, "compiled": list(agent.compiled)}
     if agent.device.type == "cuda":
         result["max_memory_gb"] = torch.cuda.max_memory_allocated(agent.device) / 2**30
         torch.cuda.reset_peak_memory_stats(agent.device)
@@ -154,7 +160,8 @@ def describe(result: dict) -> str:
         mode = "compile" if result["compile"] else "eager"
         return (f"update {result['size']:>5} {result['precision']} {mode:>7}: "
                 f"{result['updates_per_sec']:7.2f} updates/s "
-                f"({result['sec_per_update'] * 1e3:.1f} ms; warm-up {result['warmup_s']:.1f} s)")
+                f"({result['sec_per_update'] * 1e3:.1f} ms; first update {result['first_update_s']:.1f} s, "
+                f"warm-up {result['warmup_s']:.1f} s)")
     fps = result["env_steps_per_sec"]
     return (f"explore {result['env']} size {result['size']} {result['precision']} "
             f"train ratio {result['train_ratio']:g}: "

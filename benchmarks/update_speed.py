@@ -240,7 +240,8 @@ def compare(ours: dict, sheeprl: dict | None, peak: dict | None, precision: str)
 
 def format_table(rows: dict[tuple[str, str, str], dict]) -> str:
     """The results as a markdown table, one row per (precision, size, compile)."""
-    columns = ["precision", "size", "compile", "ours first update s", "ours s/update", "sheeprl s/update", "ratio", "target", "ours GFLOP/update",
+    columns = ["precision", "size", "compile", "ours first update s", "ours s/update", "sheeprl s/update", "ratio",
+               "target", "ours GFLOP/update",
                "ours GFLOP/s", "ours % of peak", "sheeprl GFLOP/update", "sheeprl GFLOP/s", "sheeprl % of peak",
                "ours peak RSS GB", "sheeprl peak RSS GB", "params ours / sheeprl (M)"]
 
@@ -363,7 +364,8 @@ def main(argv: list[str] | None = None) -> int:
                 ours_runs: list[tuple[str, dict]] = []
                 if "off" in args.compile_list:
                     print(f"{tag} sensei ...", file=sys.stderr, flush=True)
-                    ours_runs.append(("off", run_child(ours_command(args, size, precision), args.threads, args.timeout)))
+                    eager = run_child(ours_command(args, size, precision), args.threads, args.timeout)
+                    ours_runs.append(("off", eager))
                 if "on" in args.compile_list:  # both starts read and write one cache of this (precision, size)
                     cache = str(Path(caches) / f"{precision}-{size}")
                     for start in ("first start", "resumed start"):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -65,6 +67,7 @@ def test_compiled_world_model_loss_and_gradients_match_eager(tmp_path):
     for name in p0:
         torch.testing.assert_close(p1[name], p0[name], rtol=1e-4, atol=1e-4)
     assert torch.linalg.vector_norm(g1 - g0) <= 1e-3 * torch.linalg.vector_norm(g0)
+    assert any((tmp_path / "cache").rglob("fxgraph/*")), "the compiled graphs were not cached in agent.compile_cache"
 
 
 def test_an_unknown_piece_is_a_config_error(tmp_path):
@@ -114,3 +117,59 @@ def test_compiled_actor_critic_losses_and_gradients_match_eager(tmp_path):
     torch.testing.assert_close(a1, a0, rtol=1e-4, atol=1e-6)
     torch.testing.assert_close(c1, c0, rtol=1e-4, atol=1e-6)
     assert g0.abs().sum() > 0 and torch.linalg.vector_norm(g1 - g0) <= 1e-4 * torch.linalg.vector_norm(g0)
+
+
+def test_auto_compiles_only_long_cpu_runs_with_a_compiler(monkeypatch):
+    from sensei.agent.compiled import decide
+
+    cpu, cuda = torch.device("cpu"), torch.device("cuda")
+    monkeypatch.setattr(compiled_mod, "compiler_available", lambda: True)
+    assert decide(True, cpu, None, 1000)[0] and not decide(False, cpu, 10**6, 1000)[0]
+    assert decide("auto", cpu, 1000, 1000) == (True, "agent.compile=auto: compiling (1000 updates planned >= 1000)")
+    wanted, why = decide("auto", cpu, 999, 1000)
+    assert not wanted and "999 updates planned < agent.compile_min_updates=1000" in why
+    assert not decide("auto", cpu, None, 0)[0]  # an agent built outside a run
+    assert not decide("auto", cuda, 10**6, 0)[0]  # not measured on GPUs
+    monkeypatch.setattr(compiled_mod, "compiler_available", lambda: False)
+    wanted, why = decide("auto", cpu, 10**6, 1000)
+    assert not wanted and "no C++ compiler" in why
+
+
+@pytest.mark.parametrize("min_updates, compiles", [(1, True), (10**6, False)])
+def test_a_run_plans_its_updates_and_auto_decides_by_them(monkeypatch, tmp_path, min_updates, compiles):
+    """The loop tells the agent how many updates the run will do; auto compiles (here: a stand-in for
+    compile_agent) when that reaches agent.compile_min_updates, and run.json / config.yaml say why."""
+    pytest.importorskip("minigrid")
+    import json
+
+    import sensei.agent.agent as agent_module
+    from sensei.run import Trainer
+
+    calls = []
+    monkeypatch.setattr(compiled_mod, "compiler_available", lambda: True)
+    monkeypatch.setattr(agent_module, "compile_agent", lambda agent, pieces, cache: calls.append(pieces) or pieces)
+    cfg = load_config("debug", ["env.id=minigrid:DoorKey-5x5", "env.max_steps=20", "run.steps=80", "run.prefill=64",
+                                "run.progress=false", "agent.device=cpu", "agent.compile=auto",
+                                f"agent.compile_min_updates={min_updates}"])
+    counters = Trainer(cfg, tmp_path / "run").run()
+    assert counters["updates"] > 0
+    info = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert f"({counters['updates']} updates planned" in info["compile"]["reason"]
+    assert bool(calls) is compiles and bool(info["compile"]["pieces"]) is compiles
+    assert info["compile"]["reason"] in (tmp_path / "run" / "config.yaml").read_text()
+
+
+def test_the_cache_goes_where_configured_even_after_torch_wrote_its_default(monkeypatch, tmp_path):
+    """torch sets $TORCHINDUCTOR_CACHE_DIR to /tmp/torchinductor_<user> when dynamo is imported (an Adam
+    does it); that is not the user's choice, and the cache still goes to agent.compile_cache or
+    $SENSEI_CACHE_DIR/inductor. A directory the user set in the variable is kept."""
+    from torch._inductor.runtime.cache_dir_utils import cache_dir as inductor_cache_dir
+    from torch._inductor.runtime.cache_dir_utils import default_cache_dir
+
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", default_cache_dir())
+    monkeypatch.setenv("SENSEI_CACHE_DIR", str(tmp_path / "sensei"))
+    ours = (tmp_path / "sensei" / "inductor").resolve()
+    assert compiled_mod.configure_cache() == ours and inductor_cache_dir() == str(ours)
+    assert compiled_mod.configure_cache(tmp_path / "given") == (tmp_path / "given").resolve()
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "users"))
+    assert compiled_mod.configure_cache() == (tmp_path / "users").resolve() == Path(inductor_cache_dir())

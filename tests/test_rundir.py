@@ -114,7 +114,8 @@ def test_a_run_folder_written_by_the_previous_code_resumes_from_its_checkpoint(t
     assert set(latest) == OLD_CHECKPOINT_KEYS and latest["counters"]["env_steps"] == 40
     assert previous["counters"]["env_steps"] == 24  # the old latest.pt, kept as the fallback
     info = json.loads((tmp_path / "run.json").read_text())
-    assert set(info) == OLD_RUN_INFO_KEYS and info["created"] == "2026-01-02T03:04:05"
+    # the old manifest's keys, plus what this start records of itself (its compile decision)
+    assert set(info) == OLD_RUN_INFO_KEYS | {"compile"} and info["created"] == "2026-01-02T03:04:05"
     assert Trainer(_cfg(40), tmp_path).run() == counters  # complete: nothing to do
 
 

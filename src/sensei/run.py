@@ -123,9 +123,12 @@ class Trainer:
         start), open the logs, start every env's episode, pin the folder; returns the counters."""
         cfg = self.cfg
         self.envs, self.codec = envs, ActionCodec(envs.action_space)
-        self.agent = Agent(envs.observation_space, envs.action_space, cfg)
+        planned = Ratio(cfg.agent.train_ratio, per=cfg.agent.batch_size * cfg.agent.batch_length,
+                        start=cfg.run.prefill).total(cfg.run.steps)  # agent.compile=auto compiles long runs
+        self.agent = Agent(envs.observation_space, envs.action_space, cfg, planned_updates=planned)
         self.agent.exploration_reward.reference_spread = self.scorer.reference_spread
         self.info["precision"] = {"chosen": self.agent.precision.precision, "reason": self.agent.precision.reason}
+        self.info["compile"] = {"pieces": list(self.agent.compiled), "reason": self.agent.compile_reason}
         self.folder.drop_after(state)
         self.replay = Replay(self.run_dir, cfg.replay, seed=cfg.run.seed, task=cfg.run.task,
                              sources=tuple(self.info.get("replay_sources") or ()))
@@ -156,7 +159,7 @@ class Trainer:
         self.progress = ProgressBar(cfg.run.steps, f"{cfg.behavior.name} {cfg.env.id}", done=steps,
                                     enabled=cfg.run.progress, fields={"status": status_parts(self.counters)},
                                     eta_after=cfg.run.prefill)  # random prefill steps are far faster: not in the ETA
-        reason = self.agent.precision.reason
+        reason = f"{self.agent.precision.reason}; {self.agent.compile_reason}"
         self.progress.print(f"{reason}; {describe_variant(cfg)}" if behavior_spec(cfg.behavior.name).switch else reason)
         if state is not None:
             self.progress.print(f"resumed {self.run_dir} at step {steps} ({updates} updates, "

@@ -106,7 +106,8 @@ class ResumeRules:
 TRAINING_RULES = ResumeRules(
     free=frozenset({"run.steps", "run.progress", "run.log_every", "run.checkpoint_every", "run.eval_every",
                     "run.report_every", "run.logger", "agent.threads", "agent.device", "agent.precision",
-                    "agent.compile", "agent.compile_pieces", "agent.compile_cache", "motif.allow_env_mismatch",
+                    "agent.compile", "agent.compile_pieces", "agent.compile_cache", "agent.compile_min_updates",
+                    "motif.allow_env_mismatch",
                     "motif.checkpoint"}),
     sections=TRAINING_SECTIONS)
 
@@ -173,8 +174,9 @@ class RunFolder:
         """Write config.yaml and run.json: the run has really started (env built, first step stored)."""
         from sensei.utils import atomic_write_text
 
-        precision = (info.get("precision") or {}).get("reason")
-        save_config(cfg, self / paths.CONFIG_FILE, notes=[f"this start: {precision}"] if precision else [])
+        notes = [(info.get(key) or {}).get("reason") for key in ("precision", "compile")]
+        save_config(cfg, self / paths.CONFIG_FILE, notes=[f"this start: {'; '.join(n for n in notes if n)}"]
+                    if any(notes) else [])
         atomic_write_text(self / paths.RUN_INFO_FILE, json.dumps(info, indent=1))
 
     def read_info(self) -> dict[str, Any] | None:

@@ -32,6 +32,10 @@ class Ratio:
     def __init__(self, ratio: float, per: int, start: int = 0):
         self.ratio, self.per, self.start = ratio, per, start
 
+    def total(self, steps: int) -> int:
+        """The updates a run of ``steps`` env steps does in all."""
+        return self(steps, 0)
+
     def __call__(self, step: int, done: int) -> int:
         """How many updates are due at env ``step`` with ``done`` updates done so far."""
         if step < self.start:

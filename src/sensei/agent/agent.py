@@ -22,6 +22,7 @@ from sensei.agent.behaviors import (
     reward_head_gradient,
     reward_sources,
 )
+from sensei.agent.compiled import compile_agent, decide
 from sensei.agent.ensemble import Ensemble, transition_pairs
 from sensei.agent.optim import Optimizer
 from sensei.agent.precision import choose_precision
@@ -84,10 +85,12 @@ class Agent:
     """DreamerV3 world model + Plan2Explore ensemble + behaviour actor-critic(s) (see sensei.agent).
 
     The agent owns every optimiser (:attr:`optimizers`, one per parameter group), so its
-    checkpoint state is one dict of modules and one dict of optimiser states.
+    checkpoint state is one dict of modules and one dict of optimiser states. ``planned_updates``
+    (the run's length in updates, from the loop) is what ``agent.compile=auto`` decides by.
     """
 
-    def __init__(self, obs_space: gym.spaces.Dict, act_space: gym.Space, cfg: Config):
+    def __init__(self, obs_space: gym.spaces.Dict, act_space: gym.Space, cfg: Config,
+                 planned_updates: int | None = None):
         self.cfg = cfg = resolve_variant(resolve_sizes(copy.deepcopy(cfg)))
         agent_cfg, behavior_cfg = cfg.agent, cfg.behavior
         self.device = resolve_device(agent_cfg.device)
@@ -136,9 +139,9 @@ class Agent:
                 self.optimizers.update({f"{name}.{part}": opt for part, opt in ac.optimizers().items()})
         self.train_steps = 0
         self.compiled: tuple[str, ...] = ()
-        if agent_cfg.compile:
-            from sensei.agent.compiled import compile_agent
-
+        wanted, self.compile_reason = decide(agent_cfg.compile, self.device, planned_updates,
+                                             agent_cfg.compile_min_updates)
+        if wanted:
             self.compiled = compile_agent(self, tuple(agent_cfg.compile_pieces), agent_cfg.compile_cache)
 
     # -- spaces -------------------------------------------------------------------------------

@@ -38,12 +38,26 @@ def compiler_available() -> bool:
 
 
 def configure_cache(directory: str | os.PathLike | None = None) -> Path:
-    """Point inductor's persistent caches at ``directory`` (default ``$SENSEI_CACHE_DIR/inductor``)."""
+    """Point inductor's persistent caches at ``directory``; returns the directory used.
+
+    Without ``directory`` (``agent.compile_cache`` unset): a ``$TORCHINDUCTOR_CACHE_DIR`` of the
+    user's own, else ``$SENSEI_CACHE_DIR/inductor``. torch writes its own default
+    (``/tmp/torchinductor_<user>``) into ``$TORCHINDUCTOR_CACHE_DIR`` as soon as anything imports
+    dynamo (building a ``torch.optim.Adam`` does), so that value is not taken for the user's choice:
+    a ``setdefault`` here had left every compile in ``/tmp``.
+    """
     from sensei.agent.precision import cache_dir
 
-    path = Path(directory) if directory else cache_dir() / "inductor"
+    current = os.environ.get("TORCHINDUCTOR_CACHE_DIR")
+    if directory:
+        path = Path(directory)
+    elif current and os.path.abspath(current) != os.path.abspath(_torch_default_cache()):
+        path = Path(current)
+    else:
+        path = cache_dir() / "inductor"
+    path = path.expanduser().resolve()
     path.mkdir(parents=True, exist_ok=True)
-    os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", str(path))
+    os.environ["TORCHINDUCTOR_CACHE_DIR"] = str(path)  # read by inductor at every cache lookup
     os.environ.setdefault("TORCHINDUCTOR_FX_GRAPH_CACHE", "1")
     os.environ.setdefault("TORCHINDUCTOR_AUTOGRAD_CACHE", "1")
     try:
@@ -54,7 +68,43 @@ def configure_cache(directory: str | os.PathLike | None = None) -> Path:
             inductor_config.autograd_cache = True
     except Exception:  # noqa: BLE001 - an older torch without these knobs: the env vars still apply
         pass
-    return Path(os.environ["TORCHINDUCTOR_CACHE_DIR"])
+    return path
+
+
+def _torch_default_cache() -> str:
+    """The directory torch falls back to (and writes into $TORCHINDUCTOR_CACHE_DIR) when none is set."""
+    try:
+        from torch._inductor.runtime.cache_dir_utils import default_cache_dir
+    except ImportError:  # another torch layout: only an unset variable counts as "not chosen"
+        return ""
+    return default_cache_dir()
+
+
+def decide(setting: bool | str, device: torch.device, planned_updates: int | None, min_updates: int
+           ) -> tuple[bool, str]:
+    """Whether ``agent.compile=setting`` compiles, and why (one line for the run's log).
+
+    ``auto`` compiles on a CPU with a C++ compiler when the run plans at least ``min_updates``
+    updates: the first start compiles for minutes (6 at the ``cpu-task`` shapes on a 2-core CPU;
+    a resumed start loads the cache in ~20 s), which only a long run earns back, and only where a
+    compiled update is faster. Measured in fp32 on an AMD EPYC it is not (0-8%, within noise;
+    benchmarks/README.md "Compiled train step"), so the default is ``false``; ``auto`` is for
+    machines where compiling pays (bf16 on AMX, whose update is bound by per-element work). On
+    CUDA ``auto`` stays eager until ``benchmarks/gpu.py`` has measured compiling there; an agent
+    built outside a run (no planned length) is eager under ``auto``.
+    """
+    if setting is True or setting is False:
+        return setting, f"agent.compile={str(setting).lower()}"
+    if device.type != "cpu":
+        return False, f"agent.compile=auto: eager on {device.type} (compiling is measured on CPUs only)"
+    if planned_updates is None:
+        return False, "agent.compile=auto: eager (no planned run length)"
+    if planned_updates < min_updates:
+        return False, (f"agent.compile=auto: eager ({planned_updates} updates planned < "
+                       f"agent.compile_min_updates={min_updates})")
+    if not compiler_available():
+        return False, "agent.compile=auto: eager (no C++ compiler for inductor's CPU backend)"
+    return True, f"agent.compile=auto: compiling ({planned_updates} updates planned >= {min_updates})"
 
 
 def compile_agent(agent: Agent, pieces: tuple[str, ...] = PIECES, cache: str | None = None) -> tuple[str, ...]:

@@ -94,7 +94,12 @@ class AgentConfig:
     # auto: bf16 where this machine multiplies bf16 natively (measured once per machine), else fp32
     precision: Literal["auto", "fp32", "bf16"] = setting(
         "fp32", "fp32 | bf16 (autocast) | auto (bf16 only where native)")
-    compile: bool = setting(False, "torch.compile the train step's fixed-shape pieces (sensei.agent.compiled)")
+    compile: Literal[False, True, "auto"] = setting(
+        False, "torch.compile the train step's fixed-shape pieces (sensei.agent.compiled): true | false | auto "
+        "(on a CPU with a C++ compiler, for a run that plans at least agent.compile_min_updates updates)")
+    compile_min_updates: int = setting(
+        1000, "agent.compile=auto compiles runs of at least this many updates (compiling costs minutes once)",
+        bounds=">= 0")
     compile_pieces: list[str] = setting(factory=lambda: ["world_model", "ensemble", "imagine"],
                                         doc="what agent.compile compiles")
     compile_cache: str | None = setting(None, "inductor's persistent cache; None: $SENSEI_CACHE_DIR/inductor")
