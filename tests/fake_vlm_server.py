@@ -73,6 +73,19 @@ class ServerState:
     log: list[dict] = field(default_factory=list)
     attempts: dict[tuple[int, int, int], int] = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock)
+    busy: int = 0  # requests being handled now (a slow reply the client gave up on is still one)
+
+    def wait_idle(self, timeout: float = 30.0) -> None:
+        """Wait until no request is being handled, e.g. before counting the log: a slow reply whose
+        client timed out is logged when its handler finishes, which may be after the job returned."""
+        deadline = time.monotonic() + timeout
+        while True:
+            with self.lock:
+                if self.busy == 0:
+                    return
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"{self.busy} request(s) still being handled after {timeout} s")
+            time.sleep(0.01)
 
     def answered_keys(self) -> list[tuple[int, int, int]]:
         """Keys of the requests that got a 200 reply."""
@@ -108,6 +121,16 @@ class _Handler(BaseHTTPRequestHandler):
         pass
 
     def do_POST(self) -> None:
+        state = self.server.state
+        with state.lock:
+            state.busy += 1
+        try:
+            self._handle_post()
+        finally:
+            with state.lock:
+                state.busy -= 1
+
+    def _handle_post(self) -> None:
         length = int(self.headers.get("Content-Length", 0))
         raw = self.rfile.read(length)
         if len(raw) < length:  # the client hung up mid-request (a cancelled job closes its connections)

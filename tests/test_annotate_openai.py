@@ -69,6 +69,7 @@ def test_faulty_server_every_pair_labelled_or_invalid_and_nothing_resent(tmp_pat
     assert all(attempts[p[0]] == 2 for p in transient)
     assert all(r[3] > 0 and r[4] == 1 for r in requests)  # token usage from the server
     assert all(r[2] for r in requests if r[1] is None)  # unparseable replies keep their raw text
+    server.state.wait_idle()  # a slow reply the client gave up on is logged when its handler ends
     answered = Counter(server.state.answered_keys())
     # Only a slow reply (the client timed out first) may be answered twice.
     assert all(n == 1 for key, n in answered.items() if faults.kind(key) != "slow")
