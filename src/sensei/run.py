@@ -90,7 +90,7 @@ class Trainer:
     def _loop(self, envs: VectorEnv, state: dict[str, Any] | None) -> dict[str, Any]:
         cfg, counters = self.cfg, self._start(envs, state)
         start = counters["env_steps"]
-        train = Ratio(cfg.agent.train_ratio, per=cfg.agent.batch_size * cfg.agent.batch_length, start=cfg.run.prefill)
+        train = self._train_ratio()
         evaluate = Every(cfg.run.eval_every, start, anchored=True)
         report = Every(cfg.run.report_every, start, anchored=True)
         log, checkpoint = Every(cfg.run.log_every, start), Every(cfg.run.checkpoint_every, start)
@@ -117,14 +117,18 @@ class Trainer:
         self._save_checkpoint()
         return dict(counters)
 
+    def _train_ratio(self) -> Ratio:
+        """Updates due per env step: ``agent.train_ratio`` replayed steps per step after the prefill."""
+        cfg = self.cfg
+        return Ratio(cfg.agent.train_ratio, per=cfg.agent.batch_size * cfg.agent.batch_length, start=cfg.run.prefill)
+
     # -- the parts of one loop iteration ---------------------------------------------------------
     def _start(self, envs: VectorEnv, state: dict[str, Any] | None) -> dict[str, int]:
         """Build the agent and the replay, rewind the folder to ``state`` and restore it (None: a fresh
         start), open the logs, start every env's episode, pin the folder; returns the counters."""
         cfg = self.cfg
         self.envs, self.codec = envs, ActionCodec(envs.action_space)
-        planned = Ratio(cfg.agent.train_ratio, per=cfg.agent.batch_size * cfg.agent.batch_length,
-                        start=cfg.run.prefill).total(cfg.run.steps)  # agent.compile=auto compiles long runs
+        planned = self._train_ratio().total(cfg.run.steps)  # agent.compile=auto compiles long runs
         self.agent = Agent(envs.observation_space, envs.action_space, cfg, planned_updates=planned)
         self.agent.exploration_reward.reference_spread = self.scorer.reference_spread
         self.info["precision"] = {"chosen": self.agent.precision.precision, "reason": self.agent.precision.reason}

@@ -59,10 +59,12 @@ class LatentFeat:
 def z_block(weight: Tensor, start: int, size: int, dtype: torch.dtype) -> Tensor:
     """Columns ``start:start + size`` of ``weight`` transposed to (size, units), contiguous, in ``dtype``.
 
-    ``.contiguous()`` is not redundant: ``Tensor.to`` of an unchanged dtype returns the strided
-    transposed view even when asked for contiguous memory, and ``embedding_bag`` gathering rows of
-    that view is 25-50x slower (measured in fp32, 15360 bags: 275 vs 5-10 ms)."""
-    return weight[:, start:start + size].t().to(dtype).contiguous()
+    ``Tensor.to`` of an unchanged dtype returns the strided transposed view even when asked for
+    contiguous memory, and ``embedding_bag`` gathering rows of that view is 25-50x slower (measured
+    in fp32, 15360 bags: 275 vs 5-10 ms); so the same dtype is copied by ``contiguous``, another
+    cast straight into contiguous memory (one copy either way)."""
+    block = weight[:, start:start + size].t()
+    return block.contiguous() if block.dtype == dtype else block.to(dtype, memory_format=torch.contiguous_format)
 
 
 class MLP(nn.Module):
