@@ -57,6 +57,7 @@ def time_updates(size: str, precision: str, compile_: bool, args: argparse.Names
     import torch
 
     from sensei.agent import Agent
+    from sensei.agent.compiled import PIECES
     from sensei.config import load_config
 
     overrides = [f"agent.size={size}", f"agent.batch_size={args.batch_size}", f"agent.batch_length={args.batch_length}",
@@ -64,7 +65,7 @@ def time_updates(size: str, precision: str, compile_: bool, args: argparse.Names
                  f"agent.device={args.device}", f"agent.precision={precision}",
                  f"agent.compile={str(compile_).lower()}"]
     if compile_:  # every piece, the actor-critic losses included (the CPU lesson: measure them all together)
-        overrides.append("agent.compile_pieces=[world_model,ensemble,imagine,actor_critic]")
+        overrides.append(f"agent.compile_pieces=[{','.join(PIECES)}]")
     if args.smoke:  # one thread: a shared CPU's contention hurts 2 threads of tiny ops most
         overrides.append("agent.threads=1")
     cfg = load_config("debug" if args.smoke else "default", overrides)
