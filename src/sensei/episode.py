@@ -51,8 +51,9 @@ class EpisodeStats:
             "interactions": info["interactions"], "oracle": info["oracle"],
             "task_rewards": info.get("task_rewards", {}), "frames": info["frames"],
         }
-        if "vector" in t.obs:
-            step["vector"] = t.obs["vector"]
+        for key in ("vector", "cells"):  # cells: symbolic observations (env.obs=symbolic)
+            if key in t.obs:
+                step[key] = t.obs[key]
         if "state" in info:  # a simulator state the env can re-render frames from
             step["state"] = np.asarray(info["state"])
         if t.r_sem is not None:

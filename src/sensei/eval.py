@@ -54,7 +54,7 @@ def load_agent(run_dir: str | os.PathLike, cfg: Config | None = None):
     if state is None:
         raise SenseiError(f"{run_dir} has no checkpoint yet ({folder.latest})",
                           fix="train it first (re-running resumes)")
-    env = make_env(cfg.env.id, max_steps=cfg.env.max_steps, **cfg.env.kwargs)
+    env = make_env(cfg.env.id, max_steps=cfg.env.max_steps, obs=cfg.env.obs, **cfg.env.kwargs)
     try:
         agent = Agent(env.observation_space, env.action_space, cfg)
         agent.load_checkpoint_state(state["agent"])

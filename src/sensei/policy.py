@@ -61,7 +61,8 @@ class Policy:
         from sensei.envs import make_env  # gymnasium: loaded when an env is made, not on `import sensei`
 
         env = self.cfg.env
-        made: gym.Env[Any, Any] = make_env(env.id, **{"max_steps": env.max_steps, **env.kwargs, **kwargs})
+        made: gym.Env[Any, Any] = make_env(env.id, **{"max_steps": env.max_steps, "obs": env.obs, **env.kwargs,
+                                                      **kwargs})
         return made
 
     def predict(self, observation: dict[str, np.ndarray], state: dict[str, Any] | None = None,
@@ -147,7 +148,7 @@ def load_policy(path: str | os.PathLike[str], which: str = "task", device: str |
         cfg.agent.device = device
     from sensei.envs import make_env  # gymnasium
 
-    env = make_env(cfg.env.id, max_steps=cfg.env.max_steps, **cfg.env.kwargs)  # for its spaces
+    env = make_env(cfg.env.id, max_steps=cfg.env.max_steps, obs=cfg.env.obs, **cfg.env.kwargs)  # for its spaces
     try:
         agent = Agent(env.observation_space, env.action_space, cfg)
     finally:

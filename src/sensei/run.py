@@ -80,7 +80,7 @@ class Trainer:
             torch.set_num_threads(cfg.agent.threads)
         seed_everything(cfg.run.seed)
         factories = [env_factory(cfg.env.id, seed=cfg.env.seed + 1000 * i, max_steps=cfg.env.max_steps,
-                                 **cfg.env.kwargs) for i in range(cfg.env.num_envs)]
+                                 obs=cfg.env.obs, **cfg.env.kwargs) for i in range(cfg.env.num_envs)]
         envs = VectorEnv(factories, parallel=cfg.env.parallel)
         try:
             return self._loop(envs, state)
@@ -253,7 +253,7 @@ class Trainer:
     def _evaluate(self) -> None:
         """``run.eval_episodes`` episodes of the task policy's mode on a fresh env: mean return and length."""
         cfg = self.cfg
-        env = env_factory(cfg.env.id, max_steps=cfg.env.max_steps, **cfg.env.kwargs)()
+        env = env_factory(cfg.env.id, max_steps=cfg.env.max_steps, obs=cfg.env.obs, **cfg.env.kwargs)()
         returns, lengths = [], []
         try:
             for k in range(cfg.run.eval_episodes):

@@ -81,6 +81,14 @@ def low_precision_weights(dtype: torch.dtype | None, *modules: nn.Module | None)
             p.data = data
 
 
+def imagination_starts(deter: Tensor, stoch: Tensor, is_terminal: Tensor, last: int = 0) -> dict[str, Tensor]:
+    """The posterior states imagination starts from: every step of the (B, T) batch, or with ``last`` > 0 the
+    last ``last`` steps of each sequence only (DreamerV3's ``imag_last``: B * last starts instead of B * T)."""
+    if last:
+        deter, stoch, is_terminal = deter[:, -last:], stoch[:, -last:], is_terminal[:, -last:]
+    return {"deter": deter.flatten(0, 1), "stoch": stoch.flatten(0, 1), "cont": (~is_terminal).flatten().float()}
+
+
 class Agent:
     """DreamerV3 world model + Plan2Explore ensemble + behaviour actor-critic(s) (see sensei.agent).
 
@@ -105,6 +113,8 @@ class Agent:
         vector_dim = int(np.prod(vector_space.shape)) if vector_space is not None else 0
         vector_binary = bool(vector_space is not None and np.all(vector_space.low >= 0)
                              and np.all(vector_space.high <= 1))
+        cell_space = obs_space.spaces.get("cells")  # symbolic observations: (cells, vocabulary size)
+        cells = (int(np.prod(cell_space.shape)), int(np.max(cell_space.high)) + 1) if cell_space is not None else None
         spec, sources = behavior_spec(behavior_cfg.name), reward_sources(behavior_cfg)
         heads = {"reward": reward_head_gradient(behavior_cfg)}
         if spec.needs_motif:
@@ -112,7 +122,7 @@ class Agent:
         for name in agent_cfg.task_heads:
             heads[str(name)] = False
 
-        self.world_model = WorldModel(self.action_dim, agent_cfg, heads, vector_dim, vector_binary)
+        self.world_model = WorldModel(self.action_dim, agent_cfg, heads, vector_dim, vector_binary, cells)
         feat_dim = self.world_model.feat_dim
         self.ensemble = (Ensemble(agent_cfg.ensemble_size, agent_cfg.deter + self.action_dim, agent_cfg.stoch,
                                   agent_cfg.classes, agent_cfg.ensemble_units, agent_cfg.ensemble_layers,
@@ -203,14 +213,15 @@ class Agent:
         """
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-        image = torch.as_tensor(obs["image"], device=self.device)
-        vector = torch.as_tensor(obs["vector"], device=self.device).float() if self.world_model.vector_dim else None
+        wm = self.world_model
+        inputs = {key: torch.as_tensor(obs[key], device=self.device)
+                  for key in (wm.obs_key, *(("vector",) if wm.vector_dim else ()))}
         keep = (~torch.as_tensor(is_first, device=self.device, dtype=torch.bool)).float().unsqueeze(-1)  # (N, 1)
         rssm = self.world_model.rssm
         # Always fp32, also with agent.precision=bf16: a batch of a few envs is far too small for the
         # matrix units, and autocast's casts of every weight made a step ~1.8x slower
         # (an A/B on a loaded machine; benchmarks/README.md).
-        embed = self.world_model.embed(image, vector)
+        embed = wm.embed(inputs)
         deter = rssm.dynamics(state["deter"] * keep, state["stoch"] * keep, state["action"] * keep)
         stoch = rssm.sample(rssm.posterior(deter, embed))
         action = self._policy_action(self.world_model.feat(deter, stoch), mode)
@@ -218,7 +229,8 @@ class Agent:
 
     # -- training -----------------------------------------------------------------------------
     def _prepare(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
-        needed = ["image", "action", "reward", "is_first", "is_terminal"] + [h for h in self.heads if h != "reward"]
+        needed = [self.world_model.obs_key, "action", "reward", "is_first", "is_terminal"]
+        needed += [h for h in self.heads if h != "reward"]
         if self.world_model.vector_dim:
             needed.append("vector")
         missing = [key for key in needed if key not in batch]
@@ -255,8 +267,7 @@ class Agent:
             metrics["ensemble/loss"] = ensemble_loss.detach()
             metrics["ensemble/grad_norm"] = self.optimizers["ensemble"].step(ensemble_loss)
 
-        start = {"deter": deter.flatten(0, 1), "stoch": stoch.flatten(0, 1),
-                 "cont": (~data["is_terminal"]).flatten().float()}
+        start = imagination_starts(deter, stoch, data["is_terminal"], self.cfg.agent.imag_last)
         wm = self.world_model
         # Both policies imagine in the same frozen world model: its bf16 copies are made once per update.
         with frozen(wm, self.ensemble), low_precision_weights(

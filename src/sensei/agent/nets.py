@@ -1,4 +1,5 @@
-"""Building blocks of DreamerV3 (2023): LayerNorm + SiLU MLPs, the LayerNorm GRU cell, CNN en/decoder."""
+"""Building blocks of DreamerV3 (2023): LayerNorm + SiLU MLPs, the LayerNorm GRU cell, CNN en/decoder, and
+the symbolic cells' one-hot encoder and categorical decoder."""
 
 from __future__ import annotations
 
@@ -218,6 +219,36 @@ class ConvDecoder(nn.Module):
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         return self.net(x).permute(0, 2, 3, 1)  # (N, 64, 64, 3)
+
+
+class CellEncoder(nn.Module):
+    """Symbolic cells ``(N, rows, cols)`` of ``vocab`` ids -> features: every cell one-hot, then an MLP.
+
+    The first layer of the one-hot input is a sum of ``cells`` weight rows (``embedding_bag``), the
+    same product as a dense matmul on the ``cells * vocab`` one-hot vector without building it.
+    """
+
+    def __init__(self, cells: int, vocab: int, units: int, layers: int):
+        super().__init__()
+        self.cells, self.vocab = cells, vocab
+        self.mlp = MLP(cells * vocab, units, max(layers, 1))
+        self.out_dim = units
+
+    def forward(self, cells: Tensor) -> Tensor:
+        index = cells.reshape(cells.shape[0], self.cells).long()
+        return self.mlp.from_first_layer(self.mlp.onehot_part(index, self.vocab, 0))
+
+
+class CellDecoder(nn.Module):
+    """Features -> logits ``(N, cells, vocab)``: a categorical over the vocabulary for every cell."""
+
+    def __init__(self, inp: int, cells: int, vocab: int, units: int, layers: int):
+        super().__init__()
+        self.cells, self.vocab = cells, vocab
+        self.mlp = MLP(inp, units, layers, cells * vocab)
+
+    def forward(self, feat: Tensor) -> Tensor:
+        return self.mlp(feat).unflatten(-1, (self.cells, self.vocab))
 
 
 def lerp_params_(target: nn.Module, source: nn.Module, fraction: float) -> None:

@@ -3,18 +3,21 @@
 Conventions: ``deter`` is h_t (deter,), ``stoch`` is the flattened one-hot z_t (stoch*classes,),
 ``feat = cat(deter, stoch)``. Actions enter normalised: one-hot for discrete, [-1, 1] for
 continuous. Images are reconstructed in [-0.5, 0.5] (uint8 / 255 - 0.5) with an MSE summed
-over pixels; a binary ``vector`` (every bound in [0, 1]) is decoded as Bernoulli logits with
+over pixels; symbolic ``cells`` (``env.obs=symbolic``: ids of a small vocabulary) replace the image,
+encoded one-hot and decoded as one categorical per cell (cross-entropy summed over cells); a binary ``vector`` (every bound in [0, 1]) is decoded as Bernoulli logits with
 BCE, any other vector with MSE in symlog space.
 """
 
 from __future__ import annotations
+
+from collections.abc import Mapping
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 from sensei.agent.distributions import TwoHot, categorical_kl, sample_index, sample_onehot, symlog, unimix_probs
-from sensei.agent.nets import MLP, ConvDecoder, ConvEncoder, LatentFeat, LayerNormGRUCell
+from sensei.agent.nets import MLP, CellDecoder, CellEncoder, ConvDecoder, ConvEncoder, LatentFeat, LayerNormGRUCell
 from sensei.config import AgentConfig
 
 
@@ -110,27 +113,32 @@ def _correlation(pred: Tensor, target: Tensor) -> Tensor:
 
 
 class WorldModel(nn.Module):
-    """Encoder, RSSM, image/vector decoders, continue head and named twohot scalar heads.
+    """Encoder, RSSM, image (or cells) and vector decoders, continue head and named twohot scalar heads.
 
-    ``heads`` maps a head name to whether its gradient reaches the representation
+    ``cells`` = (number of cells, vocabulary size) makes the model symbolic: it reads ``cells`` instead
+    of ``image``. ``heads`` maps a head name to whether its gradient reaches the representation
     (False: it is trained on stop-gradient features, as the paper does for rewards and
     r_sem during task-free exploration).
     """
 
     def __init__(self, action_dim: int, cfg: AgentConfig, heads: dict[str, bool], vector_dim: int = 0,
-                 vector_binary: bool = True):
+                 vector_binary: bool = True, cells: tuple[int, int] | None = None):
         super().__init__()
         self.cfg = cfg
         self.head_grads = dict(heads)
         self.vector_dim, self.vector_binary = vector_dim, vector_binary
-        self.encoder = ConvEncoder(cfg.cnn_depth, cfg.channels_last)
+        #: What the model reads and reconstructs: "image" (pixels) or "cells" (symbolic).
+        self.obs_key = "cells" if cells is not None else "image"
+        self.encoder: nn.Module = (CellEncoder(cells[0], cells[1], cfg.units, cfg.layers) if cells is not None
+                                   else ConvEncoder(cfg.cnn_depth, cfg.channels_last))
         embed_dim = self.encoder.out_dim
         if vector_dim:
             self.vector_encoder = MLP(vector_dim, cfg.units, cfg.layers)
             embed_dim += cfg.units
         self.rssm = RSSM(embed_dim, action_dim, cfg)
         self.feat_dim = cfg.deter + cfg.stoch * cfg.classes
-        self.decoder = ConvDecoder(self.feat_dim, cfg.cnn_depth, cfg.channels_last)
+        self.decoder: nn.Module = (CellDecoder(self.feat_dim, cells[0], cells[1], cfg.units, cfg.layers)
+                                   if cells is not None else ConvDecoder(self.feat_dim, cfg.cnn_depth, cfg.channels_last))
         if vector_dim:
             self.vector_decoder = MLP(self.feat_dim, cfg.units, cfg.layers, vector_dim)
         self.cont_head = MLP(self.feat_dim, cfg.units, cfg.layers, 1)
@@ -138,13 +146,26 @@ class WorldModel(nn.Module):
                                     for name in heads})
         self.twohot = TwoHot(cfg.bins)
 
-    def embed(self, image: Tensor, vector: Tensor | None = None) -> Tensor:
-        """(..., 64, 64, 3) uint8 [+ (..., D) float] -> (..., embed_dim)."""
-        lead = image.shape[:-3]
-        embed = self.encoder(image.reshape(-1, *image.shape[-3:]))
+    def embed(self, obs: Mapping[str, Tensor]) -> Tensor:
+        """Observations -> (..., embed_dim): ``image`` (..., 64, 64, 3) uint8 or ``cells`` (..., rows, cols)
+        ids (:attr:`obs_key`), and ``vector`` (..., D) float when the model has one."""
+        x = obs[self.obs_key]
+        dims = 3 if self.obs_key == "image" else 2
+        lead = x.shape[:-dims]
+        embed = self.encoder(x.reshape(-1, *x.shape[-dims:]))
         if self.vector_dim:
+            vector = obs["vector"].float()
             embed = torch.cat([embed, self.vector_encoder(symlog(vector.reshape(-1, self.vector_dim)))], -1)
         return embed.view(*lead, -1)
+
+    @torch.no_grad()
+    def decode(self, feat: Tensor) -> Tensor:
+        """The decoded observation at ``feat`` (N, F): an image (N, 64, 64, 3) uint8, or the cells' most
+        likely ids (N, cells) for a symbolic model."""
+        out = self.decoder(feat).float()
+        if self.obs_key == "cells":
+            return out.argmax(-1)
+        return ((out + 0.5).clamp(0, 1) * 255).round().to(torch.uint8)
 
     @staticmethod
     def feat(deter: Tensor, stoch: Tensor) -> Tensor:
@@ -210,7 +231,7 @@ class WorldModel(nn.Module):
         ensemble's inputs and targets and the imagination starts.
         """
         cfg = self.cfg
-        embed = self.embed(data["image"], data.get("vector"))  # (B, T, E)
+        embed = self.embed(data)  # (B, T, E)
         deter, stoch, post_probs = self.rssm.observe(embed, data["action"], data["is_first"])
         prior_probs = self.rssm.prior(deter)  # all steps at once, outside the loop
         kl_loss, dyn_kl, rep_kl = kl_balanced_loss(post_probs.log(), prior_probs.log(), cfg.free_nats,
@@ -218,9 +239,15 @@ class WorldModel(nn.Module):
         feat = self.feat(deter, stoch)  # (B, T, F)
         flat_feat = feat.flatten(0, 1)
         parts: dict[str, Tensor] = {}
-        target_image = data["image"].flatten(0, 1).float() / 255.0 - 0.5
-        # Summed over pixels, averaged over images, in one fused kernel.
-        parts["image"] = F.mse_loss(self.decoder(flat_feat).float(), target_image, reduction="sum") / len(target_image)
+        if self.obs_key == "cells":  # a categorical per cell: cross-entropy summed over cells, averaged over steps
+            logits = self.decoder(flat_feat).float()  # (B*T, cells, vocab)
+            target = data["cells"].flatten(0, 1).reshape(-1).long()
+            parts["cells"] = F.cross_entropy(logits.flatten(0, 1), target, reduction="sum") / len(flat_feat)
+        else:
+            target_image = data["image"].flatten(0, 1).float() / 255.0 - 0.5
+            # Summed over pixels, averaged over images, in one fused kernel.
+            parts["image"] = (F.mse_loss(self.decoder(flat_feat).float(), target_image, reduction="sum")
+                              / len(target_image))
         if self.vector_dim:
             vector_out = self.vector_decoder(flat_feat).float()
             vector = data["vector"].flatten(0, 1).float()

@@ -98,7 +98,7 @@ class SB3Env(gym.Wrapper):
 
 
 def _make_sb3_env(cfg: Config, index: int, resume_episodes: int) -> SB3Env:
-    env = make_env(cfg.env.id, max_steps=cfg.env.max_steps, **cfg.env.kwargs)
+    env = make_env(cfg.env.id, max_steps=cfg.env.max_steps, obs=cfg.env.obs, **cfg.env.kwargs)
     return SB3Env(env, cfg.run.task, cfg.baseline.use_vector, seed=(cfg.env.seed, index, resume_episodes))
 
 

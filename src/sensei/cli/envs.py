@@ -32,6 +32,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     check.add_argument("--out", type=Path, default=None,
                        help="folder for PNGs of agent images and annotation frames (default: none)")
     check.add_argument("--seed", type=int, default=0, help="seed of the env and the actions")
+    check.add_argument("--obs", choices=("pixels", "symbolic"), default="pixels",
+                       help="observations to check: pixels, or symbolic (also obs['cells']; MiniGrid, MiniHack)")
     check.set_defaults(func=env_check)
 
 
@@ -90,7 +92,7 @@ def env_check(args: argparse.Namespace) -> int:
     if args.steps < 1:
         raise SenseiError(f"--steps must be at least 1, got {args.steps}")
     console = Console()
-    env = make_env(args.env)
+    env = make_env(args.env, obs=args.obs)
     env.action_space.seed(args.seed)
     sample_steps = set(np.linspace(0, args.steps, num=min(SAMPLED_FRAMES, args.steps + 1), dtype=int))
     saver = _FrameSaver(args.out) if args.out is not None else None
@@ -137,6 +139,9 @@ def env_check(args: argparse.Namespace) -> int:
     summary.add_row("steps", str(args.steps))
     summary.add_row("steps/s", f"{args.steps / env_seconds:.0f} (reset + step only)")
     summary.add_row("episodes finished", str(len(returns)))
+    if "cells" in env.observation_space.spaces:
+        cells = env.observation_space["cells"]
+        summary.add_row("symbolic cells", f"{cells.shape[0]}x{cells.shape[1]}, ids 0..{int(cells.high.max())}")
     if returns:
         summary.add_row("mean episode return", f"{np.mean(returns):.3f}")
     summary.add_row("oracle score mean / max", f"{np.mean(scores):.3f} / {np.max(scores):.3f}")

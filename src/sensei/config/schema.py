@@ -39,6 +39,9 @@ class EnvConfig:
     parallel: bool = setting(False, "run each env copy in its own subprocess")
     seed: int = setting(0, "seed of the first env copy's first episode (copy i: seed + 1000 i)")
     max_steps: int | None = setting(None, "episode length; None keeps the env's own default", bounds=COUNT)
+    obs: Literal["pixels", "symbolic"] = setting(
+        "pixels", "what the world model sees: pixels (the 64x64 image, the paper) or symbolic (the egocentric "
+        "crop's cells as ids, one-hot in, categorical out; MiniGrid and MiniHack); frames are rendered either way")
     kwargs: dict[str, Any] = setting(factory=dict, doc="passed to the env family's constructor")
 
 
@@ -69,6 +72,9 @@ class AgentConfig:
     ac_eps: float = setting(1e-5, "actor and critic Adam epsilon", bounds=POSITIVE)
     ac_grad_clip: float = setting(100.0, "actor and critic gradient-norm clip", bounds=POSITIVE)
     horizon: int = setting(15, "imagination steps per actor-critic update", bounds=COUNT)
+    imag_last: int = setting(
+        0, "imagine from the last K posterior states of each training sequence only (DreamerV3's imag_last); "
+        "0: from every state (the paper)", bounds=NONNEG)
     discount: float = setting(0.997, "1 - 1/333, DreamerV3", bounds="(0, 1]")
     lambda_: float = setting(0.95, "lambda of the lambda-returns", bounds="[0, 1]")
     entropy: float = setting(3e-4, "actor entropy bonus (scale of normalised returns)", bounds=NONNEG)

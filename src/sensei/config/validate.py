@@ -49,6 +49,9 @@ def validate(cfg: Config) -> Config:
     check_ranges(cfg)
     if a.retnorm_low >= a.retnorm_high:
         raise ConfigError(f"agent.retnorm_low ({a.retnorm_low}) must be below agent.retnorm_high ({a.retnorm_high})")
+    if a.imag_last > a.batch_length:
+        raise ConfigError(f"agent.imag_last ({a.imag_last}) is longer than a training sequence (agent.batch_length "
+                          f"{a.batch_length})", fix="set agent.imag_last <= agent.batch_length (0: every state)")
     n = cfg.annotate
     if not n.views or not all(isinstance(v, str) and v for v in n.views):
         raise ConfigError("annotate.views needs at least one frame name, e.g. [main]")

@@ -8,7 +8,8 @@ A *stream* is one env copy in one process lifetime (its id is unique per run); i
 read in ``seq`` order and concatenated, are its steps in the order they happened. Episode
 boundaries inside a stream are marked by ``is_first``. Keys of a chunk (T = steps in it):
 
-* ``image`` uint8 (T, 64, 64, 3); ``vector`` float32 (T, D) when the env has one
+* ``image`` uint8 (T, 64, 64, 3); ``vector`` float32 (T, D) when the env has one; ``cells`` uint8
+  (T, rows, cols) with symbolic observations (``env.obs=symbolic``)
 * ``action`` float32 (T, A): the policy's normalised action taken *before* this observation
   (zeros when ``is_first``): one-hot for Discrete spaces, in [-1, 1] for Box spaces
   (``sensei.envs.codec.ActionCodec`` maps it to env units)

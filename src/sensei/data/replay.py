@@ -25,7 +25,7 @@ from sensei.data.reader import read_chunk_file
 from sensei.errors import ConfigError, SenseiError
 
 #: Keys kept in memory and returned by :meth:`Replay.sample`.
-TRAIN_KEYS = ("image", "vector", "action", "reward", "is_first", "is_terminal", "r_sem")
+TRAIN_KEYS = ("image", "cells", "vector", "action", "reward", "is_first", "is_terminal", "r_sem")
 
 
 class _Stream:

@@ -9,6 +9,11 @@ Contract (checked by ``check_contract`` and the tests):
   ``pokemon:red``, ``gym:<any registered gymnasium id with rgb_array rendering>``.
 * ``observation_space`` is a ``Dict`` with ``image``: uint8 ``(64, 64, 3)`` for the agent
   and optionally ``vector``: float32 ``(D,)`` (e.g. the paper's "picked up an item" flag).
+  Families that can (MiniGrid, MiniHack) also give ``cells`` with ``obs="symbolic"``
+  (``env.obs``): the egocentric crop as uint8 ``(rows, cols)`` ids of a small vocabulary
+  (``high`` = vocabulary size - 1), which the world model then reads instead of ``image``
+  (one-hot in, a categorical per cell out); their ``draw_cells(name, cells)`` draws such a
+  crop as tiles. ``image`` and the frames are still there for everything that looks.
 * The reward returned by ``step`` is the task reward. ``info`` always holds
   - ``interactions``: ``{name: bool}`` for this step, keys exactly ``env.interaction_names``;
   - ``oracle``: ``{name: float}``, the privileged state the env's oracle reads;
@@ -36,6 +41,8 @@ import numpy as np
 from sensei.errors import EnvError, did_you_mean
 
 AGENT_RES = 64
+#: ``env.obs``: what the world model sees; ``symbolic`` adds ``obs["cells"]`` (module docstring).
+OBS_MODES = ("pixels", "symbolic")
 
 
 class ContractEnv(gym.Env):
@@ -63,13 +70,15 @@ class EnvFamily:
     requires: tuple[str, ...]  # importable packages the family needs
     extra: str  # the pip extra that installs them
     description: str
+    # Whether ``make(name, obs="symbolic")`` gives ``obs["cells"]`` and the module has ``draw_cells(name, cells)``.
+    symbolic: bool = False
 
 
 FAMILIES: dict[str, EnvFamily] = {
     "minigrid": EnvFamily("minigrid", "sensei.envs.minigrid", ("minigrid",), "minigrid",
-                          "MiniGrid tasks, egocentric RGB (cheap CPU stand-in)"),
+                          "MiniGrid tasks, egocentric RGB (cheap CPU stand-in)", symbolic=True),
     "minihack": EnvFamily("minihack", "sensei.envs.minihack", ("minihack", "nle"), "minihack",
-                          "MiniHack KeyRoom-S15 and the paper's KeyChest"),
+                          "MiniHack KeyRoom-S15 and the paper's KeyChest", symbolic=True),
     "crafter": EnvFamily("crafter", "sensei.envs.crafter", ("crafter",), "crafter",
                          "Crafter, achievements as interactions"),
     "robodesk": EnvFamily("robodesk", "sensei.envs.robodesk", ("robodesk", "dm_control", "mujoco"),
@@ -148,10 +157,23 @@ def family_module(family: str):
     return importlib.import_module(spec.module)
 
 
-def make_env(env_id: str, seed: int | None = None, max_steps: int | None = None,
+def symbolic_families() -> tuple[str, ...]:
+    """The env families that can give symbolic observations (``env.obs=symbolic``)."""
+    return tuple(name for name, spec in FAMILIES.items() if spec.symbolic)
+
+
+def make_env(env_id: str, seed: int | None = None, max_steps: int | None = None, obs: str = "pixels",
              **kwargs: Any) -> ContractEnv:
-    """Build the env ``family:name``; ``max_steps`` overrides its episode length."""
+    """Build the env ``family:name``; ``max_steps`` overrides its episode length; ``obs="symbolic"``
+    adds ``obs["cells"]`` where the family has them (module docstring)."""
     family, name = split_id(env_id)
+    if obs not in OBS_MODES:
+        raise EnvError(f"env.obs must be one of {', '.join(OBS_MODES)}, got {obs!r}")
+    if obs != "pixels":
+        if not FAMILIES[family].symbolic:
+            raise EnvError(f"{env_id} has no symbolic observations (env.obs=symbolic works for "
+                           f"{', '.join(symbolic_families())})", fix="set env.obs=pixels")
+        kwargs["obs"] = obs
     module = family_module(family)
     if max_steps is not None:
         kwargs["max_steps"] = max_steps
@@ -162,10 +184,10 @@ def make_env(env_id: str, seed: int | None = None, max_steps: int | None = None,
     return env
 
 
-def env_factory(env_id: str, seed: int | None = None, max_steps: int | None = None,
+def env_factory(env_id: str, seed: int | None = None, max_steps: int | None = None, obs: str = "pixels",
                 **kwargs: Any) -> Callable[[], ContractEnv]:
     """A picklable zero-argument constructor, for subprocess vector envs."""
-    return _Factory(env_id, seed, max_steps, kwargs)
+    return _Factory(env_id, seed, max_steps, obs, kwargs)
 
 
 @dataclass
@@ -173,10 +195,24 @@ class _Factory:
     env_id: str
     seed: int | None
     max_steps: int | None
+    obs: str
     kwargs: dict
 
     def __call__(self) -> ContractEnv:
-        return make_env(self.env_id, self.seed, self.max_steps, **self.kwargs)
+        return make_env(self.env_id, self.seed, self.max_steps, self.obs, **self.kwargs)
+
+
+def draw_cells(env_id: str, cells: np.ndarray) -> np.ndarray:
+    """Symbolic crops ``(..., rows, cols)`` of ``env_id`` drawn as uint8 RGB tiles ``(..., H, W, 3)``
+    (e.g. a world model's decoded cells, for the open-loop pictures)."""
+    family, name = split_id(env_id)
+    if not FAMILIES[family].symbolic:
+        raise EnvError(f"{env_id} has no symbolic observations to draw")
+    module = family_module(family)
+    cells = np.asarray(cells)
+    flat = cells.reshape(-1, *cells.shape[-2:])
+    drawn = np.stack([module.draw_cells(name, crop) for crop in flat])
+    return drawn.reshape(*cells.shape[:-2], *drawn.shape[1:])
 
 
 def resize(image: np.ndarray, size: int | tuple[int, int]) -> np.ndarray:
@@ -209,6 +245,11 @@ def check_contract(env: ContractEnv, obs: dict, info: dict) -> None:
         f"image must be uint8 {(AGENT_RES, AGENT_RES, 3)}, got {image.dtype} {image.shape}")
     if "vector" in space.spaces:
         assert obs["vector"].dtype == np.float32 and obs["vector"].shape == space["vector"].shape
+    if "cells" in space.spaces:
+        cells, cell_space = obs["cells"], space["cells"]
+        assert cells.dtype == np.uint8 and cells.shape == cell_space.shape and cells.ndim == 2, (
+            f"cells must be uint8 {cell_space.shape} (rows, cols), got {cells.dtype} {cells.shape}")
+        assert int(cells.max()) <= int(cell_space.high.max()), "a cell id is outside the vocabulary"
     assert set(obs) <= set(space.spaces), f"unexpected observation keys {set(obs) - set(space.spaces)}"
     for key in ("interactions", "oracle", "oracle_score", "frames"):
         assert key in info, f"info lacks {key!r}"

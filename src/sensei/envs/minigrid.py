@@ -12,6 +12,12 @@ Observations
     ``vector``: float32 ``(1,)``, 1.0 while the agent carries an object (the paper's
     "picked up an item" flag; the carried object is also drawn under the agent).
 
+    ``cells`` (``obs="symbolic"``, ``env.obs``): the same partial view as uint8 ``(view, view)`` ids
+    of :data:`CELL_VOCABULARY`, one per (object, colour, state) that MiniGrid draws (unseen, empty,
+    wall, goal, lava, floors, doors open / closed / locked, keys, balls, boxes in every colour,
+    "other" for anything else); the agent's own cell holds what it carries, as MiniGrid's own
+    symbolic observation does. :func:`draw_cells` draws such a view as the frame would.
+
 Annotation frame ``main``
     The same egocentric view at ``tile_size`` pixels per tile (default 16, so 7x7 tiles are
     112x112); the agent image is this frame resized, so the annotator and the agent see the
@@ -67,6 +73,8 @@ from typing import Any
 import gymnasium as gym
 import minigrid  # noqa: F401 - registers the MiniGrid-* ids with gymnasium
 import numpy as np
+from minigrid.core.constants import COLOR_NAMES, COLOR_TO_IDX, IDX_TO_COLOR, IDX_TO_OBJECT, OBJECT_TO_IDX
+from minigrid.core.grid import Grid
 from minigrid.core.world_object import Box, Door, Key, WorldObj
 from minigrid.minigrid_env import MiniGridEnv
 
@@ -105,6 +113,49 @@ ORACLE_WEIGHTS: dict[str, float] = {
 }
 
 _PREFIX, _SUFFIX = "MiniGrid-", "-v0"
+
+
+def _cell_vocabulary() -> tuple[tuple[int, int, int], ...]:
+    """The (object, colour, state) codes that symbolic cells tell apart, in id order."""
+    obj, grey, green, red = OBJECT_TO_IDX, COLOR_TO_IDX["grey"], COLOR_TO_IDX["green"], COLOR_TO_IDX["red"]
+    colours = [COLOR_TO_IDX[name] for name in COLOR_NAMES]
+    codes = [(obj["unseen"], 0, 0), (obj["empty"], 0, 0), (obj["wall"], grey, 0), (obj["goal"], green, 0),
+             (obj["lava"], red, 0)]
+    codes += [(obj["floor"], c, 0) for c in colours]
+    codes += [(obj["door"], c, state) for c in colours for state in (0, 1, 2)]  # open, closed, locked
+    codes += [(obj[kind], c, 0) for kind in ("key", "ball", "box") for c in colours]
+    return tuple(codes)
+
+
+#: Symbolic cell ids: index i is the MiniGrid (object, colour, state) code ``CELL_VOCABULARY[i]``; the
+#: last id, ``len(CELL_VOCABULARY)``, is "other" (a code not listed, e.g. an object of a custom task).
+CELL_VOCABULARY: tuple[tuple[int, int, int], ...] = _cell_vocabulary()
+OTHER_CELL = len(CELL_VOCABULARY)
+_CODE_TO_CELL = np.full(len(IDX_TO_OBJECT) * len(IDX_TO_COLOR) * 3, OTHER_CELL, np.uint8)
+for _id, (_o, _c, _s) in enumerate(CELL_VOCABULARY):
+    _CODE_TO_CELL[(_o * len(IDX_TO_COLOR) + _c) * 3 + _s] = _id
+
+
+def encode_cells(encoded: np.ndarray) -> np.ndarray:
+    """MiniGrid's encoded view ``(w, h, 3)`` (object, colour, state; x first) -> cell ids ``(h, w)`` uint8."""
+    codes = (encoded[..., 0].astype(np.int64) * len(IDX_TO_COLOR) + encoded[..., 1]) * 3 + encoded[..., 2]
+    return _CODE_TO_CELL[np.clip(codes, 0, len(_CODE_TO_CELL) - 1)].T.copy()
+
+
+def draw_cells(name: str, cells: np.ndarray, tile_size: int = 16) -> np.ndarray:
+    """Symbolic cells ``(view, view)`` drawn as the ``main`` frame draws the view (agent bottom centre,
+    unseen cells black): uint8 ``(view * tile, view * tile, 3)``; "other" cells are drawn unseen."""
+    cells = np.asarray(cells, dtype=np.int64)
+    view = cells.shape[0]
+    codes = np.zeros((*cells.shape, 3), np.uint8)
+    known = cells < OTHER_CELL
+    codes[known] = np.asarray(CELL_VOCABULARY, np.uint8)[cells[known]]
+    grid, _ = Grid.decode(codes.transpose(1, 0, 2))  # Grid.decode reads (x, y, 3)
+    frame = grid.render(tile_size, agent_pos=(view // 2, view - 1), agent_dir=3)
+    seen = (cells != 0) & known  # id 0 is "unseen"
+    tiles = frame.reshape(view, tile_size, view, tile_size, 3)
+    tiles *= seen[:, None, :, None, None]
+    return frame
 _NEIGHBOURS = ((1, 0), (0, 1), (-1, 0), (0, -1))
 
 
@@ -127,14 +178,15 @@ def gym_id(name: str) -> str:
                    f"{did_you_mean(name, registered_names(), 0.0, 'minigrid:')}")
 
 
-def make(name: str, max_steps: int | None = None, tile_size: int = 16,
+def make(name: str, max_steps: int | None = None, tile_size: int = 16, obs: str = "pixels",
          **kwargs: Any) -> MiniGridContractEnv:
-    """Build ``minigrid:<name>``; ``kwargs`` go to the MiniGrid constructor (e.g. ``agent_view_size``)."""
+    """Build ``minigrid:<name>``; ``kwargs`` go to the MiniGrid constructor (e.g. ``agent_view_size``);
+    ``obs="symbolic"`` adds ``obs["cells"]``."""
     env_id = gym_id(name)
     if max_steps is not None:
         kwargs["max_steps"] = int(max_steps)
     grid_env = gym.make(env_id, **kwargs).unwrapped
-    return MiniGridContractEnv(grid_env, tile_size=tile_size)
+    return MiniGridContractEnv(grid_env, tile_size=tile_size, symbolic=obs == "symbolic")
 
 
 class MiniGridContractEnv(ContractEnv):
@@ -143,7 +195,7 @@ class MiniGridContractEnv(ContractEnv):
     interaction_names = INTERACTIONS
     frame_names = ("main",)
 
-    def __init__(self, grid_env: MiniGridEnv, tile_size: int = 16):
+    def __init__(self, grid_env: MiniGridEnv, tile_size: int = 16, symbolic: bool = False):
         if not isinstance(grid_env, MiniGridEnv):
             raise EnvError(f"{type(grid_env).__name__} is not a MiniGrid env")
         #: The underlying MiniGrid env; its grid is the privileged state (read it, do not step it).
@@ -155,10 +207,16 @@ class MiniGridContractEnv(ContractEnv):
         #: Names of the discrete actions, in index order (MiniGrid's own numbering).
         self.action_names = tuple(grid_env.actions(i).name for i in range(num_actions))
         self.action_space = gym.spaces.Discrete(num_actions)
-        self.observation_space = gym.spaces.Dict({
+        spaces = {
             "image": gym.spaces.Box(0, 255, (AGENT_RES, AGENT_RES, 3), np.uint8),
             "vector": gym.spaces.Box(0.0, 1.0, (1,), np.float32),
-        })
+        }
+        self.symbolic = bool(symbolic)
+        if self.symbolic:
+            view = grid_env.agent_view_size
+            spaces["cells"] = gym.spaces.Box(0, OTHER_CELL, (view, view), np.uint8)
+        self.observation_space = gym.spaces.Dict(spaces)
+        self._cells: np.ndarray | None = None
         self._doors: list[Door] = []
         self._was_at_door_with_key = False
 
@@ -211,6 +269,8 @@ class MiniGridContractEnv(ContractEnv):
         env = self.grid_env
         view_grid, visible = env.gen_obs_grid()  # (view, view) cells, agent bottom-centre
         view = env.agent_view_size
+        if self.symbolic:  # the same view as ids (gen_obs_grid places what the agent carries on its cell)
+            self._cells = encode_cells(view_grid.encode(visible))
         frame = view_grid.render(self.tile_size, agent_pos=(view // 2, view - 1), agent_dir=3)
         tile = self.tile_size
         tiles = frame.reshape(view, tile, view, tile, 3)  # (row, y, col, x, rgb)
@@ -225,6 +285,8 @@ class MiniGridContractEnv(ContractEnv):
             "image": resize(frame, AGENT_RES),
             "vector": np.array([float(carrying)], dtype=np.float32),
         }
+        if self.symbolic:
+            obs["cells"] = self._cells
         return obs, contract_info(interactions, oracle, oracle_score(oracle), {"main": frame})
 
     def _oracle(self, interactions: dict[str, bool]) -> dict[str, float]:

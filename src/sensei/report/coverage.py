@@ -77,7 +77,7 @@ def map_image(cfg: Config, tile: int = TILE_PX) -> np.ndarray | None:
     family, _ = split_id(cfg.env.id)
     if family not in ("minigrid", "minihack"):
         return None
-    env = make_env(cfg.env.id, max_steps=cfg.env.max_steps, **cfg.env.kwargs)
+    env = make_env(cfg.env.id, max_steps=cfg.env.max_steps, obs=cfg.env.obs, **cfg.env.kwargs)
     try:
         env.reset(seed=cfg.env.seed)
         if family == "minigrid":

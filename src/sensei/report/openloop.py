@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from sensei.envs.base import draw_cells, resize
 from sensei.report.plots import pyplot, save_figure
 from sensei.report.replay_io import sequence_windows
 from sensei.report.video import CURVE_COLORS, frames_with_curves, write_video
@@ -67,7 +68,6 @@ def predict(agent, windows: list[dict[str, np.ndarray]], context: int = CONTEXT,
              for key in windows[0] if all(key in w for w in windows)}
     image = batch["image"]  # (K, T, 64, 64, 3) uint8
     action = batch["action"].float()  # (K, T, A): the replay stores the policy's normalised actions
-    vector = batch["vector"].float() if wm.vector_dim else None
     length = image.shape[1]
     was_training = wm.training
     wm.eval()
@@ -75,7 +75,7 @@ def predict(agent, windows: list[dict[str, np.ndarray]], context: int = CONTEXT,
     try:
         with torch.random.fork_rng(devices=devices):
             torch.manual_seed(seed)
-            embed = wm.embed(image[:, :context], None if vector is None else vector[:, :context])
+            embed = wm.embed({key: value[:, :context] for key, value in batch.items()})
             deter, stoch, _ = rssm.observe(embed, action[:, :context], batch["is_first"][:, :context].bool())
             deters, stochs = list(deter.unbind(1)), list(stoch.unbind(1))
             for t in range(context, length):
@@ -83,7 +83,7 @@ def predict(agent, windows: list[dict[str, np.ndarray]], context: int = CONTEXT,
                 stochs.append(rssm.sample(rssm.prior(deters[-1])))
         deter, stoch = torch.stack(deters, 1), torch.stack(stochs, 1)  # (K, T, deter), (K, T, S*K)
         feat = wm.feat(deter, stoch)
-        decoded = wm.decoder(feat.flatten(0, 1)).float().view(*image.shape) + 0.5
+        decoded = wm.decode(feat.flatten(0, 1)).cpu().numpy()
         curves: dict[str, np.ndarray] = {}
         if "r_sem" in wm.heads:
             curves["r_sem (predicted)"] = wm.predict("r_sem", feat).float().cpu().numpy()
@@ -97,8 +97,19 @@ def predict(agent, windows: list[dict[str, np.ndarray]], context: int = CONTEXT,
                                               r_dis.float().cpu().numpy()], 1)
     finally:
         wm.train(was_training)
-    prediction = (decoded.clamp(0.0, 1.0) * 255.0).round().to(torch.uint8).cpu().numpy()
-    return OpenLoop(truth=image.cpu().numpy(), prediction=prediction, context=context, curves=curves)
+    if wm.obs_key == "cells":  # a symbolic model: the true and the decoded cells drawn as the env's tiles
+        truth = _drawn(agent.cfg.env.id, batch["cells"].cpu().numpy())
+        prediction = _drawn(agent.cfg.env.id, decoded.reshape(batch["cells"].shape))
+    else:
+        truth, prediction = image.cpu().numpy(), decoded.reshape(image.shape)
+    return OpenLoop(truth=truth, prediction=prediction, context=context, curves=curves)
+
+
+def _drawn(env_id: str, cells: np.ndarray) -> np.ndarray:
+    """Symbolic cells (K, T, rows, cols) drawn as the env's tiles at the agent's 64x64."""
+    drawn = draw_cells(env_id, cells)  # (K, T, H, W, 3)
+    flat = [resize(frame, 64) for frame in drawn.reshape(-1, *drawn.shape[-3:])]
+    return np.stack(flat).reshape(*cells.shape[:2], 64, 64, 3)
 
 
 def strip_columns(length: int, context: int, max_columns: int = MAX_COLUMNS) -> list[int]:

@@ -72,7 +72,7 @@ def episode_records(run_dir: str | os.PathLike) -> list[dict[str, Any]]:
     return [r for r in records if r.get("env_steps", 0) <= last]
 
 #: Keys of a step that open-loop predictions read (those a chunk lacks are left out).
-SEQUENCE_KEYS = ("image", "vector", "action", "is_first", "r_sem")
+SEQUENCE_KEYS = ("image", "cells", "vector", "action", "is_first", "r_sem")
 
 
 def sequence_windows(run_dir: str | os.PathLike, count: int, length: int,

@@ -42,6 +42,9 @@ Observations
     Tourist (the paper renders every character as one) and the entrance (up) staircase as
     floor. ``obs["image"]`` is that frame box-filtered to 64x64; ``obs["vector"]`` is float32
     ``(1,)``, 1.0 once the agent holds an item that was not in its starting inventory.
+    ``obs["cells"]`` (``obs="symbolic"``, ``env.obs``): the same 5x5 view as uint8 ids of
+    ``nethack.CELL_GLYPHS`` (map symbols, key, chest, Tourist; one "other" id), exactly the glyphs
+    the frame is drawn from; :func:`draw_cells` draws them back.
 
 Reward
     1 on success (KeyRoom: standing on the exit; KeyChest: opening the chest, both end the
@@ -93,8 +96,9 @@ if TYPE_CHECKING:
 NAMES: tuple[str, ...] = ("KeyRoom-S15", "KeyChest")
 
 
-def make(name: str, max_steps: int | None = None, **kwargs: Any) -> MiniHackKeyEnv:
-    """Build ``minihack:<name>`` (one of :data:`NAMES`); ``max_steps`` overrides its length."""
+def make(name: str, max_steps: int | None = None, obs: str = "pixels", **kwargs: Any) -> MiniHackKeyEnv:
+    """Build ``minihack:<name>`` (one of :data:`NAMES`); ``max_steps`` overrides its length;
+    ``obs="symbolic"`` adds ``obs["cells"]``."""
     from sensei.envs.minihack.env import ENVS
 
     if name not in ENVS:
@@ -103,6 +107,13 @@ def make(name: str, max_steps: int | None = None, **kwargs: Any) -> MiniHackKeyE
     if kwargs:
         raise EnvError(f"minihack:{name} takes no option {', '.join(map(repr, kwargs))} "
                        f"(it accepts max_steps)")
-    env = ENVS[name](max_steps=max_steps)
+    env = ENVS[name](max_steps=max_steps, symbolic=obs == "symbolic")
     env.env_id = f"minihack:{name}"
     return env
+
+
+def draw_cells(name: str, cells: Any) -> Any:
+    """Symbolic cells ``(5, 5)`` drawn as the 80x80 frame draws the view (uint8 ``(80, 80, 3)``)."""
+    from sensei.envs.minihack.nethack import cells_to_glyphs, render_view
+
+    return render_view(cells_to_glyphs(cells))

@@ -19,6 +19,8 @@ from sensei.envs.minihack.levels import (
 )
 from sensei.envs.minihack.nethack import (
     CHEST_GLYPH,
+    GLYPH_TO_CELL,
+    OTHER_CELL,
     CLOSED_DOOR_GLYPHS,
     COMPASS,
     DOOR_GLYPHS,
@@ -81,16 +83,20 @@ class MiniHackKeyEnv(ContractEnv, abc.ABC):
     #: Whether moves include the diagonals.
     diagonal: bool = False
 
-    def __init__(self, max_steps: int | None = None):
+    def __init__(self, max_steps: int | None = None, symbolic: bool = False):
         self.max_steps = int(max_steps) if max_steps is not None else self.default_max_steps
         if self.max_steps < 1:
             raise EnvError(f"max_steps must be >= 1, got {max_steps}")
         self.num_moves = 8 if self.diagonal else 4
         self.action_space = gym.spaces.Discrete(len(self.action_names))
-        self.observation_space = gym.spaces.Dict({
+        spaces = {
             "image": gym.spaces.Box(0, 255, (AGENT_RES, AGENT_RES, 3), np.uint8),
             "vector": gym.spaces.Box(0.0, 1.0, (1,), np.float32),
-        })
+        }
+        self.symbolic = bool(symbolic)
+        if self.symbolic:  # the view's glyphs as ids of nethack.CELL_GLYPHS
+            spaces["cells"] = gym.spaces.Box(0, OTHER_CELL, (2 * VIEW_RADIUS + 1,) * 2, np.uint8)
+        self.observation_space = gym.spaces.Dict(spaces)
         #: The current level; its layout is the privileged state (map coordinates).
         self.level = self.make_level(np.random.default_rng(0))
         self._game = NetHackLevel(
@@ -265,6 +271,8 @@ class MiniHackKeyEnv(ContractEnv, abc.ABC):
             "image": image.copy(),
             "vector": np.array([float(self._has_key)], dtype=np.float32),
         }
+        if self.symbolic:
+            obs["cells"] = GLYPH_TO_CELL[self._view]
         return obs, contract_info(interactions, self._oracle_now, oracle_score(self._oracle_now),
                                   {"main": self._frame})
 

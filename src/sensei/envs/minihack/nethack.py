@@ -59,6 +59,21 @@ TOURIST_GLYPH = _monster_glyph("tourist")
 KEY_GLYPH = _object_glyph("skeleton key")
 CHEST_GLYPH = _object_glyph("chest")
 
+#: Symbolic cell ids (``obs="symbolic"``): index i is glyph ``CELL_GLYPHS[i]``: NetHack's map symbols from
+#: stone to the ladders (walls, doors, floors, corridors, stairs), the key, the chest and the Tourist; the
+#: last id, ``len(CELL_GLYPHS)``, is "other" (any other glyph), drawn as stone.
+CELL_GLYPHS: tuple[int, ...] = (*range(nethack.GLYPH_CMAP_OFF, nethack.GLYPH_CMAP_OFF + 27), KEY_GLYPH,
+                                CHEST_GLYPH, TOURIST_GLYPH)
+OTHER_CELL = len(CELL_GLYPHS)
+GLYPH_TO_CELL = np.full(nethack.MAX_GLYPH, OTHER_CELL, np.uint8)
+GLYPH_TO_CELL[list(CELL_GLYPHS)] = np.arange(len(CELL_GLYPHS), dtype=np.uint8)
+_CELL_TO_GLYPH = np.asarray((*CELL_GLYPHS, STONE_GLYPH), np.int64)
+
+
+def cells_to_glyphs(cells: np.ndarray) -> np.ndarray:
+    """Symbolic cell ids -> the glyphs they stand for ("other" -> stone), for :func:`render_view`."""
+    return _CELL_TO_GLYPH[np.clip(np.asarray(cells, np.int64), 0, OTHER_CELL)]
+
 
 @cache
 def tile_table() -> np.ndarray:
