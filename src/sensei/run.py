@@ -272,7 +272,8 @@ class Trainer:
         finally:
             env.close()
         step = self.counters["env_steps"]
-        record = {"env_steps": step, "eval/return": float(np.mean(returns)), "eval/length": float(np.mean(lengths))}
+        record = {"env_steps": step, "updates": self.counters["updates"], "eval/return": float(np.mean(returns)),
+                  "eval/length": float(np.mean(lengths))}
         self.metrics_log.write(record)
         self.tb.add_scalar("eval/return", record["eval/return"], step)
 

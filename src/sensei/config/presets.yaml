@@ -98,6 +98,30 @@ cpu-task:
   agent.precision: auto
   run.prefill: 500
 
+# The evidence preset (issue 31): MiniHack / MiniGrid exploration and finetuning on a CPU, ~7x cheaper per
+# update than cpu-task. What it changes from the paper, each measured (benchmarks/README.md "Evidence preset",
+# AMD EPYC with avx512_bf16, 2 threads, the p2e + task-policy update of update_speed.py on KeyChest's spaces):
+# - env.obs symbolic: the world model reads the 5x5 (MiniHack) / 7x7 (MiniGrid) crop as cell ids (one-hot in,
+#   a categorical per cell out) instead of the 64x64 image; frames are still rendered for the VLM, R_psi, the
+#   oracle and every picture. Symbolic alone: 7.2 -> 5.3 s per update (fp32).
+# - agent.imag_last 4: imagination starts from the last 4 states of each sequence, 64 starts instead of 512
+#   (DreamerV3's imag_last): 5.3 -> 1.1 s. 8 starts per sequence cost 0.44 s (bf16), 2 bought nothing more.
+# - agent.stoch / classes 16 x 16 latents instead of 32 x 32 (a 25-cell crop of ~30 kinds): 1.1 -> 0.47 s fp32.
+# - the rest as cpu-task (tiny sizes, B16 x T32, train ratio 128, 8 ensemble members, horizon 15).
+# precision auto: bf16 where the CPU multiplies it natively (0.30 s there), else fp32 (0.42-0.47 s).
+cpu-evidence:
+  include: [tiny]
+  env.obs: symbolic
+  agent.batch_length: 32
+  agent.train_ratio: 128
+  agent.imag_last: 4
+  agent.stoch: 16
+  agent.classes: 16
+  agent.precision: auto
+  run.prefill: 500
+  run.log_every: 1000
+  run.checkpoint_every: 2000
+
 # The paper's heavy envs (hyperparameter table). Robodesk's four variants, left to right: GPT-4
 # annotations of Plan2Explore data with two cameras, GPT-4 with the right camera only, the oracle
 # on Plan2Explore data, the oracle on CEE-US data; size M, 1M steps, 250 agent steps at action
