@@ -15,6 +15,12 @@ and bf16 measured in the same run (a 2048^3 matmul, best of several, with the sa
 a first start with an empty inductor cache, then a resumed start reading the cache the first one
 left, each a fresh process; the first update's time (compiling included) is in the table.
 
+``--presets cpu-task,cpu-evidence`` times whole presets instead of sizes, each on the real spaces of ``--env``
+(default ``minihack:KeyChest``; symbolic cells where the preset sets ``env.obs=symbolic``) at the preset's
+own batch and sizes, side by side in one run (sheeprl is not run for preset rows):
+
+    python benchmarks/update_speed.py --presets cpu-task,cpu-evidence --precision auto,fp32,bf16 --iters 10
+
 Prints a table and writes the results as JSON to ``--out``. Targets (SPEC.md, issue 11): fp32 ours
 >= 3x sheeprl's updates/s at tiny and >= 1.5x at S; bf16 ours >= 8x sheeprl's bf16-mixed at tiny.
 """
@@ -80,8 +86,9 @@ def counted_update(update) -> float:
     return counter.get_total_flops() / 1e9
 
 
-def random_batch(batch_size: int, batch_length: int, num_actions: int, seed: int) -> dict:
-    """A train batch in the layout Agent.train_step documents: (B, T) CPU tensors."""
+def random_batch(batch_size: int, batch_length: int, num_actions: int, seed: int, obs_space=None) -> dict:
+    """A train batch in the layout Agent.train_step documents: (B, T) CPU tensors (with the ``cells``,
+    ``vector`` and ``r_sem`` of ``obs_space`` when one is given)."""
     import torch
 
     gen = torch.Generator().manual_seed(seed)
@@ -91,13 +98,40 @@ def random_batch(batch_size: int, batch_length: int, num_actions: int, seed: int
     action_index = torch.randint(num_actions, (B, T), generator=gen)
     action = torch.nn.functional.one_hot(action_index, num_actions).float()  # (B, T, A)
     action[is_first] = 0.0  # the action before an episode's first observation does not exist
-    return {
+    batch = {
         "image": torch.randint(0, 256, (B, T, 64, 64, 3), dtype=torch.uint8, generator=gen),
         "action": action,
         "reward": torch.randn(B, T, generator=gen),
         "is_first": is_first,
         "is_terminal": torch.zeros(B, T, dtype=torch.bool),
+        "r_sem": torch.randn(B, T, generator=gen),
     }
+    spaces = obs_space.spaces if obs_space is not None else {}
+    if "cells" in spaces:
+        vocab = int(spaces["cells"].high.max()) + 1
+        batch["cells"] = torch.randint(0, vocab, (B, T, *spaces["cells"].shape), dtype=torch.uint8, generator=gen)
+    if "vector" in spaces:
+        batch["vector"] = torch.randint(0, 2, (B, T, *spaces["vector"].shape), generator=gen).float()
+    return batch
+
+
+def build_preset_agent(preset: str, env_id: str, precision: str, threads: int | None = None, seed: int = 0):
+    """sensei's p2e agent with a task policy as the preset ``preset`` configures it, on ``env_id``'s spaces."""
+    import torch
+
+    from sensei.agent import Agent
+    from sensei.config import load_config
+    from sensei.envs.base import make_env
+
+    overrides = [f"env.id={env_id}", "behavior.name=p2e", "behavior.task_policy=true", "agent.device=cpu",
+                 f"agent.precision={precision}"]
+    if threads is not None:
+        overrides.append(f"agent.threads={threads}")
+    cfg = load_config(preset, overrides)
+    env = make_env(env_id, obs=cfg.env.obs, max_steps=cfg.env.max_steps)
+    torch.manual_seed(seed)
+    agent = Agent(env.observation_space, env.action_space, cfg)
+    return agent, env.observation_space, int(env.action_space.n)
 
 
 def build_agent(size: str, precision: str, batch_size: int, batch_length: int, ensemble_size: int = 8,
@@ -138,15 +172,22 @@ def build_agent(size: str, precision: str, batch_size: int, batch_length: int, e
 
 def measure_ours(size: str, threads: int, warmup: int, iters: int, precision: str, channels_last: bool | None,
                  batch_size: int, batch_length: int, ensemble_size: int, seed: int, count_flops: bool,
-                 compile_cache: str | None = None, compile_pieces: str | None = None) -> dict:
-    """Build sensei's p2e agent (:func:`build_agent`) and time train_step (the first update apart: with
-    ``compile_cache`` it compiles, or loads the compiled graphs)."""
+                 compile_cache: str | None = None, compile_pieces: str | None = None, preset: str | None = None,
+                 env_id: str = "minihack:KeyChest") -> dict:
+    """Build sensei's p2e agent (:func:`build_agent`, or :func:`build_preset_agent` for a ``preset``) and time
+    train_step (the first update apart: with ``compile_cache`` it compiles, or loads the compiled graphs)."""
     import torch
 
-    agent = build_agent(size, precision, batch_size, batch_length, ensemble_size, threads, channels_last, seed,
-                        compile_cache, compile_pieces)
+    if preset is not None:
+        agent, obs_space, actions = build_preset_agent(preset, env_id, precision, threads, seed)
+        size, batch_size, batch_length = agent.cfg.agent.size, agent.cfg.agent.batch_size, agent.cfg.agent.batch_length
+        ensemble_size = agent.cfg.agent.ensemble_size
+        batch = random_batch(batch_size, batch_length, actions, seed, obs_space)
+    else:
+        agent = build_agent(size, precision, batch_size, batch_length, ensemble_size, threads, channels_last, seed,
+                            compile_cache, compile_pieces)
+        batch = random_batch(batch_size, batch_length, NUM_ACTIONS, seed)
     cfg = agent.cfg
-    batch = random_batch(batch_size, batch_length, NUM_ACTIONS, seed)
     start = time.perf_counter()
     agent.train_step(batch)
     first_update = time.perf_counter() - start
@@ -162,7 +203,10 @@ def measure_ours(size: str, threads: int, warmup: int, iters: int, precision: st
     return {
         "impl": "sensei",
         "size": size,
+        "preset": preset,
+        "env": env_id if preset is not None else None,
         "precision": precision,
+        "chosen_precision": agent.precision.precision,
         "channels_last": cfg.agent.channels_last,
         "compiled": list(agent.compiled),
         "first_update_sec": first_update,
@@ -201,8 +245,11 @@ def common_flags(args: argparse.Namespace, size: str, precision: str) -> list[st
     return flags + ([] if args.flops else ["--no-flops"])
 
 
-def ours_command(args: argparse.Namespace, size: str, precision: str, compile_cache: str | None = None) -> list[str]:
+def ours_command(args: argparse.Namespace, size: str, precision: str, compile_cache: str | None = None,
+                 preset: str | None = None) -> list[str]:
     command = [sys.executable, str(Path(__file__).resolve()), "--measure-ours", *common_flags(args, size, precision)]
+    if preset is not None:
+        command += ["--preset", preset, "--env", args.env]
     if compile_cache is not None:
         command += ["--compile-cache", compile_cache]
         if args.compile_pieces:
@@ -309,6 +356,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         help="comma-separated agent.compile_pieces for --compile on (default: the config's)")
     parser.add_argument("--compile-cache", default=None, help=argparse.SUPPRESS)  # for --measure-ours
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--presets", default=None,
+                        help="comma-separated presets to time instead of --sizes (each at its own batch and sizes, "
+                             "on --env's spaces; no sheeprl rows)")
+    parser.add_argument("--preset", default=None, help=argparse.SUPPRESS)  # one preset, for --measure-ours
+    parser.add_argument("--env", default="minihack:KeyChest", help="the env whose spaces --presets rows use")
     parser.add_argument("--sheeprl-python", default=DEFAULT_SHEEPRL_PYTHON,
                         help="python of a venv with sheeprl==0.8.4 installed")
     parser.add_argument("--skip-sheeprl", action="store_true", help="time ours only")
@@ -337,7 +389,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.measure_ours:
         result = measure_ours(args.size or args.size_list[0], args.threads, args.warmup, args.iters,
                               args.precision_list[0], args.channels_last, args.batch_size, args.batch_length,
-                              args.ensemble_size, args.seed, args.flops, args.compile_cache, args.compile_pieces)
+                              args.ensemble_size, args.seed, args.flops, args.compile_cache, args.compile_pieces,
+                              args.preset, args.env)
         print(json.dumps(result), flush=True)
         return 0
     if args.measure_peak:
@@ -357,6 +410,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"peak measurement failed: {peak['error']}", file=sys.stderr)
         peak = None
     rows: dict[tuple[str, str, str], dict] = {}
+    if args.presets:  # whole presets side by side, each precision in turn, eager only
+        for precision in args.precision_list:
+            for preset in [p.strip() for p in args.presets.split(",") if p.strip()]:
+                print(f"[{precision} {preset}] sensei ...", file=sys.stderr, flush=True)
+                result = run_child(ours_command(args, "tiny", precision, preset=preset), args.threads, args.timeout)
+                if "error" in result:
+                    print(f"[{precision} {preset}] failed: {result['error']}", file=sys.stderr)
+                rows[(precision, preset, "off")] = compare(result, None, peak, precision)
+        run_sheeprl, args.size_list = False, []
     with tempfile.TemporaryDirectory(prefix="update-speed-inductor-") as caches:
         for precision in args.precision_list:
             for size in args.size_list:

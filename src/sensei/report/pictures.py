@@ -30,7 +30,8 @@ def openloop_pictures(run_dir: str | os.PathLike, out_dir: str | os.PathLike, la
     counters = (checkpoint_summary(run_dir) or {}).get("counters") or {}
     trained = (f" (after {counters['updates']} updates on {counters['env_steps']} env steps)"
                if "updates" in counters and "env_steps" in counters else "")
-    notes = [f"Open-loop world model of {label}{trained}: image MSE {summary['mse_context']:.4f} over the "
+    what = "image MSE (the symbolic cells drawn as tiles)" if agent.world_model.obs_key == "cells" else "image MSE"
+    notes = [f"Open-loop world model of {label}{trained}: {what} {summary['mse_context']:.4f} over the "
              f"{CONTEXT} observed steps, {summary['mse_imagined']:.4f} over the {summary['imagined']} imagined ones "
              f"({summary['sequences']} sequences; pixels in [0, 1])."]
     return {f"Open-loop predictions of the {label} world model (truth / prediction / error)": paths["strip"],
