@@ -20,7 +20,7 @@ Example (every key but ``envs``, ``methods`` and ``steps`` has a default)::
     task: reward
     cpus_per_trial: 1                # torch threads and Ray CPUs of each trial
     retries: 1                       # a failed trial is retried this often, then reported
-    out: results/doorkey             # relative to the spec file; default: next to it, named as it
+    out: results/doorkey             # relative to the spec file (or ~/...); default: next to it, named as it
 
 A method is a behaviour (``sensei.agent.behaviors.BEHAVIOR_TABLE``) or ``BEHAVIOR@LABEL``, the same
 behaviour as a method of its own (its ``method_overrides`` entry says how it differs), e.g.
@@ -199,9 +199,9 @@ def load_spec(path: str | Path) -> ExperimentSpec:
 
 
 def output_dir(spec: ExperimentSpec, spec_path: str | Path) -> Path:
-    """The experiment's folder: ``out`` relative to the spec file, else the spec's name beside it."""
+    """The experiment's folder: ``out`` (``~`` expanded) relative to the spec file, else the spec's name beside it."""
     spec_path = Path(spec_path).resolve()
     if spec.out:
-        out = Path(spec.out)
+        out = Path(spec.out).expanduser()
         return out if out.is_absolute() else spec_path.parent / out
     return spec_path.parent / spec_path.stem

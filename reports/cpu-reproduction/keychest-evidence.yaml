@@ -1,0 +1,24 @@
+# The CPU reproduction at the evidence preset (issue 32), MiniHack KeyChest: 5 methods x 3 seeds, 4000 updates
+# per exploration run (16.5K steps, a 500-step prefill, train ratio 128, B16 x T32), each seed with its own
+# D_init (Plan2Explore), oracle labels and R_psi. The same model, batch, ratio and steps for every method.
+# keychest-evidence-gate.yaml is its first part (motif and random, gate c of issue 31), in the same folder:
+# its finished trials are this spec's too.
+# Run from a frozen copy of the commit named in reports/cpu-reproduction.md, with its own venv:
+#   sensei experiment reports/cpu-reproduction/keychest-evidence.yaml            # resumes; skips finished trials
+#   sensei experiment reports/cpu-reproduction/keychest-evidence.yaml --report   # the tables and plots only
+envs: [minihack:KeyChest]
+methods: [sensei, sensei@authors, p2e, motif, random]
+method_overrides: {sensei@authors: [behavior.variant=authors]}
+seeds: [0, 1, 2]
+steps: 16500
+presets: [keychest, cpu-evidence]  # the paper's KeyChest weights, then the evidence preset's model and batch
+overrides: []
+collect_steps: 5000
+annotator: oracle
+pairs: 2000
+distill_epochs: 10
+finetune_steps: 0            # set once scratch DreamerV3's onset of success on KeyChest is measured
+task: reward
+cpus_per_trial: 1
+retries: 1
+out: ~/sensei-runs/evidence/keychest   # outside the checkout: it outlives a session
