@@ -7,16 +7,25 @@ The ETA divides what is left by a smoothed rate (an exponential moving average o
 :data:`ETA_TIME_CONSTANT_S` seconds), so it does not swing with every slow or fast interval;
 units before ``eta_after`` (e.g. a training run's random prefill steps, far faster than the
 training ones) are not counted in the rate, and no ETA is shown until it is passed.
+
+When the output is not a terminal (nohup, CI, ``> log``) there is no bar to redraw: a plain line
+(label, done/total, percent, elapsed, ETA, rate and the fields) is printed every
+:data:`PLAIN_EVERY_S` seconds instead (``SENSEI_PROGRESS_EVERY`` sets it), and a last one at the end
+when any was printed, so a command that ends quickly prints nothing extra.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import threading
 import time
 from collections.abc import Sequence
 from typing import Any
 
 ETA_TIME_CONSTANT_S = 120.0  # the smoothed rate's memory
+#: Seconds between two plain progress lines when the output is not a terminal.
+PLAIN_EVERY_S = 30.0
 _LABEL_MIN, _BAR_MIN, _BAR_MAX = 12, 6, 30
 
 
@@ -111,10 +120,19 @@ class ProgressBar:
                  eta_after: int = 0):
         self.enabled = bool(enabled) and total > 0
         self._console = console
+        self._plain: _PlainLines | None = None
         if not self.enabled:
             return
+        from rich.console import Console
         from rich.progress import Progress, ProgressColumn
         from rich.text import Text
+
+        self.fields = dict(fields or {})
+        self.total, self.label = total, label
+        self._rate = _Rate(done, eta_after)
+        if not (console or Console()).is_terminal:
+            self._plain = _PlainLines(self, done, console)
+            return
 
         bar = self
 
@@ -124,9 +142,6 @@ class ProgressBar:
             def render(self, task) -> Text:
                 return bar.render(task, bar._bar.console.width)
 
-        self.fields = dict(fields or {})
-        self.total, self.label = total, label
-        self._rate = _Rate(done, eta_after)
         self._bar = Progress(_Line(), transient=transient, console=console)
         self._task = self._bar.add_task(label, total=total, completed=done)
         self._bar.start()
@@ -154,7 +169,10 @@ class ProgressBar:
 
     def advance(self, n: int = 1) -> None:
         """``n`` more units done."""
-        if self.enabled:
+        if self._plain is not None:
+            self._plain.done += n
+            self._rate.observe(self._plain.done)
+        elif self.enabled:
             self._bar.advance(self._task, n)
             self._rate.observe(int(self._bar.tasks[0].completed))
 
@@ -162,13 +180,16 @@ class ProgressBar:
         """Set the done count and/or the extra fields."""
         if self.enabled:
             self.fields.update(fields)
-            self._bar.update(self._task, completed=completed)
+            if self._plain is not None:
+                self._plain.done = self._plain.done if completed is None else int(completed)
+            else:
+                self._bar.update(self._task, completed=completed)
             if completed is not None:
                 self._rate.observe(int(completed))
 
     def print(self, text: str) -> None:
         """Print above the bar (plain print when disabled)."""
-        if self.enabled:
+        if self.enabled and self._plain is None:
             self._bar.console.print(text, markup=False, highlight=False)
         elif self._console is not None:
             self._console.print(text, markup=False, highlight=False)
@@ -178,7 +199,10 @@ class ProgressBar:
     def close(self) -> None:
         """Stop drawing (idempotent)."""
         if self.enabled:
-            self._bar.stop()
+            if self._plain is not None:
+                self._plain.stop()
+            else:
+                self._bar.stop()
             self.enabled = False
 
     def __enter__(self) -> ProgressBar:
@@ -186,3 +210,46 @@ class ProgressBar:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class _PlainLines:
+    """The stand-in for the bar when the output is not a terminal: a line every PLAIN_EVERY_S seconds."""
+
+    def __init__(self, bar: ProgressBar, done: int, console=None):
+        self.bar, self.done, self.console = bar, done, console
+        self.start = time.monotonic()
+        self.printed = 0
+        try:
+            self.every = max(float(os.environ.get("SENSEI_PROGRESS_EVERY", PLAIN_EVERY_S)), 0.05)
+        except ValueError:
+            self.every = PLAIN_EVERY_S
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="sensei-progress", daemon=True)
+        self._thread.start()
+
+    def line(self) -> str:
+        """``label: done/total (pct%) elapsed 0:01:05 eta 0:10:00 rate 1.5/s fields...``"""
+        bar, done = self.bar, self.done
+        eta = bar._rate.eta(done, bar.total) if done >= bar._rate.start_after else None
+        rate = f" rate {bar._rate.value:.3g}/s" if bar._rate.value else ""
+        extras = "".join(f" {part}" for value in bar.fields.values() for part in _parts(value))
+        return (f"{bar.label}: {done}/{bar.total} ({100 * done / max(bar.total, 1):.0f}%) elapsed "
+                f"{_clock(time.monotonic() - self.start)} eta {_clock(eta)}{rate}{extras}")
+
+    def _emit(self) -> None:
+        text = self.line()
+        if self.console is not None:
+            self.console.print(text, markup=False, highlight=False, soft_wrap=True)
+        else:
+            print(text, flush=True)
+        self.printed += 1
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self.every):
+            self._emit()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+        if self.printed:
+            self._emit()
