@@ -6,6 +6,13 @@ them back from the two PNG images of a request. Faults are injected deterministi
 (first step, second step, view): a 429 or a 500 or a slow reply on the first attempt, or a
 malformed (unparseable) answer on every attempt. Every request received is logged with its model.
 
+Besides the oracle answers (mode ``good``), :attr:`ServerState.mode` makes the whole server behave like
+a model or a server that goes wrong: ``chatty`` answers in a sentence ("Image 2 is more interesting
+because ..."), ``protocol-fault`` replies HTTP 200 with a body that is no usable chat completion (see
+:data:`PROTOCOL_FAULTS`), ``huge`` pads each answer to :attr:`ServerState.huge_chars` characters, ``slow``
+waits :attr:`ServerState.slow_s` before every reply; ``refusing`` (``FakeVLMServer(refuse_s=...)``)
+refuses connections for a while before it listens. The mode may change while it runs.
+
 Run standalone (the benchmark does): ``python tests/fake_vlm_server.py --latency 1``; it prints
 its port on the first line of stdout.
 """
@@ -49,17 +56,29 @@ class Faults:
     rate_500: float = 0.0
     rate_slow: float = 0.0
     rate_malformed: float = 0.0
+    rate_protocol: float = 0.0  # a 200 with no usable chat completion (PROTOCOL_FAULTS), on every attempt
     slow_s: float = 2.0
 
     def kind(self, key: tuple[int, int, int]) -> str | None:
         """The fault of a key: a stable hash in [0, 1) against the cumulative shares."""
         u = zlib.crc32(repr(key).encode()) / 2**32
         for name, rate in (("429", self.rate_429), ("500", self.rate_500), ("slow", self.rate_slow),
-                           ("malformed", self.rate_malformed)):
+                           ("malformed", self.rate_malformed), ("protocol", self.rate_protocol)):
             if u < rate:
                 return name
             u -= rate
         return None
+
+
+#: The bodies of mode ``protocol-fault``, one per request in turn: HTTP 200 but nothing to read an answer from.
+PROTOCOL_FAULTS = (
+    b'{"id": "chatcmpl-fake", "object": "chat.completion", "choices": []}',
+    b'{"id": "chatcmpl-fake", "object": "chat.completion", "choices": [{"index": 0, "finish_reason": "length",'
+    b' "message": {"role": "assistant", "content": null}}]}',
+    b'{"status": "ok", "result": "1"}',
+)
+CHATTY = "Image 2 is more interesting because the robot is holding an object, while in image 1 it is idle."
+MODES = ("good", "chatty", "protocol-fault", "huge", "slow")
 
 
 @dataclass
@@ -67,6 +86,9 @@ class ServerState:
     """The server's settings and its log of requests."""
 
     faults: Faults = field(default_factory=Faults)
+    mode: str = "good"  # one of MODES (module docstring)
+    huge_chars: int = 1_000_000
+    slow_s: float = 2.0
     latency: float = 0.0
     echo_key: bool = False  # every 200 reply echoes the API key, whole and without its sk- prefix
     malformed_context: bool = False  # the context question gets a 200 whose body is not valid JSON
@@ -158,6 +180,11 @@ class _Handler(BaseHTTPRequestHandler):
         fault = state.faults.kind(key)
         if state.latency:
             time.sleep(state.latency)
+        if state.mode == "slow":
+            time.sleep(state.slow_s)
+        if state.mode == "protocol-fault" or fault == "protocol":
+            self._log(key, 200, body)
+            return self._send_raw(200, PROTOCOL_FAULTS[(len(state.log) - 1) % len(PROTOCOL_FAULTS)])
         if fault in ("429", "500") and attempt == 1:
             status = int(fault)
             self._log(key, status, body)
@@ -165,6 +192,10 @@ class _Handler(BaseHTTPRequestHandler):
         if fault == "slow" and attempt == 1:
             time.sleep(state.faults.slow_s)
         text = "Hmm, image 1 vs image 2: hard to say." if fault == "malformed" else _oracle_answer(score1, score2)
+        if state.mode == "chatty":
+            text = CHATTY
+        elif state.mode == "huge":
+            text = "x" * max(state.huge_chars - 10, 0) + f"\nAnswer: {text}"
         self._reply(body, f"{echo}Answer: {text}" if echo else text, key)
 
     def _reply(self, body: dict, text: str, key: tuple[int, int, int]) -> None:
@@ -205,8 +236,12 @@ class FakeVLMServer(ThreadingHTTPServer):
     daemon_threads = True
     request_queue_size = 1024
 
-    def __init__(self, state: ServerState | None = None):
-        super().__init__(("127.0.0.1", 0), _Handler)
+    def __init__(self, state: ServerState | None = None, refuse_s: float = 0.0):
+        super().__init__(("127.0.0.1", 0), _Handler, bind_and_activate=False)
+        self.server_bind()
+        self.refuse_s = refuse_s  # mode refusing: connections are refused for this long after start()
+        if not refuse_s:
+            self.server_activate()
         self.state = state or ServerState()
         self.errors: list[str] = []  # exceptions in request handlers (see handle_error)
         self._thread: threading.Thread | None = None
@@ -229,7 +264,15 @@ class FakeVLMServer(ThreadingHTTPServer):
         return f"http://127.0.0.1:{self.server_address[1]}/v1"
 
     def start(self) -> FakeVLMServer:
-        self._thread = threading.Thread(target=self.serve_forever, daemon=True)
+        """Serve in a thread; with ``refuse_s`` (mode ``refusing``) the port is bound at once but only
+        listened on after that many seconds, so connections to it are refused until then."""
+        def serve() -> None:
+            if self.refuse_s:
+                time.sleep(self.refuse_s)
+                self.server_activate()
+            self.serve_forever()
+
+        self._thread = threading.Thread(target=serve, daemon=True)
         self._thread.start()
         return self
 

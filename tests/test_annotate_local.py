@@ -84,14 +84,15 @@ def test_local_model_answers_and_labels_are_stored(run_dir, tmp_path):
 
 def test_random_local_model_replies_are_kept_raw(run_dir, tmp_path):
     build_tiny_llava(tmp_path / "vlm", zero_output=False)
-    assert main(["annotate", str(run_dir), "--annotator", "transformers", "--model-path", str(tmp_path / "vlm"),
-                 "--device", "cpu", "--prompt", "general", "--pairs", "4", "--max-tokens", "3",
-                 "--no-progress", "--job", "random"]) == 0
+    rc = main(["annotate", str(run_dir), "--annotator", "transformers", "--model-path", str(tmp_path / "vlm"),
+               "--device", "cpu", "--prompt", "general", "--pairs", "4", "--max-tokens", "3",
+               "--no-progress", "--job", "random"])
+    assert rc in (0, 2)  # 2: most replies gave no answer, so the job stopped and left those pairs re-askable
     db = sqlite3.connect(job_path(run_dir, "random"))
     statuses = [s for (s,) in db.execute("SELECT status FROM pairs")]
-    assert len(statuses) == 4 and "pending" not in statuses
-    for answer, _raw, error in db.execute("SELECT answer, raw, error FROM requests"):
-        assert (answer is None) == (error == "unparseable")
+    assert len(statuses) == 4 and ("pending" in statuses) == (rc == 2)
+    for answer, raw, error in db.execute("SELECT answer, raw, error FROM requests"):
+        assert raw and (answer is None) == (error in ("unparseable", "unparseable, re-asked"))
     assert "context" in dict(db.execute("SELECT key, value FROM meta"))  # the multi-turn first turn
 
 

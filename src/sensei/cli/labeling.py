@@ -47,6 +47,9 @@ def register(subparsers) -> None:
     p.add_argument("--limit", type=int, help="send at most this many requests in this invocation")
     p.add_argument("--dry-run", action="store_true", help="print pair count, tokens and cost; send nothing")
     p.add_argument("--report", action="store_true", help="print the job's labels, position bias and cost")
+    p.add_argument("--reask-unparseable", action="store_true",
+                   help="ask again the pairs that ended invalid because a reply gave no answer (only those "
+                        "views are sent, and paid for, again)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_config_arguments(p, env=False, steps=False, seed=False)
     remote = p.add_argument_group("openai (any OpenAI-compatible endpoint)")
@@ -54,7 +57,8 @@ def register(subparsers) -> None:
     remote.add_argument("--model", help="model id for every view (default gpt-4o), or one per view: "
                                         "VIEW=MODEL,... e.g. right=gpt-4-turbo,left=gpt-4o")
     remote.add_argument("--api-key-env",
-                        help="environment variable holding the API key (never stored)")
+                        help="environment variable holding the API key (never stored); none = the server "
+                             "needs no key")
     remote.add_argument("--temperature", type=float, help="sampling temperature (default 0.2)")
     remote.add_argument("--detail", choices=("low", "high", "auto"), help="image detail")
     remote.add_argument("--max-tokens", type=int, help="reply length cap (default: from the prompt)")
@@ -84,5 +88,5 @@ def run(args: argparse.Namespace) -> int:
     elif args.dry_run:
         dry_run(run_dir, cfg, env_id=args.env)
     else:
-        run_annotation(run_dir, cfg, env_id=args.env)
+        run_annotation(run_dir, cfg, env_id=args.env, reask_unparseable=args.reask_unparseable)
     return 0

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import abc
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -72,6 +72,8 @@ class Annotator(abc.ABC):
     name: str = ""
     #: Whether queries need a conversation (a prompt); the oracle does not.
     uses_prompt: bool = True
+    #: Called with why, each time a request is retried (the job shows it on the progress line).
+    on_retry: Callable[[str], None] | None = None
 
     @property
     def model(self) -> str:

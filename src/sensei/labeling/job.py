@@ -19,6 +19,7 @@ import asyncio
 import json
 import os
 import signal
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime, timezone
@@ -32,16 +33,19 @@ from sensei.errors import ConfigError, SenseiError, redact
 from sensei.guard import Terminated
 from sensei.labeling.annotators import Annotators, Query, per_view_text, view_annotators
 from sensei.labeling.pairs import PairRef, count_pairs, index_steps, sample_pairs
-from sensei.labeling.parse import canonical_label
+from sensei.labeling.parse import final_label
 from sensei.labeling.prompts import PromptTemplate, pick_context
+from sensei.labeling.replies import RAW_CAP, cap_text
 from sensei.labeling.store import LabelStore, PendingPair, job_path
+from sensei.labeling.watch import ParseWatch
 from sensei.paths import CONFIG_FILE
 from sensei.rundir import ResumeRules
 
 #: The per-step values a query reads besides the frames.
 QUERY_KEYS = ("oracle_score", "vector")
 
-#: Seconds the requests in flight get to arrive (and be stored) after SIGTERM.
+#: Seconds the requests in flight get to arrive (and be stored) after SIGTERM, at least; an annotator with a
+#: longer request timeout (``timeout``) gets that long, since a reply already paid for may still come.
 STOP_GRACE_S = 8.0
 #: The meta entries that must match when a job is resumed (otherwise labels would be mixed); the others
 #: (where the run folder is, the context generated, ...) may change, and more pairs extend the job.
@@ -75,6 +79,7 @@ class JobProgress:
     sent: int = 0
     failed: int = 0
     last_error: str = ""  # why the last failed request failed
+    retrying: str = ""  # why requests are being retried now ("" once one is answered)
 
 
 def env_id_of(run_dir: str | os.PathLike) -> str:
@@ -181,6 +186,15 @@ class AnnotationJob:
         self.context_answers: list[str] = []
         self.context_image: np.ndarray | None = None
         self._stop, self._hurry = asyncio.Event(), asyncio.Event()  # SIGTERM: stop sending; stop waiting
+        models = per_view_text({view: a.model for view, a in self.annotators.items()})
+        self.watch = ParseWatch(self.prompt.answers, self.prompt.name, models) if self.prompt else None
+        for each in self.annotators.values():
+            each.on_retry = self._on_retry
+
+    def _on_retry(self, why: str) -> None:
+        self.progress.retrying = why
+        if self.on_progress is not None:
+            self.on_progress(self.progress)
 
     def _limit_reached(self) -> bool:
         return self.settings.limit is not None and self.progress.sent >= self.settings.limit
@@ -188,8 +202,10 @@ class AnnotationJob:
     async def run(self) -> JobProgress:
         """Label every pending pair (or until ``limit`` requests were sent); returns the counters.
 
-        On SIGTERM no new request is sent, the ones in flight are stored as they arrive (for at most
-        :data:`STOP_GRACE_S` seconds; a second SIGTERM stops at once) and :class:`Terminated` is raised.
+        On SIGTERM no new request is sent, the ones in flight are stored as they arrive (for at most their
+        timeout, and :data:`STOP_GRACE_S`; a second SIGTERM stops at once) and :class:`Terminated` is raised.
+        When the replies mostly give no answer (:class:`sensei.labeling.watch.ParseWatch`) the job stops
+        too, puts the pairs they closed back to pending and raises an AnnotatorError.
         """
         restore = self._catch_sigterm()
         try:
@@ -198,6 +214,9 @@ class AnnotationJob:
             restore()
         if self._stop.is_set():
             raise Terminated()
+        if self.watch is not None and self.watch.failed():
+            reopened = self.store.reopen_unparseable(self.watch.unparseable)
+            raise self.watch.error(reopened)
         return self.progress
 
     def _catch_sigterm(self) -> Callable[[], None]:
@@ -216,18 +235,24 @@ class AnnotationJob:
         return restore
 
     def _request_stop(self) -> None:
+        if not self._stop.is_set():
+            print(f"sensei: stopping (SIGTERM): storing the replies in flight as they arrive, for up to "
+                  f"{self._grace_s():g} s; SIGTERM again to stop now", file=sys.stderr, flush=True)
         (self._hurry if self._stop.is_set() else self._stop).set()
+
+    def _grace_s(self) -> float:
+        return max([STOP_GRACE_S] + [float(getattr(a, "timeout", 0.0)) for a in self.annotators.values()])
 
     async def _grace_over(self) -> None:
         """Returns once a stop was requested and the requests in flight had their grace period."""
         await self._stop.wait()
         try:
-            await asyncio.wait_for(self._hurry.wait(), STOP_GRACE_S)
+            await asyncio.wait_for(self._hurry.wait(), self._grace_s())
         except asyncio.TimeoutError:
             pass
 
     def _stopping(self) -> bool:
-        return self._stop.is_set() or self._limit_reached()
+        return self._stop.is_set() or self._limit_reached() or (self.watch is not None and self.watch.tripped)
 
     async def _run(self) -> None:
         pending = self.store.pending()
@@ -279,7 +304,7 @@ class AnnotationJob:
         first, second = (step_b, step_a) if pair.swapped else (step_a, step_b)
         collected = dict(answered)
         for view in self.views:
-            final = _final_label(collected, self.views, pair.swapped)
+            final = final_label(collected, self.views, pair.swapped)
             if final is not None:
                 self.store.finish(pair.id, *final)
                 break
@@ -295,8 +320,11 @@ class AnnotationJob:
                 self.progress.failed += 1
                 self.progress.last_error = answer.error
                 return
+            self.progress.retrying = ""
+            if self.watch is not None:
+                self.watch.observe(pair.id, answer)
             collected[view] = answer.answer
-            final = _final_label(collected, self.views, pair.swapped)
+            final = final_label(collected, self.views, pair.swapped)
             self.store.record(pair.id, view, answer, final)
             if final is not None:
                 break
@@ -338,24 +366,12 @@ class AnnotationJob:
         annotator = self.annotators[self.views[0]]
         completions = await asyncio.gather(*(annotator.complete(messages) for _ in range(spec.samples)))
         cost = sum(c.cost for c in completions)
-        self.context_answers = [redact(c.text) for c in completions]  # a server may echo the key
+        # A server may echo the key; a description is shown with every pair, so a runaway one is cut.
+        self.context_answers = [redact(cap_text(c.text, 4 * RAW_CAP)) for c in completions]
         self.progress.spent += cost
         self.store.set_meta({"context": self.context_answers, "context_image": image_ref,
                              "context_cost": str(cost),
                              "context_tokens": [[c.prompt_tokens, c.completion_tokens] for c in completions]})
-
-
-def _final_label(collected: dict[str, int | None], views: tuple[str, ...],
-                 swapped: bool) -> tuple[str, int] | None:
-    """(status, canonical label) once the pair is decided, None while views are missing."""
-    if any(answer is None for answer in collected.values()):
-        return "invalid", 3
-    if any(view not in collected for view in views):
-        return None
-    answers = {collected[view] for view in views}
-    if len(answers) > 1:
-        return "invalid", 3
-    return "done", canonical_label(answers.pop(), swapped)
 
 
 def _item_flag(step: StepData, flag_index: int, ref: str) -> bool:

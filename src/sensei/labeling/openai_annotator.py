@@ -9,10 +9,12 @@ from an environment variable and is never logged or stored.
 
 The SDK's own retries are switched off so that every attempt is counted here: 408, 409, 429,
 5xx, timeouts and connection errors are retried with exponential backoff and jitter (honouring
-``Retry-After``), and so is a reply whose body is not valid JSON; other HTTP errors stop the job with the
-server's message. A connection error is
-recorded as the URL and the reason ("connection refused"); the key's value is registered with
-:func:`sensei.errors.redact`, so a server that echoes it never gets it printed or stored.
+``Retry-After``), and so is a 200 that holds no chat completion (malformed JSON, ``{"choices": []}``, no
+message content: :mod:`sensei.labeling.replies`); other HTTP errors stop the job with the server's
+message, and a base URL that is not http(s) fails before any request. A connection error is recorded as
+the URL and the reason ("connection refused"), and every retry is reported to ``on_retry`` (the progress
+line shows it). The key's value is registered with :func:`sensei.errors.redact`, so a server that echoes
+it never gets it printed or stored. ``api_key_env="none"`` sends no key (a local server without keys).
 """
 
 from __future__ import annotations
@@ -25,9 +27,11 @@ import os
 import random
 import threading
 import time
+import urllib.parse
 from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
 
+import httpx
 import numpy as np
 from PIL import Image
 
@@ -36,9 +40,14 @@ from sensei.labeling.annotators import Annotator, AnnotatorError, Answer, Comple
 from sensei.labeling.parse import parse_answer
 from sensei.labeling.pricing import PriceTable, load_prices
 from sensei.labeling.prompts import Message
+from sensei.labeling.replies import ProtocolFault, Reply, parse_reply
 
 RETRYABLE_STATUS = (408, 409, 429)
 IMAGE_FORMATS = ("png", "jpeg")
+#: The default key variable: when it is unset, a base URL other than OpenAI's is taken as a keyless server.
+DEFAULT_KEY_ENV = "OPENAI_API_KEY"
+#: ``--api-key-env`` values that say "this server needs no key".
+NO_KEY = ("none", "")
 
 
 def image_data_url(image: np.ndarray, image_format: str = "png", quality: int = 90) -> str:
@@ -161,14 +170,9 @@ class OpenAIAnnotator(Annotator):
 
         if detail not in ("low", "high", "auto"):
             raise ConfigError(f"--detail must be low, high or auto, got {detail!r}")
-        api_key = os.environ.get(api_key_env)
-        if not api_key:
-            if base_url is None or "api.openai.com" in base_url:
-                raise ConfigError(f"set the API key in the environment variable {api_key_env} "
-                                  "(or name another one with --api-key-env)")
-            api_key = "not-needed"  # local servers (vLLM, Ollama, llama.cpp) accept any key
-        else:
-            register_secret(api_key)  # whatever a server echoes, the key's value is never printed or stored
+        if base_url is not None:
+            check_base_url(base_url)
+        api_key = _api_key(api_key_env, base_url)
         self._model = model
         self.base_url = base_url
         self.temperature = temperature
@@ -198,40 +202,38 @@ class OpenAIAnnotator(Annotator):
         if query.conversation is None:
             raise AnnotatorError("the openai annotator needs a prompt conversation")
         messages = await to_openai_messages(query.conversation, self.detail, self.encoder)
-        response, attempts, error = await self._create(messages, self.max_tokens)
-        if response is None:
+        reply, attempts, error = await self._create(messages, self.max_tokens)
+        if reply is None:
             return Answer(None, "", attempts=attempts, error=error, started=started, finished=time.time())
-        raw = _reply_text(response)
-        prompt_tokens, completion_tokens = _usage(response)
-        return Answer(parse_answer(raw, query.answers), raw, prompt_tokens, completion_tokens,
-                      self.prices.cost(self._model, prompt_tokens, completion_tokens), attempts,
-                      started=started, finished=time.time())
+        return Answer(parse_answer(reply.text, query.answers), reply.text, reply.prompt_tokens,
+                      reply.completion_tokens, self._cost(reply), attempts, started=started, finished=time.time())
 
     async def complete(self, messages: list[Message]) -> Completion:
         max_tokens = max(self.max_tokens, 1024)  # a description, not a one-word answer
-        response, _, error = await self._create(await to_openai_messages(messages, self.detail, self.encoder),
-                                                max_tokens)
-        if response is None:
+        reply, _, error = await self._create(await to_openai_messages(messages, self.detail, self.encoder),
+                                             max_tokens)
+        if reply is None:
             raise AnnotatorError(f"the context question failed after {self.retries + 1} attempts: {error}; check the "
                                  "server and re-run the same command (the job resumes)")
-        prompt_tokens, completion_tokens = _usage(response)
-        return Completion(_reply_text(response), prompt_tokens, completion_tokens,
-                          self.prices.cost(self._model, prompt_tokens, completion_tokens))
+        return Completion(reply.text, reply.prompt_tokens, reply.completion_tokens, self._cost(reply))
 
-    async def _create(self, messages: list[dict], max_tokens: int):
-        """(response, attempts, last error); response is None once the retries are spent."""
+    def _cost(self, reply: Reply) -> float:
+        return self.prices.cost(self._model, reply.prompt_tokens, reply.completion_tokens)
+
+    async def _create(self, messages: list[dict], max_tokens: int) -> tuple[Reply | None, int, str | None]:
+        """(reply, attempts, last error); the reply is None once the retries are spent."""
         openai = self._openai
         error = ""
         for attempt in range(1, self.retries + 2):
             await self.limiter.wait()
             try:
-                # client.post (the SDK's route for raw bodies) skips its per-field typed transform,
-                # which costs more CPU than the rest of a request; same errors, same response type.
+                # The raw body, read here: the SDK's typed transform costs more CPU than the rest of a
+                # request, and its lenient model would take {"choices": []} for a reply.
                 response = await self._client.post(
-                    "/chat/completions", cast_to=self._openai.types.chat.ChatCompletion,
+                    "/chat/completions", cast_to=httpx.Response,
                     body={"model": self._model, "messages": messages, "temperature": self.temperature,
                           "max_tokens": max_tokens})
-                return response, attempt, None
+                return parse_reply(response.content), attempt, None
             except openai.APIStatusError as err:
                 if err.status_code not in RETRYABLE_STATUS and err.status_code < 500:
                     raise AnnotatorError(f"{self.base_url or 'OpenAI'} refused the request "
@@ -241,14 +243,15 @@ class OpenAIAnnotator(Annotator):
             except (openai.APITimeoutError, openai.APIConnectionError) as err:
                 error = self._connection_problem(err)
                 delay = None
-            except ValueError as err:  # a 200 whose body is not valid JSON (json.JSONDecodeError): a server hiccup
-                url = str(self._client.base_url).rstrip("/")
-                error = redact(f"{url} replied with malformed JSON ({str(err)[:120]})")
+            except ProtocolFault as err:  # a 200 with no chat completion in it: a server fault
+                error = redact(f"{str(self._client.base_url).rstrip('/')} {err}")
                 delay = None
             if attempt <= self.retries:
                 self.retried += 1
                 if delay is None:
                     delay = self.backoff * 2 ** (attempt - 1) * random.uniform(0.5, 1.0)
+                if self.on_retry is not None:
+                    self.on_retry(f"{error}; retry {attempt} of {self.retries}")
                 await asyncio.sleep(min(delay, self.max_backoff))
         return None, self.retries + 1, error
 
@@ -273,17 +276,35 @@ class OpenAIAnnotator(Annotator):
         self.encoder.close()
 
 
-def _reply_text(response) -> str:
-    if not response.choices:
-        return ""
-    return response.choices[0].message.content or ""
+def check_base_url(base_url: str) -> None:
+    """A ConfigError at once when ``base_url`` is not an http(s) URL (retrying cannot fix it)."""
+    parsed = urllib.parse.urlsplit(base_url)
+    if parsed.scheme not in ("http", "https") or not parsed.netloc:
+        example = f"http://{base_url.split('://', 1)[-1].lstrip('/')}" if base_url else "http://localhost:8000/v1"
+        raise ConfigError(f"--base-url {base_url!r} is not an http(s) URL",
+                          fix=f"write it with its scheme and host, e.g. {example}")
 
 
-def _usage(response) -> tuple[int, int]:
-    usage = getattr(response, "usage", None)
-    if usage is None:
-        return 0, 0
-    return int(usage.prompt_tokens or 0), int(usage.completion_tokens or 0)
+def _api_key(api_key_env: str, base_url: str | None) -> str:
+    """The key to send: the variable's value (registered for redaction), or a placeholder for a keyless server."""
+    to_openai = base_url is None or "api.openai.com" in base_url
+    if api_key_env.strip().lower() in NO_KEY:
+        if to_openai:
+            raise ConfigError("--api-key-env none sends no key, which the OpenAI API refuses",
+                              fix=f"name the variable that holds your key, e.g. --api-key-env {DEFAULT_KEY_ENV}")
+        return "not-needed"  # local servers (vLLM, Ollama, llama.cpp) accept any key
+    api_key = os.environ.get(api_key_env)
+    if api_key:
+        register_secret(api_key)  # whatever a server echoes, the key's value is never printed or stored
+        return api_key
+    if to_openai:
+        raise ConfigError(f"set the API key in the environment variable {api_key_env} "
+                          "(or name another one with --api-key-env)")
+    if api_key_env != DEFAULT_KEY_ENV:  # named on purpose: sending a placeholder would read as a wrong key
+        raise ConfigError(f"--api-key-env {api_key_env}: the environment variable {api_key_env} is not set",
+                          fix=f"export {api_key_env}=YOUR_KEY first, or pass --api-key-env none for a server "
+                              "that needs no key")
+    return "not-needed"
 
 
 def _retry_after(err) -> float | None:

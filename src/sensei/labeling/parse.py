@@ -38,3 +38,26 @@ def canonical_label(answer: int, swapped: bool) -> int:
     if swapped and answer in (0, 1):
         return 1 - answer
     return answer
+
+
+def final_label(collected: dict[str, int | None], views: tuple[str, ...],
+                swapped: bool) -> tuple[str, int] | None:
+    """(status, canonical label) of a pair once its views' answers decide it (invalid: one did not parse, or
+    they disagree), None while views are missing; ``collected``: view -> answer as presented (None: unparseable)."""
+    if any(answer is None for answer in collected.values()):
+        return "invalid", 3
+    if any(view not in collected for view in views):
+        return None
+    answers = {collected[view] for view in views}
+    if len(answers) > 1:
+        return "invalid", 3
+    return "done", canonical_label(answers.pop(), swapped)
+
+
+#: What each answer means, as the prompts put it.
+ANSWER_MEANINGS = {0: "the first image", 1: "the second image", 2: "both", 3: "no clue"}
+
+
+def answer_format(allowed: tuple[int, ...] = (0, 1, 2, 3)) -> str:
+    """The reply the prompts ask for, in words: ``"one digit: 0 (the first image), 1 (...) ..."``."""
+    return "one digit: " + ", ".join(f"{a} ({ANSWER_MEANINGS.get(a, 'answer')})" for a in allowed)

@@ -6,6 +6,7 @@ The CLI (``sensei annotate``), the Python API (``sensei.annotate``) and the pipe
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from pathlib import Path
 
@@ -25,6 +26,7 @@ from sensei.labeling.job import (
 from sensei.labeling.local import TransformersAnnotator
 from sensei.labeling.pricing import estimate, load_prices
 from sensei.labeling.prompts import PromptTemplate, default_prompt, load_prompt
+from sensei.labeling.replies import one_line
 from sensei.labeling.store import LabelStore, job_path
 from sensei.progress import ProgressBar
 from sensei.results import AnnotateResult
@@ -47,9 +49,21 @@ def _max_tokens(cfg: AnnotateConfig, prompt: PromptTemplate | None) -> int:
     return cfg.max_tokens or max(16, 2 * (prompt.expected_completion_tokens if prompt else 0))
 
 
+#: Env families whose steps carry no privileged state (sensei.envs.gym_generic: oracle_score is always 0).
+NO_ORACLE_FAMILIES = ("gym",)
+
+
 def _check_run(run_dir: Path) -> None:
     if not (run_dir / paths.REPLAY_DIR).exists():
         raise SenseiError(f"{run_dir} has no {paths.REPLAY_DIR}/ folder: pass a run folder written by `sensei collect`")
+
+
+def _check_oracle(cfg: AnnotateConfig, env_id: str) -> None:
+    """The oracle reads privileged state; on an env without it every pair would be a tie, silently."""
+    if cfg.annotator == "oracle" and env_id.partition(":")[0] in NO_ORACLE_FAMILIES:
+        raise ConfigError(f"--annotator oracle needs an env with privileged state, and {env_id} has none "
+                          "(its oracle score is 0 at every step)",
+                          fix="label with a VLM instead: --annotator openai --base-url URL --model MODEL")
 
 
 def view_models(cfg: AnnotateConfig) -> dict[str, str]:
@@ -88,32 +102,56 @@ def make_annotators(cfg: AnnotateConfig, max_tokens: int) -> Annotators:
     return {view: by_model[model] for view, model in models.items()}
 
 
-def run_annotation(run_dir: Path, cfg: AnnotateConfig, env_id: str | None = None, log=print) -> AnnotateResult:
-    """Label the job's pending pairs (creating or extending the job first); returns an AnnotateResult."""
+def run_annotation(run_dir: Path, cfg: AnnotateConfig, env_id: str | None = None, log=print,
+                   reask_unparseable: bool = False) -> AnnotateResult:
+    """Label the job's pending pairs (creating or extending the job first); returns an AnnotateResult.
+
+    ``reask_unparseable`` first puts the pairs that ended invalid through an unparseable reply back to
+    pending (only their unparseable views are asked, and paid for, again). A job that fails before
+    anything was answered leaves no label store behind.
+    """
     _check_run(run_dir)
     settings = job_settings(cfg)
     env_id = env_id or env_id_of(run_dir)
+    _check_oracle(cfg, env_id)
     prompt = _prompt(cfg, env_id)
     view_models(cfg)  # a per-view model list that does not fit the views fails before any work
     annotator = make_annotators(cfg, _max_tokens(cfg, prompt))
-    # One process per job (two would pay for the same pairs twice); SIGTERM commits what was answered.
-    with guard.hold(job_path(run_dir, settings.job).parent, "annotation job"), guard.sigterm_as_interrupt():
-        store, added = open_job(run_dir, settings, annotator, prompt, env_id)
-        try:
-            counts = store.counts()
-            total = sum(counts.values())
-            log(f"job {settings.job}: {total} pairs ({added} new, {counts['pending']} to label) -> {store.path}")
-            if total < cfg.pairs:
-                log(f"note: the replay holds only {total} distinct pairs for these settings")
-            result = _run_with_progress(run_dir, store, annotator, prompt, settings, counts, cfg.progress)
-            counts = store.counts()
-        finally:
-            store.close()
+    folder = job_path(run_dir, settings.job).parent
+    new_job = not job_path(run_dir, settings.job).exists()
+    empty = False
+    try:
+        # One process per job (two would pay for the same pairs twice); SIGTERM commits what was answered.
+        with guard.hold(folder, "annotation job"), guard.sigterm_as_interrupt():
+            store, added = open_job(run_dir, settings, annotator, prompt, env_id)
+            failed = True
+            try:
+                if reask_unparseable:
+                    log(f"job {settings.job}: {store.reopen_unparseable()} pairs with an unparseable reply to "
+                        "ask again")
+                counts = store.counts()
+                total = sum(counts.values())
+                log(f"job {settings.job}: {total} pairs ({added} new, {counts['pending']} to label) -> {store.path}")
+                if total < cfg.pairs:
+                    log(f"note: the replay holds only {total} distinct pairs for these settings")
+                result = _run_with_progress(run_dir, store, annotator, prompt, settings, counts, cfg.progress)
+                counts = store.counts()
+                failed = result.failed > 0
+            finally:
+                empty = failed and new_job and not store.holds_answers()
+                store.close()
+                if empty:  # nothing paid for is lost, and distill finds no store in the way
+                    _remove_store(store.path)
+    finally:
+        if empty and folder.is_dir() and not any(p.name != paths.LOCK_FILE for p in folder.iterdir()):
+            shutil.rmtree(folder, ignore_errors=True)
     log(f"done {counts['done']}, invalid {counts['invalid']}, pending {counts['pending']}; "
         f"{result.sent} requests sent, {result.failed} failed; spent ${result.spent:.4f}")
     if result.failed:
         log(redact(f"last failure: {result.last_error}"))
-    if counts["pending"]:
+    if empty:
+        log(f"no request was answered: the job's label store was removed ({store.path})")
+    elif counts["pending"]:
         log("re-run the same command to label the pending pairs")
     return AnnotateResult(Path(store.path), counts["done"], counts["invalid"], counts["pending"],
                           result.sent, result.failed, result.spent)
@@ -127,7 +165,8 @@ def _run_with_progress(run_dir: Path, store: LabelStore, annotator: Annotators, 
 
         def on_progress(p: JobProgress) -> None:
             rate = (p.closed - closed_before) / max(time.monotonic() - start, 1e-9)
-            bar.update(completed=p.closed, rate=f"{rate:.1f} pairs/s", spent=f"${p.spent:.4f}")
+            bar.update(completed=p.closed, rate=f"{rate:.1f} pairs/s", spent=f"${p.spent:.4f}",
+                       status=redact(f"retrying: {p.retrying}") if p.retrying else "")
 
         return run_job(run_dir, store, annotator, prompt, settings, on_progress if bar.enabled else None)
 
@@ -201,6 +240,14 @@ def print_report(run_dir: Path, job: str, log=print) -> None:
     log(f"requests: {report['requests']} ({report['retries']} retries, {report['unparseable']} unparseable, "
         f"{report['failed']} failed); tokens {report['prompt_tokens']:,} prompt + "
         f"{report['completion_tokens']:,} completion; cost ${report['cost'] + context_cost:.4f}")
+    if report["unparseable_sample"] is not None:
+        log(f"unparseable replies: {report['unparseable']} ({report['unparseable_pairs']} pairs invalid, "
+            f"re-ask them with --reask-unparseable), e.g. {one_line(redact(report['unparseable_sample']))!r}")
     if len(report["by_model"]) > 1:
         log("cost by model: " + ", ".join(f"{model} ${row['cost']:.4f} ({row['requests']} requests)"
                                           for model, row in report["by_model"].items()))
+
+
+def _remove_store(path: Path) -> None:
+    for leftover in (path, *(path.with_name(path.name + suffix) for suffix in ("-wal", "-shm", "-journal"))):
+        leftover.unlink(missing_ok=True)

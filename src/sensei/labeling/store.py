@@ -10,7 +10,7 @@ Distillation opens the store read-only and reads meta ``train_view`` and the don
 ``run_dir`` only for a store kept outside a run folder, so a copied run reads its own replay); labels
 are canonical (0 = a more interesting, 1 = b, 2 = both/equal, 3 = no clue/unparseable). A pair ends
 ``invalid`` (label 3) when a reply was unparseable or two views disagreed. Meta ``models`` (JSON) is the
-model of each view.
+model of each view. A reply is stored cut to :data:`sensei.labeling.replies.RAW_CAP` characters.
 """
 
 from __future__ import annotations
@@ -27,6 +27,8 @@ from pathlib import Path
 from sensei.errors import SenseiError, StorageError, os_error_message, redact
 from sensei.labeling.annotators import Answer
 from sensei.labeling.pairs import PairRef
+from sensei.labeling.replies import cap_text
+from sensei.labeling.store_report import REASKED, UNPARSEABLE, job_report
 from sensei.paths import ANNOTATIONS_DIR, QUARANTINE_DIR, label_store_paths
 from sensei.paths import label_store_path as job_path  # noqa: F401 (re-exported)
 from sensei.utils import ensure_dir
@@ -51,8 +53,6 @@ CREATE INDEX IF NOT EXISTS pairs_status ON pairs(status);
 CREATE INDEX IF NOT EXISTS requests_pair ON requests(pair_id);
 """
 
-# A request row whose error is this was answered but the reply could not be parsed.
-UNPARSEABLE = "unparseable"
 
 
 @dataclass(frozen=True)
@@ -175,9 +175,9 @@ class LabelStore:
             self.db.execute(
                 "INSERT INTO requests (pair_id, view, answer, raw, prompt_tokens, completion_tokens, cost,"
                 " attempts, error, started, finished) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                (pair_id, view, answer.answer, redact(answer.raw), answer.prompt_tokens, answer.completion_tokens,
-                 answer.cost, answer.attempts, None if error is None else redact(error), answer.started,
-                 answer.finished))
+                (pair_id, view, answer.answer, redact(cap_text(answer.raw)), answer.prompt_tokens,
+                 answer.completion_tokens, answer.cost, answer.attempts, None if error is None else redact(error),
+                 answer.started, answer.finished))
             if final is not None:
                 self._finish(pair_id, *final)
 
@@ -201,40 +201,30 @@ class LabelStore:
         return float(self.db.execute("SELECT COALESCE(SUM(cost), 0) FROM requests").fetchone()[0])
 
     def report(self) -> dict:
-        """Counts, labels, position bias, agreement, tokens and cost of the job."""
-        db = self.db
-        labels = dict(db.execute("SELECT label, COUNT(*) FROM pairs WHERE status = 'done' GROUP BY label"))
-        answers = dict(db.execute("SELECT answer, COUNT(*) FROM requests WHERE answer IS NOT NULL GROUP BY answer"))
-        first, second = answers.get(0, 0), answers.get(1, 0)
-        req = db.execute(
-            "SELECT COUNT(*), COALESCE(SUM(prompt_tokens), 0), COALESCE(SUM(completion_tokens), 0),"
-            " COALESCE(SUM(cost), 0), COALESCE(SUM(attempts), 0),"
-            " SUM(error = ?), SUM(error IS NOT NULL AND error != ?) FROM requests",
-            (UNPARSEABLE, UNPARSEABLE)).fetchone()
-        # Invalid pairs whose every reply parsed were closed because their views disagreed.
-        disagree = db.execute(
-            "SELECT COUNT(*) FROM pairs p WHERE status = 'invalid' AND NOT EXISTS"
-            " (SELECT 1 FROM requests r WHERE r.pair_id = p.id AND r.answer IS NULL)").fetchone()[0]
-        meta = self.meta()
-        views = json.loads(meta.get("views", '["main"]'))
-        counts = self.counts()
-        by_model = self._cost_by_model(meta, views)
-        multi_view_closed = counts["done"] + disagree
-        unparseable_pairs = counts["invalid"] - disagree
-        return {
-            "pairs": counts,
-            "labels": {str(k): v for k, v in sorted(labels.items())},
-            "answers_as_presented": {str(k): v for k, v in sorted(answers.items())},
-            "first_share": first / (first + second) if first + second else None,
-            "second_share": second / (first + second) if first + second else None,
-            "requests": req[0], "prompt_tokens": req[1], "completion_tokens": req[2], "cost": req[3],
-            "retries": req[4] - req[0], "unparseable": req[5] or 0, "failed": req[6] or 0,
-            "unparseable_pairs": unparseable_pairs, "disagreeing_pairs": disagree if len(views) > 1 else 0,
-            "view_agreement": (counts["done"] / multi_view_closed
-                               if len(views) > 1 and multi_view_closed else None),
-            "by_model": by_model,
-            "meta": meta,
-        }
+        """Counts, labels, position bias, agreement, why pairs are invalid, tokens and cost of the job
+        (:func:`sensei.labeling.store_report.job_report`)."""
+        return job_report(self.db, self.meta(), self.counts(), self.models())
+
+    def holds_answers(self) -> bool:
+        """Whether anything was answered into this store (a reply, parsed or not, or a context answer)."""
+        row = self.db.execute("SELECT 1 FROM requests WHERE error IS NULL OR error IN (?, ?) LIMIT 1",
+                              (UNPARSEABLE, REASKED)).fetchone()
+        return row is not None or "context" in self.meta()
+
+    def reopen_unparseable(self, pair_ids: Iterable[int] | None = None) -> int:
+        """Put the pairs that ended invalid through an unparseable reply (not through two views disagreeing)
+        back to pending, all of them or those of ``pair_ids``; returns how many. Their unparseable requests
+        are marked :data:`REASKED`, so only those views are asked again (and paid for)."""
+        wanted = None if pair_ids is None else set(pair_ids)
+        with self._transaction():
+            ids = [i for (i,) in self.db.execute(
+                "SELECT DISTINCT p.id FROM pairs p JOIN requests r ON r.pair_id = p.id"
+                " WHERE p.status = 'invalid' AND r.error = ?", (UNPARSEABLE,)) if wanted is None or i in wanted]
+            self.db.executemany("UPDATE requests SET error = ? WHERE pair_id = ? AND error = ?",
+                                [(REASKED, i, UNPARSEABLE) for i in ids])
+            self.db.executemany("UPDATE pairs SET status = 'pending', label = NULL, updated = ? WHERE id = ?",
+                                [(time.time(), i) for i in ids])
+        return len(ids)
 
     def models(self) -> dict[str, str]:
         """The model of each view (meta ``models``; stores written before it: meta ``model`` for all)."""
@@ -243,25 +233,6 @@ class LabelStore:
         if "models" in meta:
             return dict(json.loads(meta["models"]))
         return {view: meta.get("model", "") for view in views}
-
-    def _cost_by_model(self, meta: dict[str, str], views: list[str]) -> dict[str, dict[str, float]]:
-        """Requests, tokens and USD per model; the context question is the first view's model's."""
-        models = self.models()
-        out: dict[str, dict[str, float]] = {}
-        for view, n, prompt_tokens, completion_tokens, cost in self.db.execute(
-                "SELECT view, COUNT(*), COALESCE(SUM(prompt_tokens), 0), COALESCE(SUM(completion_tokens), 0),"
-                " COALESCE(SUM(cost), 0) FROM requests GROUP BY view"):
-            row = out.setdefault(models.get(view, view), {"requests": 0, "prompt_tokens": 0,
-                                                          "completion_tokens": 0, "cost": 0.0})
-            row["requests"] += n
-            row["prompt_tokens"] += prompt_tokens
-            row["completion_tokens"] += completion_tokens
-            row["cost"] += cost
-        if "context_cost" in meta and views:
-            first = models.get(views[0], views[0])
-            row = out.setdefault(first, {"requests": 0, "prompt_tokens": 0, "completion_tokens": 0, "cost": 0.0})
-            row["cost"] += float(meta["context_cost"])
-        return out
 
     def __enter__(self) -> LabelStore:
         return self
@@ -329,7 +300,7 @@ def _connect_readonly(path: Path) -> sqlite3.Connection:
         db.execute("SELECT 1 FROM pairs LIMIT 1")
         db.execute("SELECT 1 FROM meta LIMIT 1")
     except sqlite3.DatabaseError as err:
-        raise _unreadable(path, err) from err
+        raise _unreadable(path, err, reading=True) from err
     return db
 
 
@@ -340,10 +311,14 @@ def _check_integrity(db: sqlite3.Connection, path: Path) -> None:
         raise sqlite3.DatabaseError(f"integrity check: {result}")
 
 
-def _unreadable(path: Path, err: Exception | str) -> SenseiError:
+def _unreadable(path: Path, err: Exception | str, reading: bool = False) -> SenseiError:
+    """The error for a store that cannot be opened; ``reading``: opened to read (distill), where --job
+    means nothing, so the fix names --labels."""
     run_dir = path.parents[2] if path.parent.parent.name == ANNOTATIONS_DIR else None
+    other = "pass --labels with another label store" if reading else "pass --job NEW_NAME"
     fix = (f"`sensei doctor {run_dir} --fix` moves it to {run_dir / QUARANTINE_DIR}/ so that the job starts again, "
-           "or pass --job NEW_NAME" if run_dir else "restore it, or annotate into a new job (--job NEW_NAME)")
+           f"or {other}" if run_dir else
+           f"restore it, or {other if reading else 'annotate into a new job (--job NEW_NAME)'}")
     return SenseiError(f"label store {path} is not a readable SQLite label store ({err})", fix=fix)
 
 

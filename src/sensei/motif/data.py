@@ -23,6 +23,7 @@ import numpy as np
 from sensei.data.reader import try_read_steps
 from sensei.errors import SenseiError
 from sensei.labeling.store import LabelStore
+from sensei.labeling.store_report import invalid_summary
 from sensei.paths import ANNOTATIONS_DIR, MOTIF_SPLIT_FILE, REPLAY_DIR
 from sensei.utils import atomic_write_text
 
@@ -174,8 +175,10 @@ def load_preferences(label_paths: list[str | os.PathLike], run_dir: str | os.Pat
         warnings.warn(f"{resized} frames had another size than the first ({frames[0].shape[:2]}) and were "
                       "resized to it", SkippedLabelWarning, stacklevel=2)
     if not labels:
-        raise SenseiError(f"no usable labelled pairs in {', '.join(map(str, label_paths))} "
-                          "(need status 'done' and label 0, 1 or 2); annotate first")
+        reports = {path: _report(path) for path in label_paths}
+        found = "; ".join(f"{path}: {invalid_summary(report)}" for path, report in reports.items())
+        raise SenseiError(f"no usable labelled pairs (status 'done', label 0, 1 or 2) in {found}",
+                          fix=_no_labels_fix(list(reports.values()), sources))
     have_vector = [v is not None for v in vectors]
     if any(have_vector) and not all(have_vector):
         warnings.warn("some steps carry a 'vector' and others do not: training on frames alone",
@@ -184,6 +187,23 @@ def load_preferences(label_paths: list[str | os.PathLike], run_dir: str | os.Pat
     return PreferenceData(np.stack(frames).astype(np.uint8), stacked_vectors,
                           np.asarray(index_a, np.int64), np.asarray(index_b, np.int64),
                           np.asarray(labels, np.int64), keys, sources, skipped)
+
+
+def _report(path: str | os.PathLike) -> dict[str, Any]:
+    with LabelStore(path, readonly=True) as store:
+        return store.report()
+
+
+def _no_labels_fix(reports: list[dict[str, Any]], sources: list[dict[str, Any]]) -> str:
+    """What to do when no store gave a usable pair, from why their pairs are not usable."""
+    runs = sorted({s["run_dir"] for s in sources})
+    run = runs[0] if len(runs) == 1 else "RUN_DIR"
+    if any(r["unparseable_pairs"] for r in reports):
+        return (f"the model's replies gave no answer: make it answer with one digit (another model or --prompt), "
+                f"then re-ask those pairs with `sensei annotate {run} --reask-unparseable`")
+    if any(r["pairs"]["pending"] for r in reports):
+        return f"label the pending pairs: re-run `sensei annotate {run}` with the same settings"
+    return f"annotate more pairs (`sensei annotate {run} --pairs N`)"
 
 
 def _warn_skipped(label_path: Path, reasons: list[str]) -> None:

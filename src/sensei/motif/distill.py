@@ -9,6 +9,7 @@ from pathlib import Path
 from sensei import guard
 from sensei.config import DistillConfig
 from sensei.errors import SenseiError
+from sensei.labeling.store import LabelStore
 from sensei.motif.data import load_preferences
 from sensei.motif.grid import grid_search
 from sensei.motif.train import train_reward_model
@@ -25,11 +26,7 @@ def distill(run_dir: str | os.PathLike[str], label_paths: list[str | os.PathLike
     cfg = cfg or DistillConfig()
     run_dir = Path(run_dir)
     if not label_paths:
-        found = find_label_stores(run_dir)
-        if len(found) != 1:
-            listed = ", ".join(map(str, found)) or "none"
-            raise SenseiError(f"pass --labels: {run_dir / ANNOTATIONS_DIR} holds {len(found)} label stores ({listed})")
-        label_paths = found
+        label_paths = _the_label_store(run_dir)
     out_dir = Path(out_dir) if out_dir is not None else run_dir / MOTIF_DIR
     with warnings.catch_warnings():
         warnings.simplefilter("always")
@@ -40,3 +37,26 @@ def distill(run_dir: str | os.PathLike[str], label_paths: list[str | os.PathLike
             best, _ = grid_search(data, out_dir, cfg, workers=workers, progress=progress)
             return best
         return train_reward_model(data, out_dir, cfg, progress=progress)
+
+
+def _the_label_store(run_dir: Path) -> list[Path]:
+    """The run's label store: the only one, or the only one of several that holds labels."""
+    found = find_label_stores(run_dir)
+    if not found:
+        raise SenseiError(f"{run_dir} has no label store ({run_dir / ANNOTATIONS_DIR}/JOB/labels.sqlite)",
+                          fix=f"run `sensei annotate {run_dir}` first, or pass --labels PATH")
+    if len(found) == 1:
+        return found
+    labelled = [path for path in found if _holds_labels(path)]
+    if len(labelled) == 1:
+        return labelled
+    listed = ", ".join(map(str, labelled or found))
+    what = f"{len(labelled)} of them hold labels" if labelled else "none of them holds labels yet"
+    raise SenseiError(f"{run_dir / ANNOTATIONS_DIR} holds {len(found)} label stores and {what} ({listed})",
+                      fix="pass --labels PATH (one or more)" if labelled else
+                      f"label pairs with `sensei annotate {run_dir}` first")
+
+
+def _holds_labels(path: Path) -> bool:
+    with LabelStore(path, readonly=True) as store:
+        return bool(store.done_pairs())
