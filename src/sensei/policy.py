@@ -72,8 +72,7 @@ class Policy:
         the next step. ``state=None`` or ``episode_start`` true starts a new episode."""
         import torch
 
-        image = np.asarray(observation["image"])
-        single = image.ndim == 3
+        single = self._check_observation(observation)
         obs = {k: np.array(v)[None] if single else np.array(v) for k, v in observation.items()}  # writable copies
         n = obs["image"].shape[0]
         if state is None:
@@ -96,6 +95,34 @@ class Policy:
         if single:
             return env_actions[0], state
         return (np.asarray(env_actions) if self.codec.discrete else np.stack(env_actions)), state
+
+    def _check_observation(self, observation: Any) -> bool:
+        """Whether ``observation`` is one env's (True) or a batch (False); a SenseiError naming the expected
+        keys and shapes when it is neither (e.g. the raw image of the user's own env)."""
+        spaces = dict(getattr(self.observation_space, "spaces", {}))
+        expected = ", ".join(f"{key!r}: {getattr(space, 'dtype', '')} {tuple(space.shape or ())}"
+                             for key, space in spaces.items())
+        fix = ("pass what the env of policy.make_env() returns (sensei's own observation dict, not the wrapped "
+               "env's raw observation or frame), one at a time or stacked on a leading batch axis")
+        if not hasattr(observation, "keys"):
+            shape = f" of shape {np.shape(observation)}" if np.ndim(observation) else ""
+            raise SenseiError(f"predict takes an observation dict {{{expected}}}, got a "
+                              f"{type(observation).__name__}{shape}", fix=fix)
+        missing = [key for key in spaces if key not in observation]
+        if missing:
+            raise SenseiError(f"the observation has no {', '.join(map(repr, missing))} (keys: "
+                              f"{sorted(observation.keys())}); predict takes {{{expected}}}", fix=fix)
+        singles = set()
+        for key, space in spaces.items():
+            shape, want = np.shape(observation[key]), tuple(space.shape or ())
+            if shape != want and shape[1:] != want:
+                raise SenseiError(f"observation {key!r} has shape {shape}, expected {want} (one step) or "
+                                  f"(N, {', '.join(map(str, want))}) (a batch); predict takes {{{expected}}}", fix=fix)
+            singles.add(shape == want)
+        if len(singles) > 1:
+            shapes = {key: np.shape(observation[key]) for key in spaces}
+            raise SenseiError(f"the observation mixes one step and a batch ({shapes})", fix=fix)
+        return singles.pop() if singles else True
 
     def __repr__(self) -> str:
         steps = self.counters.get("env_steps")

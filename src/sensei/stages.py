@@ -94,17 +94,22 @@ class StageTracker:
         """Write settings and completed stages atomically."""
         atomic_write_text(self.path, json.dumps({"settings": self.settings, "done": self.done}, indent=1))
 
-    def run(self, stages: list[tuple[str, Callable[[], None]]]) -> None:
-        """Run every stage not yet complete, in order, marking each done as it finishes."""
+    def run(self, stages: list[tuple[str, Callable[[], None]]], skip: dict[str, str] | None = None) -> None:
+        """Run every stage not yet complete, in order, marking each done as it finishes; a stage in ``skip``
+        (name -> why) has nothing to do with these settings and is marked done without running."""
         for name, stage in stages:
             prefix = f"[{self.label}:{name}]"
             if name in self.done:
                 if self.announce_skips:
                     print(f"{prefix} complete, skipped", flush=True)
                 continue
-            print(f"{prefix} running", flush=True)
+            if name in (skip or {}):
+                print(f"{prefix} not needed ({(skip or {})[name]})", flush=True)
+            else:
+                print(f"{prefix} running", flush=True)
             try:
-                stage()
+                if name not in (skip or {}):
+                    stage()
             except SenseiError as err:
                 raise SenseiError(f"{self.label} stage {name!r} failed: {err} "
                                   "(fix the cause and re-run; finished stages are kept)") from err
@@ -152,7 +157,8 @@ class Pipeline:
         """Run every stage not yet complete; returns the report's path and the run folders."""
         ensure_dir(self.root)
         with guard.hold(self.root, "pipeline folder"), guard.sigterm_as_interrupt():  # its stages lock their own
-            self.tracker.run([(name, getattr(self, f"_stage_{name}")) for name in STAGES])
+            skip = {} if self.cfg.pipeline.finetune_steps > 0 else {"finetune": "--finetune-steps 0"}
+            self.tracker.run([(name, getattr(self, f"_stage_{name}")) for name in STAGES], skip=skip)
         seeds = self.cfg.pipeline.seeds
         finetune = ({m: [self.finetune_dir(m, s) for s in seeds] for m in self.methods() + ["scratch"]}
                     if self.cfg.pipeline.finetune_steps > 0 else {})

@@ -1,7 +1,8 @@
 """Any registered gymnasium env with ``rgb_array`` rendering, under the sensei env contract.
 
 Ids are ``gym:<gymnasium id>``, e.g. ``gym:CartPole-v1``; ``gym:<module>:<id>`` imports
-``module`` first, for envs that register themselves on import. The env is built with
+``module`` first (it must be importable: on ``PYTHONPATH`` or installed), for envs that register
+themselves on import, such as your own (README, "Your own environment"). The env is built with
 ``gymnasium.make(id, render_mode="rgb_array")`` (``max_steps`` becomes its
 ``max_episode_steps``) and keeps its own action space and reward.
 
@@ -62,9 +63,17 @@ def _registered_id(name: str) -> str:
         try:
             importlib.import_module(module)
         except ImportError as err:
-            raise EnvError(f"gym:{name}: cannot import {module!r} ({err})") from err
+            raise EnvError(f"gym:{name}: cannot import {module!r} ({err})",
+                           fix=f"put the folder that holds {module.replace('.', '/')}.py on PYTHONPATH, or pip install "
+                               "its package") from err
     if env_id not in gym.registry:
-        raise EnvError(f"no gymnasium env registered as {env_id!r}{did_you_mean(env_id, gym.registry, prefix='gym:')}")
+        if module:
+            raise EnvError(f"no gymnasium env registered as {env_id!r} after importing {module!r}"
+                           f"{did_you_mean(env_id, gym.registry, prefix=f'gym:{module}:')}",
+                           fix=f"check the id that {module} passes to gymnasium.register")
+        raise EnvError(f"no gymnasium env registered as {env_id!r}{did_you_mean(env_id, gym.registry, prefix='gym:')}",
+                       fix="for an env of your own write gym:MODULE:ID, where importing MODULE (on PYTHONPATH, or "
+                           "installed) registers ID")
     return env_id
 
 

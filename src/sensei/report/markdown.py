@@ -64,6 +64,11 @@ def runs_table(runs: Runs) -> list[str]:
     return lines + [""]
 
 
+def table_row(cells: list[str]) -> str:
+    """One markdown table row: ``| a | b |`` (as many cells as given, so header and separator agree)."""
+    return "| " + " | ".join(cells) + " |"
+
+
 def mean_spread(values: np.ndarray) -> str:
     """``mean ± std`` over seeds; the mean alone for one seed (there is no spread to show)."""
     values = np.asarray(values, float)
@@ -76,26 +81,26 @@ def write_report(runs: Runs, out_dir: str | os.PathLike, title: str = "sensei re
     """Write ``out_dir/report.md`` with its PNGs beside it; returns the report's path."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    bars = plot_interactions(runs, out_dir / "interactions.png")
+    names = sorted({n for dirs in runs.values() for d in dirs for n in interaction_totals(d)})
+    bars = plot_interactions(runs, out_dir / "interactions.png") if names else None  # no empty chart
     curves = plot_curves(runs, out_dir / "task_reward.png")
     lines = [f"# {title}", ""]
     lines += runs_table(runs)
     lines += list(notes or [])
     if notes:
         lines.append("")
-    names = sorted({n for dirs in runs.values() for d in dirs for n in interaction_totals(d)})
     one_seed = all(len(dirs) < 2 for dirs in runs.values())
     lines += ["## Interactions during exploration (" + ("one seed each" if one_seed else "mean ± std over seeds")
               + ")", ""]
-    lines += ["| method | seeds | episodes | " + " | ".join(names) + " |",
-              "|---|---|---|" + "---|" * len(names)]
+    lines += [table_row(["method", "seeds", "episodes", *names]), table_row(["---"] * (3 + len(names)))]
     for method, dirs in runs.items():
         totals = [interaction_totals(d) for d in dirs]
         episodes = [len(episode_records(d)) for d in dirs]
         cells = [mean_spread(np.array([t.get(n, 0) for t in totals], float)) for n in names]
-        lines.append(f"| {method} | {len(dirs)} | {int(np.sum(episodes))} | " + " | ".join(cells) + " |")
-    lines += ["", f"![interactions]({bars.name})", "", "## Task reward during exploration", "",
-              f"![task reward]({curves.name})", ""]
+        lines.append(table_row([method, str(len(dirs)), str(int(np.sum(episodes))), *cells]))
+    lines += [""] + ([f"![interactions]({bars.name})", ""] if bars is not None else
+                     ["The env reports no interactions (`env.interaction_names` is empty), so there is no chart.", ""])
+    lines += ["## Task reward during exploration", "", f"![task reward]({curves.name})", ""]
     for caption, image in (extra_images or {}).items():
         image = Path(image)
         lines += [f"## {caption}", "", f"![{caption}]({os.path.relpath(image, out_dir)})", ""]
