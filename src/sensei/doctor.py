@@ -26,7 +26,7 @@ from pathlib import Path
 from sensei import paths
 from sensei.config import from_dict, read_config, save_config
 from sensei.errors import ConfigError, SenseiError
-from sensei.rundir import RunFolder, load_checkpoint
+from sensei.rundir import RunFolder, load_checkpoint, manifest_problem
 
 FIX_QUARANTINE = f"move it to {paths.QUARANTINE_DIR}/"
 
@@ -84,9 +84,13 @@ def check_run_dir(run_dir: Path) -> tuple[int, list[Finding]]:
         if path.exists():
             checked += 1
             try:
-                json.loads(path.read_text())
+                content = json.loads(path.read_text())
             except (OSError, ValueError) as err:
                 findings.append(_quarantine_finding(run_dir, path, f"not valid JSON ({err})"))
+                continue
+            problem = manifest_problem(content) if name == paths.RUN_INFO_FILE else None
+            if problem is not None:
+                findings.append(_quarantine_finding(run_dir, path, f"not a valid run manifest: {problem}"))
 
     n, more, acted = _check_chunks(run_dir)
     checked, findings = checked + n, findings + more

@@ -74,6 +74,18 @@ def warn(message: str) -> None:
     print(f"sensei: warning: {redact(message)}", file=sys.stderr, flush=True)
 
 
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+
+
+def show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A ``warnings.showwarning`` that prints ``sensei: warning: ...`` (one redacted line, no source line);
+    the CLI installs it, so a library's UserWarning reads like sensei's own."""
+    text = _ANSI.sub("", str(message)).strip()
+    text = re.sub(r"^WARN:\s*", "", text)  # gymnasium's prefix
+    name = getattr(category, "__name__", "Warning")
+    warn(text if name in ("UserWarning", "SkippedLabelWarning") else f"{text} ({name})")
+
+
 class SenseiError(Exception):
     """Base class for errors a user can act on: ``problem`` says what is wrong, ``fix`` (optional) what
     to do about it. The CLI prints ``problem; fix`` as one line."""

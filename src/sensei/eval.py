@@ -45,6 +45,7 @@ def load_agent(run_dir: str | os.PathLike, cfg: Config | None = None):
     from sensei.envs.base import make_env
 
     folder = RunFolder(run_dir)
+    cfg_given = cfg
     if cfg is None:
         if not (folder / paths.CONFIG_FILE).exists():
             raise SenseiError(f"{run_dir} is not a run folder (no {paths.CONFIG_FILE})",
@@ -57,7 +58,16 @@ def load_agent(run_dir: str | os.PathLike, cfg: Config | None = None):
     env = make_env(cfg.env.id, max_steps=cfg.env.max_steps, obs=cfg.env.obs, **cfg.env.kwargs)
     try:
         agent = Agent(env.observation_space, env.action_space, cfg)
-        agent.load_checkpoint_state(state["agent"])
+        try:
+            agent.load_checkpoint_state(state["agent"])
+        except SenseiError as err:  # the agent's own words name no file
+            checkpoint = state.get("file", folder.latest)
+            raise SenseiError(f"{checkpoint} does not match the config it is loaded with "
+                              f"({folder / paths.CONFIG_FILE if cfg_given is None else 'the config passed'}): "
+                              f"{err.problem}",
+                              fix="put back the config.yaml the run was trained with (the checkpoint keeps a copy: "
+                                  "sensei.load_policy reads it), or move that checkpoint aside if it came from "
+                                  "another run") from err
     except BaseException:
         env.close()
         raise

@@ -98,8 +98,11 @@ def explore(run_dir: Folder, cfg: Config | None = None, *, motif: Folder, behavi
                           f"got {behavior!r}; use `sensei train --behavior {behavior}`")
     motif = Path(motif)
     if not (motif / paths.MOTIF_METADATA_FILE).exists():
-        raise SenseiError(f"{motif} is not a reward model folder (no {paths.MOTIF_METADATA_FILE}); "
-                          "run `sensei distill` first")
+        inner = motif / paths.MOTIF_DIR
+        found = (inner / paths.MOTIF_METADATA_FILE).exists()
+        fix = (f"pass --motif {inner} (the reward model inside that run)" if found
+               else "run `sensei distill` first")
+        raise SenseiError(f"{motif} is not a reward model folder (no {paths.MOTIF_METADATA_FILE})", fix=fix)
     changes: dict[str, Any] = {"behavior.name": behavior, "motif.checkpoint": str(motif.resolve())}
     if steps is not None:
         changes["run.steps"] = steps

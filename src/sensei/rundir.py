@@ -181,15 +181,22 @@ class RunFolder:
 
     def read_info(self) -> dict[str, Any] | None:
         """The manifest (run.json), or None when there is none yet; an unreadable one is a warning (it
-        is written again when the run continues)."""
+        is written again when the run continues), one with entries of the wrong type a SenseiError naming
+        the entry (:func:`manifest_problem`; the run would otherwise fail deep inside on it)."""
         path = self / paths.RUN_INFO_FILE
         if not path.exists():
             return None
         try:
-            return json.loads(path.read_text())
+            info = json.loads(path.read_text())
         except ValueError:
             warn(f"{path} is unreadable; it is written again when the run continues")
             return None
+        problem = manifest_problem(info)
+        if problem is not None:
+            raise SenseiError(f"{path} is not a valid run manifest: {problem}",
+                              fix=f"restore it, or `sensei doctor {self.path} --fix` moves it to "
+                                  f"{self.path / paths.QUARANTINE_DIR}/ (it is written again when the run continues)")
+        return info
 
     def saved_config(self, state: dict[str, Any] | None) -> Config | None:
         """The config the run was started with: the checkpoint's (the truth), else config.yaml's; None for
@@ -302,3 +309,23 @@ class RunFolder:
         step = 0 if state is None else state["counters"]["env_steps"]
         for name in (paths.METRICS_FILE, paths.EPISODES_FILE):
             truncate_jsonl(self / name, "env_steps", step)
+
+
+#: The entries of run.json and their types (None: may be null); others are kept as they are.
+MANIFEST_TYPES: dict[str, tuple[type, ...]] = {
+    "kind": (str,), "env": (str,), "behavior": (str,), "initial_dataset": (bool,), "init_from": (str, type(None)),
+    "replay_sources": (list,), "created": (str,), "precision": (dict,), "compile": (dict,)}
+
+
+def manifest_problem(info: object) -> str | None:
+    """What is wrong with a run.json's content (an entry of the wrong type), or None."""
+    if not isinstance(info, dict):
+        return f"it holds a JSON {type(info).__name__}, not an object"
+    for key, types in MANIFEST_TYPES.items():
+        if key in info and not isinstance(info[key], types):
+            want = " or ".join("null" if t is type(None) else t.__name__ for t in types)
+            return f"{key!r} must be {want}, got {type(info[key]).__name__} {info[key]!r:.40}"
+    bad = [p for p in info.get("replay_sources") or [] if not isinstance(p, str)]
+    if bad:
+        return f"'replay_sources' must be a list of paths, got {bad[0]!r:.40}"
+    return None

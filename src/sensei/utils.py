@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import random
@@ -84,9 +85,29 @@ def atomic_save(path: str | os.PathLike, writer, before_replace=None) -> None:
         os.replace(tmp, path)
     except OSError as err:
         raise StorageError(os_error_message(err, path)) from err
+    except Exception as err:
+        if no_space(err):  # a writer's own error type for a full disk (safetensors: "os error 28")
+            raise StorageError(os_error_message(OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)), path)) from err
+        raise
     finally:
         if tmp is not None and os.path.exists(tmp):
             os.unlink(tmp)
+
+
+def no_space(err: BaseException) -> bool:
+    """Whether ``err`` (or what caused it) is a full disk or quota, also when a library wrapped the OSError
+    in its own exception type and kept only the text (``No space left on device (os error 28)``)."""
+    seen: BaseException | None = err
+    for _ in range(10):
+        if seen is None:
+            return False
+        if isinstance(seen, OSError) and seen.errno in (errno.ENOSPC, errno.EDQUOT):
+            return True
+        text = str(seen).lower()
+        if "no space left on device" in text or "os error 28" in text or "disk quota exceeded" in text:
+            return True
+        seen = seen.__cause__ or seen.__context__
+    return False
 
 
 def ensure_dir(path: str | os.PathLike) -> Path:
@@ -122,7 +143,10 @@ class JsonlWriter:
             raise StorageError(os_error_message(err, self.path)) from err
 
     def write(self, record: dict[str, Any]) -> None:
-        self._fh.write(json.dumps(record, default=_json_default) + "\n")
+        try:
+            self._fh.write(json.dumps(record, default=_json_default) + "\n")
+        except OSError as err:  # a full disk: name the log, not "a file"
+            raise StorageError(os_error_message(err, self.path)) from err
 
     def close(self) -> None:
         self._fh.close()

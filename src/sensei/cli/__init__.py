@@ -83,9 +83,20 @@ def _remove_if_empty(folder) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``sensei`` console script."""
+    import warnings
+
+    from sensei.errors import show_warning
+
     parser = build_parser()
     args = parser.parse_args(argv)
+    previous, warnings.showwarning = warnings.showwarning, show_warning  # one line each, no source line
+    try:
+        return _main(args)
+    finally:
+        warnings.showwarning = previous
 
+
+def _main(args) -> int:
     try:
         with sigterm_as_interrupt():  # SIGTERM (schedulers, timeout, Docker) takes the Ctrl-C path
             return _run(args)

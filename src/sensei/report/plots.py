@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from sensei.report.replay_io import episode_records
+from sensei.utils import atomic_save
 
 Runs = dict[str, list[Path]]
 
@@ -44,8 +45,10 @@ def save_figure(fig, out: str | os.PathLike) -> Path:
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    pyplot().close(fig)
+    try:
+        atomic_save(out, lambda tmp: fig.savefig(tmp, format="png", dpi=120))  # a full disk: one line naming it
+    finally:
+        pyplot().close(fig)
     return out
 
 
