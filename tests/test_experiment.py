@@ -73,9 +73,16 @@ def test_stage_settings_are_config_keys_checked_before_any_work(tmp_path):
     spec = load_spec(_write(tmp_path / "a.yaml", head + "annotate: {model: gpt-4-turbo, views: [main]}\n"
                                                         "distill: {lr: 0.0003}\ndistill_epochs: 2\n"))
     annotate, distill = build_tasks(spec, tmp_path / "out")[0].steps[1:]
-    assert annotate.kwargs["model"] == "gpt-4-turbo" and annotate.kwargs["views"] == ["main"]
-    assert (annotate.kwargs["seed"], annotate.kwargs["progress"]) == (3, False)
-    assert (distill.kwargs["lr"], distill.kwargs["epochs"]) == (0.0003, 2)
+    assert annotate.kwargs["overrides"] == {"annotate.model": "gpt-4-turbo", "annotate.views": ["main"],
+                                            "annotate.seed": 3}
+    assert annotate.kwargs["progress"] is False and distill.kwargs["epochs"] == 2
+    assert distill.kwargs["overrides"] == {"distill.lr": 0.0003, "distill.seed": 3}
+    import inspect
+
+    from sensei import phases
+
+    for step in (annotate, distill):  # the phases take exactly these keywords (a TypeError once went unseen)
+        inspect.signature(getattr(phases, step.phase)).bind(**step.kwargs)
     with pytest.raises(ConfigError, match="annotate_args .* is gone.*annotate: {model: gpt-4o}"):
         load_spec(_write(tmp_path / "b.yaml", head + "annotate_args: [--model, gpt-4o]\n"))
     with pytest.raises(ConfigError, match="unknown config key 'annotate.modle'; did you mean 'annotate.model'"):

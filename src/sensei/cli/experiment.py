@@ -47,6 +47,10 @@ def register(sub) -> None:
                                      "The experiment folder must be on storage every node sees")
     p.add_argument("--num-cpus", type=int, help="CPUs of the local Ray (default: all cores)")
     p.add_argument("--report", action="store_true", help="only aggregate the finished trials into the report")
+    p.add_argument("--summaries", type=Path, metavar="DIR",
+                   help="only write each finished trial's small summary (counts, episodes, eval curve, mean R_psi "
+                        "of the frames it visited, coverage; sensei.experiment.summary) as DIR/<trial>.json, to "
+                        "commit while the rest runs")
     p.set_defaults(func=_experiment)
 
 
@@ -67,6 +71,12 @@ def _experiment(args) -> int:
 
     spec = load_spec(args.spec)
     out = output_dir(spec, args.spec)
+    if args.summaries is not None:
+        from sensei.experiment.summary import write_summaries
+
+        written, kept = write_summaries(spec, out, args.summaries)
+        print(f"summaries: {len(written)} written, {len(kept)} up to date in {args.summaries}")
+        return 0
     if args.report:  # what has finished so far, also while a run is going or after a stop
         if not out.exists():
             raise SenseiError(f"{out} does not exist yet; run `sensei experiment {args.spec}` first")

@@ -109,13 +109,19 @@ def _train_step(name: str, phase: str, spec: ExperimentSpec, env: str, seed: int
     return Step(name, phase, {"cfg": cfg, **kwargs}, folder, steps)
 
 
+def _section(section: str, settings: dict[str, Any]) -> dict[str, Any]:
+    """``{key: value}`` -> ``{"section.key": value}``, a phase's ``overrides``."""
+    return {f"{section}.{key}": value for key, value in settings.items()}
+
+
 def _shared_task(spec: ExperimentSpec, out: Path, env: str, seed: int) -> Task:
     root = out / env_slug(env) / paths.method_dir_name("shared", seed)
     collect, motif = root / paths.COLLECT_DIR, root / paths.MOTIF_DIR
-    annotate = {"run_dir": str(collect), **stage_settings(spec, "annotate"), "annotator": spec.annotator,
-                "pairs": spec.pairs, "seed": seed, "progress": False}
-    distill = {"run_dir": str(collect), "out": str(motif), **stage_settings(spec, "distill"),
-               "epochs": spec.distill_epochs, "seed": seed, "progress": False}  # R_psi per seed, too
+    # The phases take their section's other keys as typed ``overrides`` (the spec's settings, the seed).
+    annotate = {"run_dir": str(collect), "annotator": spec.annotator, "pairs": spec.pairs, "progress": False,
+                "overrides": _section("annotate", {**stage_settings(spec, "annotate"), "seed": seed})}
+    distill = {"run_dir": str(collect), "out": str(motif), "epochs": spec.distill_epochs, "progress": False,
+               "overrides": _section("distill", {**stage_settings(spec, "distill"), "seed": seed})}  # R_psi per seed
     steps = (
         _train_step("collect", "collect", spec, env, seed, [], collect, spec.collect_steps),
         Step("annotate", "annotate", annotate, collect),

@@ -1,0 +1,141 @@
+"""A trial's small summary: the numbers and curves a report reads, without checkpoints or replay.
+
+One JSON per run folder (``sensei experiment SPEC --summaries``), a few hundred KB at most, so that the
+results of long experiments can be committed as each run finishes and a report rebuilt from them alone:
+
+* ``counters``: env steps, updates and episodes the run's checkpoint holds;
+* ``episodes``: every finished episode's record (``episodes.jsonl``: length, return, interactions);
+* ``evals``: the evaluation records (``metrics.jsonl``; a finetuning run's learning curve);
+* ``rates``: per interaction, events and episodes with the event per 1000 env steps;
+* ``r_psi``: R_psi's mean and std per step over the frames the run visited, scored with the given
+  reward model (raw, and in units of its training-set std about its mean), when a model is given;
+* ``coverage``: distinct map cells the agent stood on (envs whose oracle records positions);
+* ``train``: every ``train/*`` metric averaged over the run's second half (explore share, entropies, ...).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sensei import paths
+from sensei.config import read_config
+from sensei.data import reader
+from sensei.report.replay_io import checkpoint_summary, counted_chunk_names
+from sensei.utils import read_jsonl
+
+FORMAT = "sensei.run-summary/1"
+SCORE_BATCH = 512  # frames scored by R_psi at once
+
+
+def run_summary(run_dir: str | os.PathLike, motif_dir: str | os.PathLike | None = None) -> dict[str, Any]:
+    """The summary of one run folder (module docstring); ``motif_dir``: the R_psi whose mean over the
+    visited frames is reported (e.g. the experiment seed's, for every method of that seed)."""
+    run_dir = Path(run_dir)
+    cfg = read_config(run_dir / paths.CONFIG_FILE)
+    counters = (checkpoint_summary(run_dir) or {}).get("counters") or {}
+    steps = int(counters.get("env_steps", 0))
+    episodes = [r for r in read_jsonl(run_dir / paths.EPISODES_FILE) if r.get("env_steps", 0) <= steps or not steps]
+    metrics = read_jsonl(run_dir / paths.METRICS_FILE)
+    evals = [r for r in metrics if "eval/return" in r]
+    summary: dict[str, Any] = {
+        "format": FORMAT, "run": run_dir.name, "env": cfg.env.id, "behavior": cfg.behavior.name,
+        "variant": cfg.behavior.variant, "seed": cfg.run.seed, "counters": counters,
+        "episodes": episodes, "evals": evals, "rates": interaction_rates(episodes, steps),
+        "train": second_half_means(metrics),
+    }
+    visited = _visited(run_dir, motif_dir)
+    summary["coverage"] = visited["coverage"]
+    if motif_dir is not None:
+        summary["r_psi"] = visited["r_psi"]
+    return summary
+
+
+def interaction_rates(episodes: list[dict[str, Any]], steps: int) -> dict[str, dict[str, float]]:
+    """Per interaction: events and episodes with at least one event, per 1000 env steps."""
+    names = sorted({k.split("/", 1)[1] for r in episodes for k in r if k.startswith("interactions/")})
+    per = 1000.0 / steps if steps else float("nan")
+    return {name: {"events_per_1k": per * sum(r.get(f"interactions/{name}", 0) for r in episodes),
+                   "episodes_per_1k": per * sum(1 for r in episodes if r.get(f"interactions/{name}", 0) > 0)}
+            for name in names}
+
+
+def second_half_means(metrics: list[dict[str, Any]]) -> dict[str, float]:
+    """Every ``train/*`` metric averaged over the records of the run's second half (by env steps)."""
+    records = [r for r in metrics if any(k.startswith("train/") for k in r)]
+    if not records:
+        return {}
+    half = records[-1]["env_steps"] / 2
+    late = [r for r in records if r["env_steps"] > half] or records[-1:]
+    keys = sorted({k for r in late for k in r if k.startswith("train/")})
+    return {k: float(np.mean([r[k] for r in late if k in r])) for k in keys}
+
+
+def _visited(run_dir: Path, motif_dir: str | os.PathLike | None) -> dict[str, Any]:
+    """Coverage (distinct cells) and, with a reward model, R_psi's mean over the frames of the counted chunks."""
+    model = None
+    if motif_dir is not None:
+        from sensei.motif.model import load_reward_model  # torch: only when scoring
+
+        model = load_reward_model(motif_dir, device="cpu")
+        view = model.metadata.get("train_view", "main")
+    cells: set[tuple[float, float]] = set()
+    total, total_sq, count = 0.0, 0.0, 0
+    for name in counted_chunk_names(run_dir):
+        keys = ("oracle/agent_x", "oracle/agent_y", "vector")
+        block = reader.read_chunk(run_dir, name, keys=keys, views=(view,) if model is not None else ())
+        if "oracle/agent_x" in block.values:
+            cells.update(zip(block.values["oracle/agent_x"].tolist(), block.values["oracle/agent_y"].tolist()))
+        if model is None:
+            continue
+        kept = block.kept(view)
+        frames = [f for f in block.frames[view] if f is not None]
+        if not frames:
+            continue
+        vector = block.values["vector"][kept] if "vector" in block.values else None
+        for start in range(0, len(frames), SCORE_BATCH):
+            part = np.stack(frames[start:start + SCORE_BATCH])
+            vec = None if vector is None else vector[start:start + SCORE_BATCH]
+            scores = model.score(part, vec, normalize=False).astype(np.float64)
+            total, total_sq, count = total + scores.sum(), total_sq + (scores ** 2).sum(), count + len(scores)
+    out: dict[str, Any] = {"coverage": len(cells) if cells else None}
+    if model is not None:
+        mean = total / count if count else float("nan")
+        std = float(np.sqrt(max(total_sq / count - mean ** 2, 0.0))) if count else float("nan")
+        scale = max(float(model.stats.std), 1e-8)
+        out["r_psi"] = {"mean": mean, "std": std, "frames": count,
+                        "mean_standardized": (mean - float(model.stats.mean)) / scale}
+    return out
+
+
+def write_summaries(spec, out: str | os.PathLike, dest: str | os.PathLike) -> tuple[list[Path], list[Path]]:
+    """A summary JSON of every finished exploration and finetuning trial of ``spec`` (folder ``out``) in
+    ``dest``, named as the trial (``<env>/<variant>/<kind>/<method>-s<seed>.json``); exploration runs are
+    scored with their seed's R_psi when the experiment distilled one. A summary newer than its run's
+    checkpoint is kept. Returns (written, kept)."""
+    from sensei.experiment.runner import task_done
+    from sensei.experiment.tasks import build_tasks, env_slug
+    from sensei.utils import atomic_write_text
+
+    tasks = build_tasks(spec, Path(out))
+    motif = {(t.env, t.seed): t.run_dir for t in tasks if t.kind == "shared" and task_done(t)}
+    written, kept = [], []
+    for task in tasks:
+        if task.kind == "shared" or not task_done(task):
+            continue
+        path = Path(dest) / env_slug(task.env) / task.variant / task.kind / f"{task.id.rsplit('/', 1)[1]}.json"
+        checkpoint = task.run_dir / paths.CHECKPOINT_FILE
+        if path.exists() and checkpoint.exists() and path.stat().st_mtime_ns >= checkpoint.stat().st_mtime_ns:
+            kept.append(path)
+            continue
+        scorer = motif.get((task.env, task.seed)) if task.kind == "explore" else None
+        summary = run_summary(task.run_dir, scorer)
+        summary.update({"trial": task.id, "method": task.method, "kind": task.kind})
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(path, json.dumps(summary, indent=1, default=float) + "\n")
+        written.append(path)
+    return written, kept

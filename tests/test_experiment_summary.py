@@ -1,0 +1,82 @@
+"""Trial summaries (`sensei experiment SPEC --summaries DIR`): small JSONs a report can be rebuilt from.
+
+The steps of a tiny experiment (shared D_init -> oracle labels -> R_psi, then motif and random) run in order
+through the runner's own step function (no Ray), then every finished trial gets a summary holding its
+episodes, rates per 1000 steps, coverage and the seed's R_psi averaged over the frames the run visited.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("minigrid")
+pytest.importorskip("ray")
+
+from sensei.cli import main  # noqa: E402
+from sensei.experiment.runner import run_step, task_done  # noqa: E402
+from sensei.experiment.spec import load_spec, output_dir  # noqa: E402
+from sensei.experiment.summary import interaction_rates, run_summary, second_half_means  # noqa: E402
+from sensei.experiment.tasks import build_tasks  # noqa: E402
+
+SPEC = """\
+envs: [minigrid:DoorKey-5x5]
+methods: [motif, random]
+seeds: [0]
+steps: 120
+presets: [debug]
+overrides: [env.max_steps=30, run.prefill=40, agent.train_ratio=8, env.obs=symbolic]
+collect_steps: 150
+annotator: oracle
+pairs: 60
+distill_epochs: 1
+cpus_per_trial: 1
+out: ~/runs
+"""
+
+
+def test_rates_count_events_and_episodes_with_an_event_per_1000_steps():
+    episodes = [{"interactions/picked_up": 2, "interactions/goal_reached": 0},
+                {"interactions/picked_up": 0, "interactions/goal_reached": 1},
+                {"interactions/picked_up": 1, "interactions/goal_reached": 0}]
+    rates = interaction_rates(episodes, 500)
+    assert rates["picked_up"] == {"events_per_1k": 6.0, "episodes_per_1k": 4.0}
+    assert rates["goal_reached"] == {"events_per_1k": 2.0, "episodes_per_1k": 2.0}
+    metrics = [{"env_steps": s, "train/x": float(s)} for s in (100, 200, 300, 400)] + [{"env_steps": 400}]
+    assert second_half_means(metrics) == {"train/x": 350.0}
+
+
+def test_summaries_of_a_finished_experiment(tmp_path, monkeypatch):
+    spec_path = tmp_path / "tiny.yaml"
+    spec_path.write_text(SPEC)
+    spec = load_spec(spec_path)
+    monkeypatch.setenv("HOME", str(tmp_path))  # `out: ~/runs` lies inside the test's folder
+    out = output_dir(spec, spec_path)
+    assert out == tmp_path / "runs"
+    tasks = build_tasks(spec, out)
+    for task in tasks:
+        for step in task.steps:
+            run_step(step, threads=1)
+    assert all(task_done(t) for t in tasks)
+
+    dest = tmp_path / "summaries"
+    assert main(["experiment", str(spec_path), "--summaries", str(dest)]) == 0
+    files = sorted(p.relative_to(dest).as_posix() for p in dest.rglob("*.json"))
+    assert files == ["minigrid_DoorKey-5x5/base/explore/motif-s0.json",
+                     "minigrid_DoorKey-5x5/base/explore/random-s0.json"]
+    motif = json.loads((dest / files[0]).read_text())
+    random = json.loads((dest / files[1]).read_text())
+    for summary in (motif, random):
+        assert summary["counters"]["env_steps"] == 120 and summary["seed"] == 0
+        assert summary["r_psi"]["frames"] >= 120 and np.isfinite(summary["r_psi"]["mean"])
+        assert summary["coverage"] >= 1 and set(summary["rates"]) >= {"picked_up", "goal_reached"}
+        assert len(summary["episodes"]) >= 3  # 30-step episodes
+    assert motif["method"] == "motif" and "train/wm/r_sem" in motif["train"]
+    # The same R_psi scores both runs: scoring the motif run's folder directly gives the same mean.
+    shared = next(t for t in tasks if t.kind == "shared").run_dir
+    again = run_summary(next(t for t in tasks if t.method == "motif").run_dir, shared)
+    assert again["r_psi"]["mean"] == pytest.approx(motif["r_psi"]["mean"])
+    # Up to date summaries are kept on a second call.
+    stamp = (dest / files[0]).stat().st_mtime_ns
+    assert main(["experiment", str(spec_path), "--summaries", str(dest)]) == 0
+    assert (dest / files[0]).stat().st_mtime_ns == stamp
