@@ -98,6 +98,8 @@ def from_dict(data: Mapping[str, Any] | None) -> Config:
     for section, values in (data or {}).items():
         if section not in sections:
             raise ConfigError(f"unknown config section {section!r}")
+        if values is not None and not isinstance(values, Mapping):
+            raise ConfigError(f"config section {section!r} must map keys to values, got {values!r:.60}")
         for key, value in (values or {}).items():
             set_key(cfg, f"{section}.{key}", value)
     for name, value in SIZES[cfg.agent.size].items():  # sizes equal to agent.size's follow it
