@@ -19,6 +19,6 @@ pairs: 2000
 distill_epochs: 10
 finetune_steps: 0            # set once scratch DreamerV3's onset of success on KeyChest is measured
 task: reward
-cpus_per_trial: 1
+cpus_per_trial: 2            # one trial at a time on the 2 cores: each run is timed alone
 retries: 1
 out: ~/sensei-runs/evidence/keychest   # outside the checkout: it outlives a session
