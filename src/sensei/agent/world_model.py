@@ -4,7 +4,8 @@ Conventions: ``deter`` is h_t (deter,), ``stoch`` is the flattened one-hot z_t (
 ``feat = cat(deter, stoch)``. Actions enter normalised: one-hot for discrete, [-1, 1] for
 continuous. Images are reconstructed in [-0.5, 0.5] (uint8 / 255 - 0.5) with an MSE summed
 over pixels; symbolic ``cells`` (``env.obs=symbolic``: ids of a small vocabulary) replace the image,
-encoded one-hot and decoded as one categorical per cell (cross-entropy summed over cells); a binary ``vector`` (every bound in [0, 1]) is decoded as Bernoulli logits with
+encoded one-hot and decoded as one categorical per cell (cross-entropy summed over cells); a binary
+``vector`` (every bound in [0, 1]) is decoded as Bernoulli logits with
 BCE, any other vector with MSE in symlog space.
 """
 
@@ -137,8 +138,9 @@ class WorldModel(nn.Module):
             embed_dim += cfg.units
         self.rssm = RSSM(embed_dim, action_dim, cfg)
         self.feat_dim = cfg.deter + cfg.stoch * cfg.classes
-        self.decoder: nn.Module = (CellDecoder(self.feat_dim, cells[0], cells[1], cfg.units, cfg.layers)
-                                   if cells is not None else ConvDecoder(self.feat_dim, cfg.cnn_depth, cfg.channels_last))
+        self.decoder: nn.Module = (
+            CellDecoder(self.feat_dim, cells[0], cells[1], cfg.units, cfg.layers) if cells is not None
+            else ConvDecoder(self.feat_dim, cfg.cnn_depth, cfg.channels_last))
         if vector_dim:
             self.vector_decoder = MLP(self.feat_dim, cfg.units, cfg.layers, vector_dim)
         self.cont_head = MLP(self.feat_dim, cfg.units, cfg.layers, 1)

@@ -19,15 +19,15 @@ from sensei.envs.minihack.levels import (
 )
 from sensei.envs.minihack.nethack import (
     CHEST_GLYPH,
-    GLYPH_TO_CELL,
-    OTHER_CELL,
     CLOSED_DOOR_GLYPHS,
     COMPASS,
     DOOR_GLYPHS,
     DOWNSTAIR_GLYPH,
     FLOOR_GLYPH,
+    GLYPH_TO_CELL,
     KEY_GLYPH,
     MOVE_KEY,
+    OTHER_CELL,
     STONE_GLYPH,
     TILE_PX,
     TOURIST_GLYPH,
