@@ -61,16 +61,19 @@ def test_summaries_of_a_finished_experiment(tmp_path, monkeypatch):
 
     dest = tmp_path / "summaries"
     assert main(["experiment", str(spec_path), "--summaries", str(dest)]) == 0
-    files = sorted(p.relative_to(dest).as_posix() for p in dest.rglob("*.json"))
-    assert files == ["minigrid_DoorKey-5x5/base/explore/motif-s0.json",
-                     "minigrid_DoorKey-5x5/base/explore/random-s0.json"]
+    files = sorted(p.relative_to(dest).as_posix() for p in dest.rglob("summary.json"))
+    assert files == ["minigrid_DoorKey-5x5/base/explore/motif-s0/summary.json",
+                     "minigrid_DoorKey-5x5/base/explore/random-s0/summary.json"]
+    for name in ("config.yaml", "episodes.jsonl", "metrics.jsonl"):  # the folder reads like the run folder
+        copied = (dest / files[0]).parent / name
+        assert copied.read_text() == (out / "minigrid_DoorKey-5x5" / "base" / "explore" / "motif-s0" / name).read_text()
     motif = json.loads((dest / files[0]).read_text())
     random = json.loads((dest / files[1]).read_text())
     for summary in (motif, random):
         assert summary["counters"]["env_steps"] == 120 and summary["seed"] == 0
         assert summary["r_psi"]["frames"] >= 120 and np.isfinite(summary["r_psi"]["mean"])
         assert summary["coverage"] >= 1 and set(summary["rates"]) >= {"picked_up", "goal_reached"}
-        assert len(summary["episodes"]) >= 3  # 30-step episodes
+        assert summary["episodes"] >= 3  # 30-step episodes
     assert motif["method"] == "motif" and "train/wm/r_sem" in motif["train"]
     # The same R_psi scores both runs: scoring the motif run's folder directly gives the same mean.
     shared = next(t for t in tasks if t.kind == "shared").run_dir

@@ -1,11 +1,12 @@
 """A trial's small summary: the numbers and curves a report reads, without checkpoints or replay.
 
-One JSON per run folder (``sensei experiment SPEC --summaries``), a few hundred KB at most, so that the
-results of long experiments can be committed as each run finishes and a report rebuilt from them alone:
+``sensei experiment SPEC --summaries DIR`` gives every finished trial a folder ``DIR/<trial>/`` holding its
+``config.yaml``, ``episodes.jsonl`` and ``metrics.jsonl`` as the run wrote them (a few tens of KB) and a
+``summary.json`` of what needs the replay or a reward model to compute, so that the results of long
+experiments can be committed as each run finishes and the report rebuilt from these folders alone (they
+read like run folders). ``summary.json`` holds:
 
-* ``counters``: env steps, updates and episodes the run's checkpoint holds;
-* ``episodes``: every finished episode's record (``episodes.jsonl``: length, return, interactions);
-* ``evals``: the evaluation records (``metrics.jsonl``; a finetuning run's learning curve);
+* ``counters``: env steps, updates and episodes the run's checkpoint holds; ``episodes`` and ``evals``: how many records;
 * ``rates``: per interaction, events and episodes with the event per 1000 env steps;
 * ``r_psi``: R_psi's mean and std per step over the frames the run visited, scored with the given
   reward model (raw, and in units of its training-set std about its mean), when a model is given;
@@ -45,7 +46,7 @@ def run_summary(run_dir: str | os.PathLike, motif_dir: str | os.PathLike | None 
     summary: dict[str, Any] = {
         "format": FORMAT, "run": run_dir.name, "env": cfg.env.id, "behavior": cfg.behavior.name,
         "variant": cfg.behavior.variant, "seed": cfg.run.seed, "counters": counters,
-        "episodes": episodes, "evals": evals, "rates": interaction_rates(episodes, steps),
+        "episodes": len(episodes), "evals": len(evals), "rates": interaction_rates(episodes, steps),
         "train": second_half_means(metrics),
     }
     visited = _visited(run_dir, motif_dir)
@@ -112,11 +113,16 @@ def _visited(run_dir: Path, motif_dir: str | os.PathLike | None) -> dict[str, An
     return out
 
 
+#: The files of a run folder a summary folder copies (what the experiment report reads).
+COPIED = (paths.CONFIG_FILE, paths.EPISODES_FILE, paths.METRICS_FILE)
+SUMMARY_FILE = "summary.json"
+
+
 def write_summaries(spec, out: str | os.PathLike, dest: str | os.PathLike) -> tuple[list[Path], list[Path]]:
-    """A summary JSON of every finished exploration and finetuning trial of ``spec`` (folder ``out``) in
-    ``dest``, named as the trial (``<env>/<variant>/<kind>/<method>-s<seed>.json``); exploration runs are
-    scored with their seed's R_psi when the experiment distilled one. A summary newer than its run's
-    checkpoint is kept. Returns (written, kept)."""
+    """A summary folder (module docstring) of every finished exploration and finetuning trial of ``spec``
+    (experiment folder ``out``) in ``dest``, at the trial's place (``<env>/<variant>/<kind>/<method>-s<seed>/``);
+    exploration runs are scored with their seed's R_psi when the experiment distilled one. A summary newer
+    than its run's checkpoint is kept. Returns (written, kept) summary.json paths."""
     from sensei.experiment.runner import task_done
     from sensei.experiment.tasks import build_tasks, env_slug
     from sensei.utils import atomic_write_text
@@ -127,7 +133,8 @@ def write_summaries(spec, out: str | os.PathLike, dest: str | os.PathLike) -> tu
     for task in tasks:
         if task.kind == "shared" or not task_done(task):
             continue
-        path = Path(dest) / env_slug(task.env) / task.variant / task.kind / f"{task.id.rsplit('/', 1)[1]}.json"
+        folder = Path(dest) / env_slug(task.env) / task.variant / task.kind / task.id.rsplit("/", 1)[1]
+        path = folder / SUMMARY_FILE
         checkpoint = task.run_dir / paths.CHECKPOINT_FILE
         if path.exists() and checkpoint.exists() and path.stat().st_mtime_ns >= checkpoint.stat().st_mtime_ns:
             kept.append(path)
@@ -135,7 +142,10 @@ def write_summaries(spec, out: str | os.PathLike, dest: str | os.PathLike) -> tu
         scorer = motif.get((task.env, task.seed)) if task.kind == "explore" else None
         summary = run_summary(task.run_dir, scorer)
         summary.update({"trial": task.id, "method": task.method, "kind": task.kind})
-        path.parent.mkdir(parents=True, exist_ok=True)
+        folder.mkdir(parents=True, exist_ok=True)
+        for name in COPIED:
+            if (task.run_dir / name).exists():
+                atomic_write_text(folder / name, (task.run_dir / name).read_text())
         atomic_write_text(path, json.dumps(summary, indent=1, default=float) + "\n")
         written.append(path)
     return written, kept
