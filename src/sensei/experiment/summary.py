@@ -6,7 +6,7 @@
 experiments can be committed as each run finishes and the report rebuilt from these folders alone (they
 read like run folders). ``summary.json`` holds:
 
-* ``counters``: env steps, updates and episodes the run's checkpoint holds; ``episodes`` and ``evals``: how many records;
+* ``counters``: env steps, updates and episodes the run's checkpoint holds; ``episodes``, ``evals``: how many;
 * ``rates``: per interaction, events and episodes with the event per 1000 env steps;
 * ``r_psi``: R_psi's mean and std per step over the frames the run visited, scored with the given
   reward model (raw, and in units of its training-set std about its mean), when a model is given;
