@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+
 def metrics(interaction: str) -> dict:
     """The gate's two numbers of a summary."""
     return {"mean R_psi per step (standardised)": lambda s: s["r_psi"]["mean_standardized"],
