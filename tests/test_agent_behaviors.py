@@ -3,19 +3,16 @@
 import pytest
 import torch
 
-from sensei.agent.behaviors import (
+from sensei.agent.behaviors import ExplorationReward, PercentileScale, QuantileEMA, switch_weights
+from sensei.config import BehaviorConfig, load_config
+from sensei.config.behaviors import (
     BEHAVIOR_TABLE,
     BehaviorSpec,
-    ExplorationReward,
-    PercentileScale,
-    QuantileEMA,
     behavior_spec,
     reward_head_gradient,
     reward_sources,
     source_weights,
-    switch_weights,
 )
-from sensei.config import BehaviorConfig, load_config
 from sensei.errors import ConfigError
 
 

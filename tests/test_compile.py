@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import gymnasium as gym
@@ -57,7 +58,7 @@ def test_compiled_world_model_loss_and_gradients_match_eager(tmp_path):
     for agent in (eager, comp):
         data = agent._prepare(_batch())
         torch.manual_seed(1)
-        loss, parts, _ = agent.world_model.loss(data)
+        loss, parts, _ = agent.steps.world_model_loss(data)
         agent.world_model.zero_grad()
         loss.backward()
         grads = torch.cat([p.grad.flatten() for p in agent.world_model.parameters() if p.grad is not None])
@@ -103,11 +104,12 @@ def test_compiled_actor_critic_losses_and_gradients_match_eager(tmp_path):
         rewards = imagined_rewards(eager.expl_ac.sources, eager.world_model, eager.ensemble, traj)
     out = []
     for agent in (eager, comp):
-        ac = agent.expl_ac
-        returns = ac.returns(traj, rewards)
+        ac, steps = agent.expl_ac, agent.steps
+        returns = steps.returns["expl_ac"](traj, rewards)
         adv = {name: ret - value[:-1] for name, (ret, value) in returns.items()}
-        actor_loss, _ = ac.actor_loss(traj, sum(adv.values()), traj["weight"])
-        critic_loss, _ = ac.critic_loss(traj["feat"][:-1], {k: r for k, (r, _v) in returns.items()}, traj["weight"])
+        actor_loss, _ = steps.actor_loss["expl_ac"](traj, sum(adv.values()), traj["weight"])
+        rets = {k: r for k, (r, _v) in returns.items()}
+        critic_loss, _ = steps.critic_loss["expl_ac"](traj["feat"][:-1], rets, traj["weight"])
         ac.zero_grad()
         (actor_loss + critic_loss).backward()
         grads = torch.cat([p.grad.flatten() for p in ac.parameters() if p.grad is not None])
@@ -138,20 +140,27 @@ def test_auto_compiles_only_long_cpu_runs_with_a_compiler(monkeypatch):
 @pytest.mark.parametrize("min_updates, compiles", [(1, True), (10**6, False)])
 def test_a_run_plans_its_updates_and_auto_decides_by_them(monkeypatch, tmp_path, min_updates, compiles):
     """The loop tells the agent how many updates the run will do; auto compiles (here: a stand-in for
-    compile_agent) when that reaches agent.compile_min_updates, and run.json / config.yaml say why."""
+    step_functions) when that reaches agent.compile_min_updates, and run.json / config.yaml say why."""
     pytest.importorskip("minigrid")
     import json
 
     import sensei.agent.agent as agent_module
-    from sensei.run import Trainer
+    from sensei.run import TrainingRun
 
     calls = []
     monkeypatch.setattr(compiled_mod, "compiler_available", lambda: True)
-    monkeypatch.setattr(agent_module, "compile_agent", lambda agent, pieces, cache: calls.append(pieces) or pieces)
+    real = agent_module.step_functions
+
+    def stand_in(world_model, ensemble, actor_critics, pieces, cache, device):
+        if pieces:
+            calls.append(pieces)
+        return dataclasses.replace(real(world_model, ensemble, actor_critics), compiled=pieces)
+
+    monkeypatch.setattr(agent_module, "step_functions", stand_in)
     cfg = load_config("debug", ["env.id=minigrid:DoorKey-5x5", "env.max_steps=20", "run.steps=80", "run.prefill=64",
                                 "run.progress=false", "agent.device=cpu", "agent.compile=auto",
                                 f"agent.compile_min_updates={min_updates}"])
-    counters = Trainer(cfg, tmp_path / "run").run()
+    counters = TrainingRun(cfg, tmp_path / "run").run()
     assert counters["updates"] > 0
     info = json.loads((tmp_path / "run" / "run.json").read_text())
     assert f"({counters['updates']} updates planned" in info["compile"]["reason"]

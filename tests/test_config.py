@@ -62,7 +62,7 @@ def test_paper_hyperparameters_in_presets():
 
 
 def test_variant_fills_every_key_left_unset_and_keeps_the_ones_set():
-    from sensei.variants import resolve_variant
+    from sensei.config.variants import resolve_variant
 
     cfg = load_config("debug")
     assert cfg.behavior.variant == "offset_free" and cfg.behavior.threshold is None  # stored as given: follows
@@ -236,7 +236,7 @@ def test_the_config_package_imports_neither_torch_nor_numpy_nor_the_agent():
     import subprocess
     import sys
 
-    code = ("import sys, sensei.config, sensei.config.behaviors, sensei.variants; "
+    code = ("import sys, sensei.config, sensei.config.behaviors, sensei.config.variants; "
             "assert not {'torch', 'numpy'} & set(sys.modules), 'torch or numpy'; "
             "assert not [m for m in sys.modules if m.startswith('sensei.agent')], 'sensei.agent'")
     subprocess.run([sys.executable, "-c", code], check=True)

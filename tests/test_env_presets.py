@@ -7,7 +7,7 @@ import pytest
 
 from sensei.config import load_config
 from sensei.data import chunks
-from sensei.run import Trainer
+from sensei.run import TrainingRun
 from sensei.utils import read_jsonl
 
 # Two world-model updates after the random prefill: enough to run every stage of the loop.
@@ -21,7 +21,7 @@ def brightness(frames, vector):
 
 
 def _run(cfg, run_dir, view):
-    trainer = Trainer(cfg, run_dir, scorer=brightness)
+    trainer = TrainingRun(cfg, run_dir, scorer=brightness)
     trainer.scorer.view = view  # the frame a trained R_psi names as its train_view
     return trainer.run()
 

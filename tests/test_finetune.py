@@ -10,8 +10,9 @@ pytest.importorskip("minigrid")
 from sensei.cli import main  # noqa: E402
 from sensei.config import load_config, read_config  # noqa: E402
 from sensei.errors import SenseiError  # noqa: E402
-from sensei.run import Trainer, load_world_model  # noqa: E402
+from sensei.run import TrainingRun
 from sensei.rundir import RunFolder  # noqa: E402
+from sensei.trained import world_model_into as load_world_model  # noqa: E402
 from sensei.utils import read_jsonl  # noqa: E402
 
 
@@ -21,7 +22,7 @@ def explored(tmp_path_factory):
     cfg = load_config("debug", ["env.id=minigrid:DoorKey-5x5", "env.max_steps=40", "run.steps=160",
                                 "run.prefill=64", "agent.train_ratio=16", "run.progress=false",
                                 "behavior.name=p2e"])
-    Trainer(cfg, run_dir).run()
+    TrainingRun(cfg, run_dir).run()
     return run_dir
 
 

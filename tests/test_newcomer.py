@@ -70,8 +70,8 @@ def test_every_command_has_a_description_and_every_flag_a_help_line():
 
 
 def test_behaviour_flags_list_every_behaviour_and_check_the_name():
-    from sensei.agent.behaviors import BEHAVIORS
     from sensei.cli import build_parser
+    from sensei.config.behaviors import BEHAVIORS
 
     _, commands = _subparsers()
     help_text = next(a.help for a in commands["train"]._actions if a.dest == "behavior")

@@ -28,7 +28,7 @@ def test_pipeline_end_to_end_then_resume_after_an_interrupted_stage(tmp_path, ca
     # Interrupt the explore stage on its first sensei run: the stages before it must be kept.
     import sensei.run as run_module
 
-    original = run_module.Trainer.run
+    original = run_module.TrainingRun.run
     calls = {"n": 0}
 
     def interrupted(self):
@@ -37,11 +37,11 @@ def test_pipeline_end_to_end_then_resume_after_an_interrupted_stage(tmp_path, ca
             raise KeyboardInterrupt
         return original(self)
 
-    monkeypatch.setattr(run_module.Trainer, "run", interrupted)
+    monkeypatch.setattr(run_module.TrainingRun, "run", interrupted)
     assert main(["pipeline", "--run-dir", str(root), *FLAGS]) == 130
     state = json.loads((root / "pipeline.json").read_text())
     assert state["done"] == ["collect", "annotate", "distill"]
-    monkeypatch.setattr(run_module.Trainer, "run", original)
+    monkeypatch.setattr(run_module.TrainingRun, "run", original)
 
     assert main(["pipeline", "--run-dir", str(root), *FLAGS]) == 0
     out = capsys.readouterr().out
@@ -89,7 +89,7 @@ def finished(tmp_path_factory):
 
 def _stored_vs_scored(run_dir, model):
     """r_sem as stored, and R_psi on the same frames at the run's scale (motif.normalize, center, clip)."""
-    from sensei.variants import reward_options
+    from sensei.config.variants import reward_options
 
     options = reward_options(read_config(run_dir / "config.yaml"))
     stored, scored = [], []

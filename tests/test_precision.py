@@ -79,12 +79,12 @@ def test_cpu_presets_say_auto_and_the_agent_records_its_choice(measured):
 
 def test_a_run_records_precision_in_run_json_and_config(measured, tmp_path):
     pytest.importorskip("minigrid")
-    from sensei.run import Trainer
+    from sensei.run import TrainingRun
 
     measured(0.02)
     cfg = load_config("debug", ["env.id=minigrid:DoorKey-5x5", "env.max_steps=20", "run.steps=80", "run.prefill=64",
                                 "agent.precision=auto", "run.progress=false", "agent.device=cpu"])
-    Trainer(cfg, tmp_path / "run").run()
+    TrainingRun(cfg, tmp_path / "run").run()
     info = json.loads((tmp_path / "run" / "run.json").read_text())
     assert info["precision"]["chosen"] == "fp32" and "0.02x" in info["precision"]["reason"]
     assert "# this start: agent.precision=auto: fp32" in (tmp_path / "run" / "config.yaml").read_text()
@@ -93,11 +93,12 @@ def test_a_run_records_precision_in_run_json_and_config(measured, tmp_path):
 def test_a_run_started_in_bf16_resumes_with_auto(measured, tmp_path):
     """A run moved to a machine without bf16 resumes under auto (precision is not part of the run's state)."""
     pytest.importorskip("minigrid")
-    from sensei.run import Trainer
+    from sensei.run import TrainingRun
 
     measured(0.02)
     base = ["env.id=minigrid:DoorKey-5x5", "env.max_steps=20", "run.prefill=64", "run.progress=false",
             "agent.device=cpu"]
-    Trainer(load_config("debug", base + ["run.steps=70", "agent.precision=bf16"]), tmp_path / "run").run()
-    counters = Trainer(load_config("debug", base + ["run.steps=90", "agent.precision=auto"]), tmp_path / "run").run()
+    TrainingRun(load_config("debug", base + ["run.steps=70", "agent.precision=bf16"]), tmp_path / "run").run()
+    cfg = load_config("debug", base + ["run.steps=90", "agent.precision=auto"])
+    counters = TrainingRun(cfg, tmp_path / "run").run()
     assert counters["env_steps"] >= 90

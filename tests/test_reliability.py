@@ -34,7 +34,7 @@ from sensei.config import load_config, save_config  # noqa: E402
 from sensei.errors import ConfigError, SenseiError  # noqa: E402
 from sensei.motif import RewardNet, save_reward_model  # noqa: E402
 from sensei.motif.model import Architecture  # noqa: E402
-from sensei.run import Trainer  # noqa: E402
+from sensei.run import TrainingRun  # noqa: E402
 from sensei.stages import STAGES, Pipeline  # noqa: E402
 from sensei.utils import read_jsonl  # noqa: E402
 
@@ -48,9 +48,9 @@ def quick_cfg(steps, *extra):
 def test_1_a_kill_before_the_first_checkpoint_leaves_no_duplicate_log_rows(tmp_path, monkeypatch):
     cfg = quick_cfg(48, "run.log_every=8", "run.checkpoint_every=1000")
     with kill_at_checkpoint(monkeypatch, 1), pytest.raises(Killed):
-        Trainer(cfg, tmp_path).run()
+        TrainingRun(cfg, tmp_path).run()
     assert [r["env_steps"] for r in read_jsonl(tmp_path / "metrics.jsonl")][-1] == 48
-    Trainer(cfg, tmp_path).run()
+    TrainingRun(cfg, tmp_path).run()
     assert_consistent(tmp_path, 48)
 
 
@@ -58,15 +58,15 @@ def test_1_a_kill_before_the_first_checkpoint_leaves_no_duplicate_log_rows(tmp_p
 def test_2_a_kill_between_replay_and_checkpoint_leaves_no_steps_past_the_checkpoint(tmp_path, monkeypatch):
     cfg = quick_cfg(40, "replay.chunk=4", "run.checkpoint_every=16")
     with kill_at_checkpoint(monkeypatch, 2), pytest.raises(Killed):  # dies at step 32; the checkpoint says 16
-        Trainer(cfg, tmp_path).run()
+        TrainingRun(cfg, tmp_path).run()
     assert replay_steps(tmp_path)[0] > 16
-    Trainer(cfg, tmp_path).run()
+    TrainingRun(cfg, tmp_path).run()
     assert_consistent(tmp_path, 40)
 
 
 def test_2_a_finished_run_re_run_does_nothing_and_adds_no_stream(tmp_path, capsys):
     cfg = quick_cfg(24)
-    Trainer(cfg, tmp_path).run()
+    TrainingRun(cfg, tmp_path).run()
     before = replay_steps(tmp_path)
     rc, out, err = cli(["train", "--behavior", "p2e", "--run-dir", tmp_path, *QUICK_FLAGS, "--steps", 24], capsys)
     assert rc == 0, err
@@ -334,7 +334,7 @@ def test_9_redaction_covers_sk_tokens_and_registered_secrets():
 def test_10_a_changed_model_size_is_reported_as_the_size(tmp_path):
     save_config(quick_cfg(8), tmp_path / "config.yaml")
     with pytest.raises(ConfigError) as info:
-        Trainer(quick_cfg(8, "agent.size=tiny"), tmp_path)
+        TrainingRun(quick_cfg(8, "agent.size=tiny"), tmp_path)
     assert "agent.size: 'debug' -> 'tiny'" in str(info.value)
     assert "agent.deter" not in str(info.value)
 
@@ -377,10 +377,10 @@ def test_label_store_readers_find_the_replay_next_to_the_store_even_if_meta_poin
 
 def test_resume_falls_back_to_the_previous_checkpoint_with_a_warning(tmp_path, capsys):
     cfg = quick_cfg(32, "run.checkpoint_every=16")
-    Trainer(cfg, tmp_path).run()
+    TrainingRun(cfg, tmp_path).run()
     assert (tmp_path / "checkpoints" / "previous.pt").exists()
     garble(tmp_path / paths.CHECKPOINT_FILE, "truncate")
-    counters = Trainer(quick_cfg(48, "run.checkpoint_every=16"), tmp_path).run()
+    counters = TrainingRun(quick_cfg(48, "run.checkpoint_every=16"), tmp_path).run()
     assert counters["env_steps"] == 48
     assert "previous" in capsys.readouterr().err
     assert_consistent(tmp_path, 48)

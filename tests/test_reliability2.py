@@ -135,12 +135,12 @@ def test_1_the_lock_is_re_entrant_within_a_process_and_counts_its_holds(tmp_path
     from reliability_helpers import QUICK
     from sensei import guard
     from sensei.config import load_config
-    from sensei.run import Trainer
+    from sensei.run import TrainingRun
 
     cfg = load_config("debug", [f"env.id={ENV}", "run.steps=8", *[f"{k}={v}" for k, v in QUICK.items()]])
     with guard.hold(tmp_path, "pipeline folder"):
         with guard.hold(tmp_path):
-            Trainer(cfg, tmp_path).run()  # a runner that drives the folder it holds: no deadlock
+            TrainingRun(cfg, tmp_path).run()  # a runner that drives the folder it holds: no deadlock
         assert guard._key(tmp_path) in guard._HELD  # the outer hold still holds
     assert guard._key(tmp_path) not in guard._HELD
     assert guard.holder(tmp_path)["pid"] == os.getpid()

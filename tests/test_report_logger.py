@@ -10,7 +10,7 @@ pytest.importorskip("minigrid")
 pytest.importorskip("wandb")
 
 from sensei.config import load_config  # noqa: E402
-from sensei.run import Trainer  # noqa: E402
+from sensei.run import TrainingRun  # noqa: E402
 
 BLOCK = 32768  # W&B's transaction log: LevelDB-style 32 KiB blocks of (crc, length, type) records
 
@@ -51,9 +51,9 @@ def test_wandb_offline_run_holds_the_metrics_and_resumes_the_same_run(tmp_path, 
                  "run.logger=both", "agent.threads=1"]
     threads = torch.get_num_threads()
     try:
-        Trainer(load_config("debug", overrides + ["run.steps=100"]), tmp_path).run()
+        TrainingRun(load_config("debug", overrides + ["run.steps=100"]), tmp_path).run()
         run_id = json.loads((tmp_path / "wandb.json").read_text())["id"]
-        Trainer(load_config("debug", overrides + ["run.steps=160"]), tmp_path).run()
+        TrainingRun(load_config("debug", overrides + ["run.steps=160"]), tmp_path).run()
     finally:
         torch.set_num_threads(threads)
     assert json.loads((tmp_path / "wandb.json").read_text())["id"] == run_id

@@ -11,9 +11,10 @@ pytest.importorskip("minigrid")
 from sensei.cli import main  # noqa: E402
 from sensei.config import load_config  # noqa: E402
 from sensei.envs.minigrid import INTERACTIONS  # noqa: E402
-from sensei.eval import evaluate, load_agent  # noqa: E402
+from sensei.eval import evaluate  # noqa: E402
 from sensei.report.openloop import GAP, OpenLoop, openloop_from_run, strip, strip_columns  # noqa: E402
-from sensei.run import Trainer  # noqa: E402
+from sensei.run import TrainingRun  # noqa: E402
+from sensei.trained import agent_from  # noqa: E402
 
 ENV = "minigrid:DoorKey-5x5"
 
@@ -33,7 +34,7 @@ def trained_run(tmp_path_factory):
                                 "run.checkpoint_every=100", "run.report_every=200", "agent.threads=1"])
     threads = torch.get_num_threads()
     try:
-        assert Trainer(cfg, run_dir).run()["updates"] == 236
+        assert TrainingRun(cfg, run_dir).run()["updates"] == 236
     finally:
         torch.set_num_threads(threads)
     return run_dir
@@ -58,8 +59,7 @@ def test_strip_has_truth_prediction_and_error_rows_over_the_chosen_steps():
 
 
 def test_predictions_follow_their_own_sequence_not_a_shuffled_one(trained_run):
-    agent, env, _ = load_agent(trained_run)
-    env.close()
+    agent = agent_from(trained_run).agent
     result = openloop_from_run(agent, trained_run, count=6)
     assert result.truth.shape == result.prediction.shape == (6, 50, 64, 64, 3)
     assert strip(result).shape == (18 * (64 + GAP) - GAP, 14 * (64 + GAP) - GAP, 3)
@@ -116,7 +116,7 @@ def test_eval_plots_r_dis_of_a_p2e_run(tmp_path):
                                 "run.prefill=64", "agent.train_ratio=16", "run.progress=false", "agent.threads=1"])
     threads = torch.get_num_threads()
     try:
-        Trainer(cfg, run_dir).run()
+        TrainingRun(cfg, run_dir).run()
     finally:
         torch.set_num_threads(threads)
     summary = evaluate(run_dir, episodes=1, policy="explore", video=True)

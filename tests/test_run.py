@@ -12,7 +12,7 @@ pytest.importorskip("minigrid")
 from kill_helpers import SUBPROCESS_ENV, kill_when_checkpointed  # noqa: E402
 from sensei.config import load_config  # noqa: E402
 from sensei.data import chunks  # noqa: E402
-from sensei.run import Trainer  # noqa: E402
+from sensei.run import TrainingRun  # noqa: E402
 from sensei.rundir import RunFolder  # noqa: E402
 from sensei.utils import read_jsonl  # noqa: E402
 
@@ -27,7 +27,7 @@ def _cfg(steps, *extra):
 def test_p2e_debug_run_learns_and_stores_the_dataset(tmp_path):
     cfg = _cfg(400, "run.prefill=80", "run.log_every=80", "agent.train_ratio=16", "env.num_envs=2",
                "run.eval_every=200", "run.eval_episodes=1")
-    counters = Trainer(cfg, tmp_path).run()
+    counters = TrainingRun(cfg, tmp_path).run()
     assert counters["env_steps"] == 400
     assert counters["updates"] == int((400 - 80) * 16 / (4 * 16))
 
@@ -53,11 +53,11 @@ def test_p2e_debug_run_learns_and_stores_the_dataset(tmp_path):
 
 
 def test_resume_refuses_a_different_config(tmp_path):
-    Trainer(_cfg(80, "run.prefill=80"), tmp_path).run()
+    TrainingRun(_cfg(80, "run.prefill=80"), tmp_path).run()
     from sensei.errors import ConfigError
 
     with pytest.raises(ConfigError, match="agent.deter"):
-        Trainer(_cfg(80, "run.prefill=80", "agent.deter=32"), tmp_path)
+        TrainingRun(_cfg(80, "run.prefill=80", "agent.deter=32"), tmp_path)
 
 
 def _train_cmd(run_dir, steps):

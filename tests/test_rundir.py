@@ -96,12 +96,12 @@ def write_old_run_folder(run_dir, cfg):
 
 
 def test_a_run_folder_written_by_the_previous_code_resumes_from_its_checkpoint(tmp_path, capsys):
-    from sensei.run import Trainer
+    from sensei.run import TrainingRun
 
     cfg = _cfg(40)
     write_old_run_folder(tmp_path, cfg)
     assert len(chunks.streams(tmp_path)[STREAM]) == 5  # 4 counted by latest.pt + 1 written after it
-    counters = Trainer(cfg, tmp_path).run()
+    counters = TrainingRun(cfg, tmp_path).run()
     assert "resumed" in capsys.readouterr().out
     assert counters["env_steps"] == 40 and counters["updates"] == int((40 - 16) * 8 / (4 * 16))
     assert len(chunks.streams(tmp_path)[STREAM]) == 4  # the chunk past the checkpoint is dropped
@@ -116,21 +116,20 @@ def test_a_run_folder_written_by_the_previous_code_resumes_from_its_checkpoint(t
     info = json.loads((tmp_path / "run.json").read_text())
     # the old manifest's keys, plus what this start records of itself (its compile decision)
     assert set(info) == OLD_RUN_INFO_KEYS | {"compile"} and info["created"] == "2026-01-02T03:04:05"
-    assert Trainer(_cfg(40), tmp_path).run() == counters  # complete: nothing to do
+    assert TrainingRun(_cfg(40), tmp_path).run() == counters  # complete: nothing to do
 
 
 def test_an_old_folder_with_a_torn_latest_checkpoint_resumes_from_previous(tmp_path, capsys):
-    from sensei.eval import load_agent
-    from sensei.run import Trainer
+    from sensei.run import TrainingRun
+    from sensei.trained import agent_from
 
     cfg = _cfg(32)
     write_old_run_folder(tmp_path, cfg)
     garble(tmp_path / paths.CHECKPOINT_FILE, "truncate")
     assert RunFolder(tmp_path).read_checkpoint(quiet=True)["counters"]["env_steps"] == 12
-    _, env, _ = load_agent(tmp_path)  # eval falls back as the trainer does
-    env.close()
+    agent_from(tmp_path)  # eval falls back as the trainer does
     assert "previous.pt" in capsys.readouterr().err
-    assert Trainer(cfg, tmp_path).run()["env_steps"] == 32
+    assert TrainingRun(cfg, tmp_path).run()["env_steps"] == 32
     err = capsys.readouterr().err
     assert "resuming from" in err and "quarantine" in err
     assert (tmp_path / paths.QUARANTINE_DIR / paths.CHECKPOINT_FILE).exists()
@@ -212,11 +211,11 @@ def test_an_error_keeps_its_fix_apart_and_prints_both_on_one_line():
 
 
 def test_a_damaged_config_yaml_warns_with_the_problem_and_without_the_restore_hint(tmp_path, capsys):
-    from sensei.run import Trainer
+    from sensei.run import TrainingRun
 
-    Trainer(_cfg(8), tmp_path).run()
+    TrainingRun(_cfg(8), tmp_path).run()
     (tmp_path / "config.yaml").write_text("env: [unclosed\n")
-    Trainer(_cfg(16), tmp_path).run()
+    TrainingRun(_cfg(16), tmp_path).run()
     err = capsys.readouterr().err
     assert "is not valid YAML" in err and "the checkpoint's config is used" in err
     assert "restore it" not in err

@@ -8,7 +8,7 @@ pytest.importorskip("minigrid")
 from sensei.config import load_config  # noqa: E402
 from sensei.data import chunks  # noqa: E402
 from sensei.errors import ConfigError  # noqa: E402
-from sensei.run import Trainer  # noqa: E402
+from sensei.run import TrainingRun  # noqa: E402
 from sensei.utils import read_jsonl  # noqa: E402
 
 
@@ -27,7 +27,7 @@ def test_r_sem_head_learns_the_stored_semantic_reward(tmp_path):
     cfg = load_config("debug", ["env.id=minigrid:DoorKey-5x5", "env.max_steps=50", "env.num_envs=2",
                                 "behavior.name=sensei", "run.steps=480", "run.prefill=64", "run.log_every=64",
                                 "agent.train_ratio=16", "run.progress=false"])
-    Trainer(cfg, tmp_path, scorer=scorer).run()
+    TrainingRun(cfg, tmp_path, scorer=scorer).run()
     # One batched call per vector step (both envs at once), plus one per reset.
     assert max(calls) == 2
     logs = [r for r in read_jsonl(tmp_path / "metrics.jsonl") if "train/wm/r_sem" in r]
@@ -46,7 +46,7 @@ def test_r_sem_head_learns_the_stored_semantic_reward(tmp_path):
 def test_semantic_behaviours_need_a_reward_model(tmp_path):
     cfg = load_config("debug", ["behavior.name=sensei"])
     with pytest.raises(ConfigError, match="motif.checkpoint"):
-        Trainer(cfg, tmp_path / "run")
+        TrainingRun(cfg, tmp_path / "run")
     assert not (tmp_path / "run").exists()
 
 
@@ -69,7 +69,7 @@ def test_r_psi_is_raw_and_clipped_for_authors_and_standardised_for_paper(tmp_pat
     for variant in ("authors", "paper"):
         cfg = load_config("debug", ["behavior.name=sensei", f"behavior.variant={variant}",
                                     f"motif.checkpoint={tmp_path / 'motif'}", "agent.device=cpu"])
-        scores[variant] = Trainer(cfg, tmp_path / variant).scorer.score(frames, None)
+        scores[variant] = TrainingRun(cfg, tmp_path / variant).scorer.score(frames, None)
     np.testing.assert_allclose(scores["authors"], np.full(4, 100.0))
     np.testing.assert_allclose(scores["paper"], (raw - 150.0) / 10.0, rtol=1e-4, atol=1e-4)
 
@@ -79,7 +79,7 @@ def test_a_switch_stuck_in_go_mode_is_warned_about(tmp_path, capsys):
     cfg = load_config("debug", ["env.id=minigrid:DoorKey-5x5", "env.max_steps=50", "behavior.name=sensei",
                                 "behavior.variant=authors", "run.steps=400", "run.prefill=64",
                                 "run.log_every=64", "agent.train_ratio=16", "run.progress=false"])
-    Trainer(cfg, tmp_path, scorer=lambda frames, vector: np.full(len(frames), -5.0)).run()
+    TrainingRun(cfg, tmp_path, scorer=lambda frames, vector: np.full(len(frames), -5.0)).run()
     fractions = [r["train/expl/sensei/explore_fraction"] for r in read_jsonl(tmp_path / "metrics.jsonl")
                  if "train/expl/sensei/explore_fraction" in r]
     assert len(fractions) >= 3 and max(fractions) == 0.0

@@ -11,9 +11,9 @@ import torch
 from sensei.agent.behaviors import ExplorationReward, SwitchWatch
 from sensei.cli.args import add_config_arguments, config_from_args
 from sensei.config import Config, from_dict, load_config, read_config, save_config, to_dict
+from sensei.config.variants import VARIANTS, resolve_variant, variant_values
 from sensei.phases import finetune_config
 from sensei.utils import read_jsonl
-from sensei.variants import VARIANTS, resolve_variant, variant_values
 
 PAPER = {"behavior.r_dis": "variance", "behavior.switch_on": "reward", "behavior.threshold": "quantile",
          "behavior.continuation": "probability", "motif.normalize": True, "motif.clip": None}
@@ -184,7 +184,7 @@ def test_a_shifted_r_psi_stores_the_same_r_sem_and_switches_alike_under_offset_f
     """offset_free centres R_psi on its training-set mean, so a +10 and a -10 R_psi store the same r_sem
     (to float32 rounding) and the runs switch alike; the authors' raw R_psi stores the offset itself."""
     from sensei.data.reader import iter_chunks
-    from sensei.run import Trainer
+    from sensei.run import TrainingRun
 
     folders = _shifted_reward_models(tmp_path, (10.0, -10.0))
     stored, shares = {}, {}
@@ -195,7 +195,7 @@ def test_a_shifted_r_psi_stores_the_same_r_sem_and_switches_alike_under_offset_f
                                         "run.prefill=64", "run.log_every=64", "agent.train_ratio=16",
                                         "run.progress=false", f"motif.checkpoint={folder}", "agent.device=cpu"])
             run_dir = tmp_path / f"{variant}{offset:+g}"
-            Trainer(cfg, run_dir).run()
+            TrainingRun(cfg, run_dir).run()
             # one env, one stream: its chunks in order
             chunks = iter_chunks(run_dir, keys=("r_sem",))
             stored[variant, offset] = np.concatenate([c.values["r_sem"] for c in chunks])

@@ -180,8 +180,8 @@ def test_the_evidence_preset_is_symbolic_with_fewer_starts_and_smaller_latents()
 def test_a_symbolic_run_goes_through_every_phase_and_resumes(tmp_path, monkeypatch):
     import imageio.v3 as iio
 
-    from sensei.eval import load_agent
     from sensei.report.openloop import openloop_from_run
+    from sensei.trained import agent_from
 
     monkeypatch.chdir(tmp_path)
     threads = torch.get_num_threads()
@@ -206,8 +206,7 @@ def test_a_symbolic_run_goes_through_every_phase_and_resumes(tmp_path, monkeypat
     assert metrics[-1]["env_steps"] == 150 and "train/wm/cells" in metrics[-1]
     assert "train/wm/image" not in metrics[-1] and "train/wm/r_sem" in metrics[-1]
 
-    agent, env, _ = load_agent(explore_dir)
-    env.close()
+    agent = agent_from(explore_dir).agent
     result = openloop_from_run(agent, explore_dir, count=2)
     assert result.truth.shape == result.prediction.shape and result.truth.shape[2:] == (64, 64, 3)
     assert result.truth.std() > 0 and result.prediction.std() > 0

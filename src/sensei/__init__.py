@@ -28,8 +28,7 @@ does not load torch.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from sensei.lazy import lazy_getattr
 
 __version__ = "0.1.0"
 
@@ -53,12 +52,7 @@ __all__ = ["Agent", "AnnotateResult", "Config", "ConfigError", "EnvError", "Pipe
            "reannotate", "save_config", "train"]
 
 
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        value = getattr(importlib.import_module(_LAZY[name]), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'sensei' has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 def __dir__() -> list[str]:

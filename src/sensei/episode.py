@@ -1,17 +1,14 @@
-"""What the loop keeps of each env step: the :class:`Transition` the replay stores, the running
-:class:`EpisodeStats` of every env's episode, and the R_psi :class:`FrameScorer` giving each step its r_sem."""
+"""What the loop keeps of each env step: the :class:`Transition` the replay stores and the running
+:class:`EpisodeStats` of every env's episode (R_psi's r_sem of each step: :class:`sensei.trained.FrameScorer`)."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from sensei.data import chunks
-from sensei.utils import resolve_device
-from sensei.variants import reward_options
 
 
 @dataclass
@@ -71,37 +68,3 @@ class EpisodeStats:
         return {"env_steps": env_steps, "episode": self.id, "length": self.length, "return": self.ret,
                 "r_sem": self.r_sem, "terminated": bool(terminated),
                 **{f"interactions/{k}": v for k, v in self.counts.items()}}
-
-
-class FrameScorer:
-    """r_sem of env frames: R_psi (``motif.checkpoint``, or a given ``score(frames, vectors)``) on the
-    annotation frame it was trained on, one batched call for all envs."""
-
-    def __init__(self, score: Callable[[np.ndarray, np.ndarray | None], np.ndarray] | None, view: str = "main",
-                 reference_spread: float | None = None):
-        self.score, self.view = score, view
-        # R_psi's std on its training data in the units the replay stores (the switch's early phase)
-        self.reference_spread = reference_spread
-
-    @classmethod
-    def for_config(cls, cfg, resolved) -> FrameScorer:
-        """R_psi of ``cfg.motif.checkpoint`` scoring as the run's variant says (``resolved``: the config with
-        its variant resolved); one that scores nothing without a checkpoint."""
-        if not cfg.motif.checkpoint:
-            return cls(None)
-        from sensei.motif.model import check_env, load_reward_model  # torch: only a run with R_psi loads it
-
-        model = load_reward_model(cfg.motif.checkpoint, device=resolve_device(cfg.agent.device))
-        check_env(model, cfg.env.id, cfg.motif.allow_env_mismatch)
-        options = reward_options(resolved)
-        return cls(lambda frames, vector: model.score(frames, vector, **options),
-                   view=model.metadata.get("train_view", "main"),
-                   reference_spread=1.0 if options["normalize"] else float(model.stats.std))
-
-    def __call__(self, obs_list: list[dict], infos: list[dict]) -> list[float | None]:
-        """r_sem of each env's current frame (None without R_psi)."""
-        if self.score is None:
-            return [None] * len(infos)
-        frames = np.stack([info["frames"][self.view] for info in infos])
-        vector = np.stack([obs["vector"] for obs in obs_list]) if "vector" in obs_list[0] else None
-        return [float(r) for r in self.score(frames, vector)]

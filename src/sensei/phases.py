@@ -22,7 +22,16 @@ from typing import Any
 
 from sensei import paths
 from sensei.baselines import train_baseline
-from sensei.config import AnnotateConfig, Changes, Config, DistillConfig, load_config, read_config, typed_changes
+from sensei.config import (
+    AnnotateConfig,
+    Changes,
+    Config,
+    DistillConfig,
+    apply_changes,
+    load_config,
+    read_config,
+    typed_changes,
+)
 from sensei.config.behaviors import SEMANTIC_BEHAVIORS, behavior_spec
 from sensei.errors import ConfigError, SenseiError
 from sensei.labeling.session import run_annotation
@@ -47,19 +56,14 @@ def check_call(phase: str, run_dir: Any, cfg: Any = None, cfg_types: tuple[type,
     return Path(run_dir)
 
 
-def _with(cfg: Config, **changes: Any) -> Config:
-    """A validated copy of ``cfg`` with typed dotted-key changes, e.g. ``_with(cfg, **{"run.steps": 5})``."""
-    return load_config([], changes, base=cfg)
-
-
 def _or_defaults(cfg: Config | None) -> Config:
     return cfg if cfg is not None else load_config()
 
 
 def _run(cfg: Config, run_dir: Path, kind: str, **trainer_kw: Any) -> RunResult:
-    from sensei.run import Trainer  # torch: loaded when a phase runs, not on `import sensei`
+    from sensei.run import TrainingRun  # torch: loaded when a phase runs, not on `import sensei`
 
-    counters = Trainer(cfg, run_dir, kind=kind, **trainer_kw).run()
+    counters = TrainingRun(cfg, run_dir, kind=kind, **trainer_kw).run()
     return RunResult(run_dir, counters["env_steps"], counters["updates"], counters["episodes"])
 
 
@@ -73,7 +77,7 @@ def train(run_dir: Folder, cfg: Config | None = None, *, behavior: str | None = 
         changes["behavior.name"] = behavior
     if steps is not None:
         changes["run.steps"] = steps
-    cfg = _with(_or_defaults(cfg), **changes) if changes else _or_defaults(cfg)
+    cfg = apply_changes(_or_defaults(cfg), changes) if changes else _or_defaults(cfg)
     if behavior_spec(cfg.behavior.name).model_free:  # ppo, rnd: Stable-Baselines3 runs its own loop
         counters = train_baseline(cfg, folder, kind="train")
         return RunResult(folder, counters["env_steps"], counters["updates"], counters["episodes"])
@@ -86,7 +90,7 @@ def collect(run_dir: Folder, cfg: Config | None = None, *, steps: int | None = N
     changes: dict[str, Any] = {"behavior.name": "p2e", "run.initial_dataset": True}
     if steps is not None:
         changes["run.steps"] = steps
-    return _run(_with(_or_defaults(cfg), **changes), folder, "collect")
+    return _run(apply_changes(_or_defaults(cfg), changes), folder, "collect")
 
 
 def explore(run_dir: Folder, cfg: Config | None = None, *, motif: Folder, behavior: str = "sensei",
@@ -106,7 +110,7 @@ def explore(run_dir: Folder, cfg: Config | None = None, *, motif: Folder, behavi
     changes: dict[str, Any] = {"behavior.name": behavior, "motif.checkpoint": str(motif.resolve())}
     if steps is not None:
         changes["run.steps"] = steps
-    return _run(_with(_or_defaults(cfg), **changes), folder, "explore")
+    return _run(apply_changes(_or_defaults(cfg), changes), folder, "explore")
 
 
 def finetune_config(source_cfg: Config, task: str, steps: int, scratch: bool,
@@ -118,7 +122,7 @@ def finetune_config(source_cfg: Config, task: str, steps: int, scratch: bool,
                                "motif.checkpoint": None}
     if not scratch:
         changes["run.prefill"] = 0  # the reused replay and world model replace random prefill
-    return load_config([], {**changes, **dict(typed_changes(overrides))}, base=source_cfg)
+    return apply_changes(source_cfg, {**changes, **dict(typed_changes(overrides))})
 
 
 def finetune(run_dir: Folder, cfg: Config | None = None, *, steps: int, task: str = "reward", scratch: bool = False,
@@ -152,7 +156,7 @@ def section_changes(phase: str, section: str, overrides: Changes | None,
 def _annotate_config(cfg: Config | AnnotateConfig | None, changes: dict[str, Any]) -> AnnotateConfig:
     base = cfg.annotate if isinstance(cfg, Config) else cfg
     wrapper = Config(annotate=base if base is not None else AnnotateConfig())  # load_config copies it
-    return load_config([], changes, base=wrapper).annotate
+    return apply_changes(wrapper, changes).annotate
 
 
 def annotate(run_dir: Folder, cfg: Config | AnnotateConfig | None = None, *, env: str | None = None,
@@ -183,9 +187,13 @@ def distill(run_dir: Folder, cfg: Config | DistillConfig | None = None, *, label
     changes = section_changes("distill", "distill", overrides, epochs=epochs, batch_size=batch_size, lr=lr)
     base = cfg.distill if isinstance(cfg, Config) else cfg
     wrapper = Config(distill=base if base is not None else DistillConfig())  # load_config copies it
-    resolved = load_config([], changes, base=wrapper)
+    resolved = apply_changes(wrapper, changes)
     return distill_rewards(folder, labels, out, resolved.distill, grid=grid, workers=workers, progress=progress)
 
 
-__all__ = ["AnnotateResult", "ReannotateResult", "RunResult", "TrainResult", "annotate", "check_call", "collect",
+#: Every phase of this module by name, for callers that pick one by its name (a spec's stage, a worker).
+PHASES = {"collect": collect, "annotate": annotate, "distill": distill, "explore": explore, "train": train,
+          "finetune": finetune}
+
+__all__ = ["PHASES", "AnnotateResult", "ReannotateResult", "RunResult", "TrainResult", "annotate", "check_call", "collect",
            "distill", "explore", "finetune", "finetune_config", "section_changes", "train"]

@@ -23,9 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from sensei import paths
 from sensei.errors import SenseiError
-from sensei.utils import verified_torch_load
 
 if TYPE_CHECKING:
     import gymnasium as gym
@@ -134,51 +132,11 @@ class Policy:
 def load_policy(path: str | os.PathLike[str], which: str = "task", device: str | None = "auto") -> Policy:
     """The policy of a trained run: ``path`` is a run folder (its latest readable checkpoint is read,
     ``checkpoints/latest.pt`` else ``previous.pt``), a run's checkpoint file, or a file written by
-    :meth:`sensei.Agent.save`. ``device``: where the agent acts (auto: cuda when available; None: the
-    run's ``agent.device``)."""
-    from sensei.agent import Agent
-    from sensei.agent.agent import SAVE_FORMAT
-    from sensei.config import from_dict, read_config
-    from sensei.rundir import RunFolder
+    :meth:`sensei.Agent.save` (:func:`sensei.trained.agent_from` reads each). ``device``: where the agent
+    acts (auto: cuda when available; None: the run's ``agent.device``)."""
+    from sensei.trained import agent_from  # torch: loaded when a policy is, not on `import sensei`
 
     if which not in WHICH:
         raise SenseiError(f"which must be one of {', '.join(WHICH)}, got {which!r}")
-    path = Path(path)
-    run_dir: Path | None
-    if path.is_dir():
-        run_dir, state = path, RunFolder(path).read_checkpoint()
-        if state is None:
-            raise SenseiError(f"{path} has no checkpoint yet ({paths.CHECKPOINT_FILE}); train it first, or pass a "
-                              "run folder of `sensei train/explore/finetune`")
-    elif path.is_file():
-        try:
-            state = verified_torch_load(path)
-        except Exception as err:  # noqa: BLE001 - torch raises many kinds for a file that is not its own
-            raise SenseiError(f"{path} is not a sensei checkpoint or saved agent ({type(err).__name__}: "
-                              f"{str(err).splitlines()[0][:100] if str(err) else ''})") from err
-        run_dir = path.parent.parent if path.parent.name == Path(paths.CHECKPOINT_FILE).parent.name else None
-        if isinstance(state, dict) and state.get("format") == SAVE_FORMAT:
-            agent = Agent.load(path, device=device)
-            return Policy(agent, agent.cfg, which, run_dir=None)
-    else:
-        raise SenseiError(f"{path} does not exist; pass a run folder (with {paths.CHECKPOINT_FILE})")
-    if not isinstance(state, dict) or "agent" not in state or "counters" not in state:
-        raise SenseiError(f"{path} is not a sensei checkpoint (no agent state); pass a run folder of "
-                          "`sensei train/explore/finetune`")
-    if "config" in state:
-        cfg = from_dict(state["config"])
-    elif run_dir is not None and (run_dir / paths.CONFIG_FILE).exists():
-        cfg = read_config(run_dir / paths.CONFIG_FILE)
-    else:
-        raise SenseiError(f"{path} holds no config and has no config.yaml beside it")
-    if device is not None:
-        cfg.agent.device = device
-    from sensei.envs import make_env  # gymnasium
-
-    env = make_env(cfg.env.id, max_steps=cfg.env.max_steps, obs=cfg.env.obs, **cfg.env.kwargs)  # for its spaces
-    try:
-        agent = Agent(env.observation_space, env.action_space, cfg)
-    finally:
-        env.close()
-    agent.load_checkpoint_state(state["agent"])
-    return Policy(agent, cfg, which, run_dir=run_dir, counters=state["counters"])
+    trained = agent_from(path, device=device)
+    return Policy(trained.agent, trained.cfg, which, run_dir=trained.run_dir, counters=trained.counters)

@@ -1,17 +1,21 @@
 """The loop: act in parallel envs, store every step, train at ``train_ratio``, log, evaluate, checkpoint, resume.
 
-The run folder it works in (its files, the checkpoint it resumes from, what a resume drops) is a
-:class:`sensei.rundir.RunFolder`; what it stores per step is :mod:`sensei.episode`'s; when it logs,
-evaluates and checkpoints are :mod:`sensei.schedule` objects counted from the step it starts at.
-A finished run re-run does nothing.
+A run is started by a :class:`TrainingRun` (what the phases call): it checks the folder at once and,
+when it runs, builds the parts by small factories from the config (:func:`make_envs`,
+:func:`make_agent`, :func:`make_replay`, :meth:`RunLogs.open`; R_psi's scorer is
+:class:`sensei.trained.FrameScorer`'s), restores them from the checkpoint and hands them to the
+:class:`Trainer`, which only runs the loop. The run folder it works in (its files, the checkpoint it
+resumes from, what a resume drops) is a :class:`sensei.rundir.RunFolder`; what a checkpoint holds is
+:mod:`sensei.trained`'s; what it stores per step is :mod:`sensei.episode`'s; when it logs, evaluates
+and checkpoints are :mod:`sensei.schedule` objects counted from the step it starts at; its evaluation
+episodes are :mod:`sensei.rollout`'s. A finished run re-run does nothing.
 """
 
 from __future__ import annotations
 
-import random
 import time
 from collections import defaultdict
-from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -20,35 +24,85 @@ import torch
 
 from sensei import guard, paths
 from sensei.agent import Agent
-from sensei.agent.behaviors import SwitchWatch, behavior_spec, reward_sources
-from sensei.config import Config, to_dict
+from sensei.agent.behaviors import SwitchWatch
+from sensei.config import Config
+from sensei.config.behaviors import behavior_spec, reward_sources
+from sensei.config.variants import describe_variant, resolve_variant
 from sensei.data import chunks
 from sensei.data.replay import Replay, check_batch_length
 from sensei.envs.base import env_factory
 from sensei.envs.codec import ActionCodec
 from sensei.envs.vector import VectorEnv, stack_obs
-from sensei.episode import EpisodeStats, FrameScorer, Transition
-from sensei.errors import ConfigError, SenseiError, warn
+from sensei.episode import EpisodeStats, Transition
+from sensei.errors import ConfigError, warn
+from sensei.policy import Policy
 from sensei.progress import ProgressBar
 from sensei.report.logger import RunLogger
 from sensei.report.openloop import log_openloop
+from sensei.rollout import evaluate_policy
 from sensei.rundir import RunFolder
 from sensei.schedule import Every, Ratio
+from sensei.trained import FrameScorer, Score, checkpoint_state, restore_rng, world_model_into
 from sensei.utils import JsonlWriter, seed_everything
-from sensei.variants import describe_variant, resolve_variant
 
 _UNREAD = object()
 
 
-class Trainer:
-    """Runs one training (or collection) job in a run folder; :meth:`run` resumes if possible."""
+# -- the parts, each from the config -------------------------------------------------------------
+def make_envs(cfg: Config) -> VectorEnv:
+    """``env.num_envs`` copies of ``env.id``, copy ``i`` seeded ``env.seed + 1000 i``."""
+    factories = [env_factory(cfg.env.id, seed=cfg.env.seed + 1000 * i, max_steps=cfg.env.max_steps,
+                             obs=cfg.env.obs, **cfg.env.kwargs) for i in range(cfg.env.num_envs)]
+    return VectorEnv(factories, parallel=cfg.env.parallel)
 
-    def __init__(self, cfg: Config, run_dir: str | Path, kind: str = "train",
-                 scorer: Callable[[np.ndarray, np.ndarray | None], np.ndarray] | None = None,
+
+def train_ratio(cfg: Config) -> Ratio:
+    """Updates due per env step: ``agent.train_ratio`` replayed steps per step after the prefill."""
+    return Ratio(cfg.agent.train_ratio, per=cfg.agent.batch_size * cfg.agent.batch_length, start=cfg.run.prefill)
+
+
+def make_agent(cfg: Config, envs: VectorEnv, scorer: FrameScorer) -> Agent:
+    """The agent for ``envs``' spaces; it knows the run's length (``agent.compile=auto``) and R_psi's spread."""
+    planned = train_ratio(cfg).total(cfg.run.steps)
+    agent = Agent(envs.observation_space, envs.action_space, cfg, planned_updates=planned)
+    agent.exploration_reward.reference_spread = scorer.reference_spread
+    return agent
+
+
+def make_replay(cfg: Config, folder: RunFolder, info: dict[str, Any]) -> Replay:
+    """The run's replay, sampling the replay of ``run.json``'s ``replay_sources`` too."""
+    return Replay(folder.path, cfg.replay, seed=cfg.run.seed, task=cfg.run.task,
+                  sources=tuple(info.get("replay_sources") or ()))
+
+
+@dataclass
+class RunLogs:
+    """Where the loop logs: metrics.jsonl, episodes.jsonl and the scalar logger (TensorBoard / wandb)."""
+
+    metrics: JsonlWriter
+    episodes: JsonlWriter
+    scalars: RunLogger
+
+    @classmethod
+    def open(cls, cfg: Config, folder: RunFolder, resumed_at: int | None) -> RunLogs:
+        """The logs of ``folder``, appended to; ``resumed_at``: the step a resumed run continues from."""
+        return cls(JsonlWriter(folder / paths.METRICS_FILE), JsonlWriter(folder / paths.EPISODES_FILE),
+                   RunLogger(folder.path, cfg, purge_step=resumed_at + 1 if resumed_at is not None else None))
+
+    def close(self) -> None:
+        for log in (self.metrics, self.episodes, self.scalars):
+            log.close()
+
+
+# -- starting a run ------------------------------------------------------------------------------
+class TrainingRun:
+    """One training (or collection) job in a run folder; :meth:`run` resumes if possible."""
+
+    def __init__(self, cfg: Config, run_dir: str | Path, kind: str = "train", scorer: Score | None = None,
                  init_from: str | Path | None = None, replay_sources: tuple = ()):
         """``scorer``: R_psi as ``score(frames, vectors)`` (default: ``motif.checkpoint``'s); ``init_from``: a
         run folder whose world model initialises this run's (finetuning); ``replay_sources``: run folders
-        whose replay is sampled too. Both are kept in run.json."""
+        whose replay is sampled too. Both are kept in run.json. The folder and the config are checked here."""
         if scorer is None and not cfg.motif.checkpoint and behavior_spec(cfg.behavior.name).needs_motif:
             raise ConfigError(f"behavior {cfg.behavior.name!r} needs a semantic reward model: "
                               "motif.checkpoint=FOLDER (written by `sensei distill`)")
@@ -56,10 +110,8 @@ class Trainer:
         self.folder = RunFolder(run_dir)
         self.info, self._state = self.folder.open(cfg, kind, init_from, replay_sources)
         self.cfg = cfg  # as given: variant keys left at null follow behavior.variant (saved so)
-        self.resolved = resolve_variant(cfg)  # what the run uses (sensei.variants)
         self.run_dir = Path(run_dir)
-        self.scorer = (FrameScorer(scorer, reference_spread=getattr(scorer, "reference_spread", None))
-                       if scorer is not None else FrameScorer.for_config(cfg, self.resolved))
+        self.scorer = FrameScorer.given(scorer) if scorer is not None else FrameScorer.for_config(cfg)
 
     def run(self) -> dict[str, Any]:
         """Train until ``run.steps`` env steps; returns the final counters. The run folder is locked
@@ -79,18 +131,74 @@ class Trainer:
         if cfg.agent.threads:
             torch.set_num_threads(cfg.agent.threads)
         seed_everything(cfg.run.seed)
-        factories = [env_factory(cfg.env.id, seed=cfg.env.seed + 1000 * i, max_steps=cfg.env.max_steps,
-                                 obs=cfg.env.obs, **cfg.env.kwargs) for i in range(cfg.env.num_envs)]
-        envs = VectorEnv(factories, parallel=cfg.env.parallel)
+        envs = make_envs(cfg)
         try:
-            return self._loop(envs, state)
+            return self._assemble(envs, state).run()
         finally:
             envs.close()
 
-    def _loop(self, envs: VectorEnv, state: dict[str, Any] | None) -> dict[str, Any]:
-        cfg, counters = self.cfg, self._start(envs, state)
+    def _assemble(self, envs: VectorEnv, state: dict[str, Any] | None) -> Trainer:
+        """The parts, restored from ``state`` (None: a fresh start; the folder rewound to it first)."""
+        cfg = self.cfg
+        agent = make_agent(cfg, envs, self.scorer)
+        self.info["precision"] = {"chosen": agent.precision.precision, "reason": agent.precision.reason}
+        self.info["compile"] = {"pieces": list(agent.compiled), "reason": agent.compile_reason}
+        self.folder.drop_after(state)
+        replay = make_replay(cfg, self.folder, self.info)
+        if state is not None:
+            agent.load_checkpoint_state(state["agent"])
+            replay.load_state(state["replay"])
+            restore_rng(state)
+        elif self.info.get("init_from"):
+            world_model_into(agent, self.info["init_from"])
+        logs = RunLogs.open(cfg, self.folder, state["counters"]["env_steps"] if state is not None else None)
+        return Trainer(cfg, self.folder, self.info, agent=agent, replay=replay, envs=envs, logs=logs,
+                       scorer=self.scorer, resumed=state)
+
+
+# -- the loop ------------------------------------------------------------------------------------
+class Trainer:
+    """The loop over its parts: :meth:`run` steps ``envs``, stores into ``replay``, trains ``agent`` at
+    the train ratio, logs into ``logs``, evaluates and checkpoints, from ``resumed``'s counters (None: 0)."""
+
+    def __init__(self, cfg: Config, folder: RunFolder, info: dict[str, Any], *, agent: Agent, replay: Replay,
+                 envs: VectorEnv, logs: RunLogs, scorer: FrameScorer, resumed: dict[str, Any] | None = None):
+        self.cfg, self.folder, self.info, self.run_dir = cfg, folder, info, folder.path
+        self.agent, self.replay, self.envs, self.logs, self.scorer = agent, replay, envs, logs, scorer
+        self.resumed = resumed is not None
+        self.codec = ActionCodec(envs.action_space)
+        self.eval_policy = Policy(agent, cfg, "task")  # the task policy's mode
+        self.counters = {"env_steps": 0, "updates": 0, "episodes": 0, **(resumed or {}).get("counters", {})}
+        self.totals: dict[str, int] = defaultdict(int, (resumed or {}).get("totals", {}))
+        self.rng = (np.random.default_rng([cfg.run.seed, self.counters["env_steps"]]) if resumed is not None
+                    else np.random.default_rng(cfg.run.seed))
+        self.streams = [chunks.new_stream_id(i) for i in range(envs.num)]
+        self.episodes: list[EpisodeStats] = [None] * envs.num  # type: ignore[list-item]  # set by _reset
+        self.obs: list[dict] = [None] * envs.num  # type: ignore[list-item]
+        self.is_first = np.ones(envs.num, bool)
+        self.policy_state = agent.initial_state(envs.num)
+        self.train_sums: dict[str, float] = defaultdict(float)
+        self.train_count = 0
+        self.switch_watch = SwitchWatch(resolve_variant(cfg).behavior.threshold, quantile=cfg.behavior.quantile)
+        steps = self.counters["env_steps"]
+        self.last_log = (time.time(), steps, self.counters["updates"])
+        self.progress = ProgressBar(cfg.run.steps, f"{cfg.behavior.name} {cfg.env.id}", done=steps,
+                                    enabled=cfg.run.progress, fields={"status": status_parts(self.counters)},
+                                    eta_after=cfg.run.prefill)  # random prefill steps are far faster: not in the ETA
+
+    def run(self) -> dict[str, Any]:
+        """Start every env's episode, pin the folder, then loop until ``run.steps``; returns the counters."""
+        cfg, counters = self.cfg, self.counters
+        for i in range(self.envs.num):
+            self._reset(i)
+        self.folder.pin(cfg, self.info)
+        reason = f"{self.agent.precision.reason}; {self.agent.compile_reason}"
+        self.progress.print(f"{reason}; {describe_variant(cfg)}" if behavior_spec(cfg.behavior.name).switch else reason)
         start = counters["env_steps"]
-        train = self._train_ratio()
+        if self.resumed:
+            self.progress.print(f"resumed {self.run_dir} at step {start} ({counters['updates']} updates, "
+                                f"{len(self.replay)} steps in replay)")
+        train = train_ratio(cfg)
         evaluate = Every(cfg.run.eval_every, start, anchored=True)
         report = Every(cfg.run.report_every, start, anchored=True)
         log, checkpoint = Every(cfg.run.log_every, start), Every(cfg.run.checkpoint_every, start)
@@ -112,64 +220,12 @@ class Trainer:
             self._save_checkpoint()
             raise
         finally:
-            for closing in (self.progress, self.metrics_log, self.episode_log, self.tb):
-                closing.close()
+            self.progress.close()
+            self.logs.close()
         self._save_checkpoint()
         return dict(counters)
 
-    def _train_ratio(self) -> Ratio:
-        """Updates due per env step: ``agent.train_ratio`` replayed steps per step after the prefill."""
-        cfg = self.cfg
-        return Ratio(cfg.agent.train_ratio, per=cfg.agent.batch_size * cfg.agent.batch_length, start=cfg.run.prefill)
-
     # -- the parts of one loop iteration ---------------------------------------------------------
-    def _start(self, envs: VectorEnv, state: dict[str, Any] | None) -> dict[str, int]:
-        """Build the agent and the replay, rewind the folder to ``state`` and restore it (None: a fresh
-        start), open the logs, start every env's episode, pin the folder; returns the counters."""
-        cfg = self.cfg
-        self.envs, self.codec = envs, ActionCodec(envs.action_space)
-        planned = self._train_ratio().total(cfg.run.steps)  # agent.compile=auto compiles long runs
-        self.agent = Agent(envs.observation_space, envs.action_space, cfg, planned_updates=planned)
-        self.agent.exploration_reward.reference_spread = self.scorer.reference_spread
-        self.info["precision"] = {"chosen": self.agent.precision.precision, "reason": self.agent.precision.reason}
-        self.info["compile"] = {"pieces": list(self.agent.compiled), "reason": self.agent.compile_reason}
-        self.folder.drop_after(state)
-        self.replay = Replay(self.run_dir, cfg.replay, seed=cfg.run.seed, task=cfg.run.task,
-                             sources=tuple(self.info.get("replay_sources") or ()))
-        self.rng = np.random.default_rng(cfg.run.seed)
-        self.counters = {"env_steps": 0, "updates": 0, "episodes": 0}
-        self.totals: dict[str, int] = defaultdict(int)
-        if state is not None:
-            self._restore(state)
-            self.rng = np.random.default_rng([cfg.run.seed, self.counters["env_steps"]])
-        elif self.info.get("init_from"):
-            load_world_model(self.agent, self.info["init_from"])
-        steps, updates = self.counters["env_steps"], self.counters["updates"]
-        self.metrics_log = JsonlWriter(self.folder / paths.METRICS_FILE)
-        self.episode_log = JsonlWriter(self.folder / paths.EPISODES_FILE)
-        self.tb = RunLogger(self.run_dir, cfg, purge_step=steps + 1 if state is not None else None)
-        self.streams = [chunks.new_stream_id(i) for i in range(envs.num)]
-        self.episodes: list[EpisodeStats] = [None] * envs.num
-        self.obs: list[dict] = [None] * envs.num
-        self.is_first = np.ones(envs.num, bool)
-        for i in range(envs.num):
-            self._reset(i)
-        self.folder.pin(cfg, self.info)
-        self.policy_state = self.agent.initial_state(envs.num)
-        self.train_sums: dict[str, float] = defaultdict(float)
-        self.train_count = 0
-        self.switch_watch = SwitchWatch(self.resolved.behavior.threshold, quantile=cfg.behavior.quantile)
-        self.last_log = (time.time(), steps, updates)
-        self.progress = ProgressBar(cfg.run.steps, f"{cfg.behavior.name} {cfg.env.id}", done=steps,
-                                    enabled=cfg.run.progress, fields={"status": status_parts(self.counters)},
-                                    eta_after=cfg.run.prefill)  # random prefill steps are far faster: not in the ETA
-        reason = f"{self.agent.precision.reason}; {self.agent.compile_reason}"
-        self.progress.print(f"{reason}; {describe_variant(cfg)}" if behavior_spec(cfg.behavior.name).switch else reason)
-        if state is not None:
-            self.progress.print(f"resumed {self.run_dir} at step {steps} ({updates} updates, "
-                                f"{len(self.replay)} steps in replay)")
-        return self.counters
-
     def _env_step(self) -> None:
         """One step of every env: act (randomly while prefilling or without a reward), store each
         transition, start the next episode where one ended."""
@@ -211,9 +267,9 @@ class Trainer:
         for name, count in ep.counts.items():
             self.totals[name] += count
         record = ep.record(self.counters["env_steps"] + self.envs.num, terminated)
-        self.episode_log.write(record)
-        self.tb.add_scalar("episode/return", ep.ret, record["env_steps"])
-        self.tb.add_scalar("episode/length", ep.length, record["env_steps"])
+        self.logs.episodes.write(record)
+        self.logs.scalars.add_scalar("episode/return", ep.ret, record["env_steps"])
+        self.logs.scalars.add_scalar("episode/length", ep.length, record["env_steps"])
         self._reset(i)
 
     def _train(self, updates: int) -> None:
@@ -239,87 +295,37 @@ class Trainer:
                   "updates_per_s": (counters["updates"] - self.last_log[2]) / dt,
                   **{f"train/{k}": v / self.train_count for k, v in self.train_sums.items()},
                   **{f"interactions_total/{k}": v for k, v in self.totals.items()}}
-        self.metrics_log.write(record)
+        self.logs.metrics.write(record)
         if (stuck := self.switch_watch.check(record)) is not None:
             warn(stuck)
         for k, v in record.items():
             if k != "env_steps":
-                self.tb.add_scalar(k, v, counters["env_steps"])
+                self.logs.scalars.add_scalar(k, v, counters["env_steps"])
         self.progress.update(status=status_parts(record))
         self.train_sums.clear()
         self.train_count = 0
         self.last_log = (now, counters["env_steps"], counters["updates"])
 
     def _evaluate(self) -> None:
-        """``run.eval_episodes`` episodes of the task policy's mode on a fresh env: mean return and length."""
+        """``run.eval_episodes`` episodes of the task policy's mode on a fresh env, seeds from ``run.eval_seed``."""
         cfg = self.cfg
         env = env_factory(cfg.env.id, max_steps=cfg.env.max_steps, obs=cfg.env.obs, **cfg.env.kwargs)()
-        returns, lengths = [], []
         try:
-            for k in range(cfg.run.eval_episodes):
-                obs, _ = env.reset(seed=10_000 + k)
-                state = self.agent.initial_state(1)
-                first, done, ret, length = np.ones(1, bool), False, 0.0, 0
-                while not done:
-                    action, state = self.agent.act(stack_obs([obs]), first, state, mode="eval")
-                    obs, reward, terminated, truncated, _ = env.step(self.codec.to_env(action[0]))
-                    first = np.zeros(1, bool)
-                    ret += float(reward)
-                    length += 1
-                    done = terminated or truncated
-                returns.append(ret)
-                lengths.append(length)
+            played = evaluate_policy(env, self.eval_policy, cfg.run.eval_episodes, cfg.run.eval_seed)
         finally:
             env.close()
         step = self.counters["env_steps"]
-        record = {"env_steps": step, "updates": self.counters["updates"], "eval/return": float(np.mean(returns)),
-                  "eval/length": float(np.mean(lengths))}
-        self.metrics_log.write(record)
-        self.tb.add_scalar("eval/return", record["eval/return"], step)
+        record = {"env_steps": step, "updates": self.counters["updates"], **played}
+        self.logs.metrics.write(record)
+        self.logs.scalars.add_scalar("eval/return", record["eval/return"], step)
 
     def _report(self) -> None:
-        log_openloop(self.tb, self.agent, self.run_dir, self.counters["env_steps"])
+        log_openloop(self.logs.scalars, self.agent, self.run_dir, self.counters["env_steps"])
 
     def _save_checkpoint(self) -> None:
         self.replay.flush()
-        self.folder.write_checkpoint({
-            "agent": self.agent.checkpoint_state(), "counters": dict(self.counters), "totals": dict(self.totals),
-            "replay": self.replay.state(), "torch_rng": torch.get_rng_state(),
-            "numpy_rng": np.random.get_state(), "python_rng": random.getstate(),
-            "config": to_dict(self.cfg),
-        })
-
-    def _restore(self, state: dict[str, Any]) -> None:
-        self.agent.load_checkpoint_state(state["agent"])
-        self.counters.update(state["counters"])
-        self.totals.update(state.get("totals", {}))
-        self.replay.load_state(state["replay"])
-        torch.set_rng_state(state["torch_rng"])
-        np.random.set_state(state["numpy_rng"])
-        random.setstate(state["python_rng"])
-
-
-def load_world_model(agent, run_dir: str | Path) -> None:
-    """Initialise ``agent``'s world model from the latest checkpoint of another run.
-
-    Heads the new agent does not have (e.g. ``r_sem`` when finetuning a SENSEI world model
-    with a task-only behaviour) are left out; every other tensor must match in shape.
-    """
-    folder = RunFolder(run_dir)
-    state = folder.read_checkpoint()
-    if state is None:
-        raise SenseiError(f"{run_dir} has no checkpoint to initialise from (expected {folder.latest})")
-    nets = state["agent"]["nets"]
-    prefix = "world_model."
-    own = agent.world_model.state_dict()
-    weights = {k[len(prefix):]: v for k, v in nets.items() if k.startswith(prefix) and k[len(prefix):] in own}
-    mismatched = [k for k, v in weights.items() if v.shape != own[k].shape]
-    if mismatched:
-        raise SenseiError(f"world model of {run_dir} has other sizes ({mismatched[0]})", fix="finetune with its config")
-    missing = [k for k in own if k not in weights and not k.startswith("heads.")]
-    if missing:
-        raise SenseiError(f"world model of {run_dir} lacks {missing[0]}", fix="finetune with its config")
-    agent.world_model.load_state_dict(weights, strict=False)
+        self.folder.write_checkpoint(checkpoint_state(self.cfg, {"agent": self.agent.checkpoint_state()},
+                                                      self.counters, self.totals, self.replay.state()))
 
 
 def status_parts(record: dict) -> list[str]:

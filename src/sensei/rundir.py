@@ -20,7 +20,6 @@ so a typo in a command leaves the folder usable.
 
 from __future__ import annotations
 
-import io
 import json
 import time
 from collections.abc import Mapping
@@ -256,18 +255,13 @@ class RunFolder:
     def write_checkpoint(self, state: dict[str, Any], keep_previous: bool = True) -> None:
         """Write ``state`` as latest.pt atomically; ``keep_previous``: the checkpoint it replaces becomes
         previous.pt (what :meth:`read_checkpoint` falls back to)."""
-        import torch
-
-        from sensei.utils import atomic_save
-
-        buf = io.BytesIO()
-        torch.save(state, buf)  # in memory, so that a full disk is an OSError naming the file
+        from sensei.utils import atomic_torch_save
 
         def rotate() -> None:
             if keep_previous and self.latest.exists():
                 self.latest.replace(self.previous)
 
-        atomic_save(self.latest, lambda tmp: Path(tmp).write_bytes(buf.getvalue()), before_replace=rotate)
+        atomic_torch_save(self.latest, state, before_replace=rotate)
 
     def drop_after(self, state: dict[str, Any] | None) -> None:
         """Make the folder match the checkpoint ``state`` a run resumes from (None: a fresh start): delete

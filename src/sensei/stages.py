@@ -29,10 +29,12 @@ from pathlib import Path
 from typing import Any
 
 from sensei import guard, paths
-from sensei.config import Changes, Config, load_config, read_config, to_dict, typed_changes
+from sensei.config import Changes, Config, apply_changes, load_config, read_config, to_dict, typed_changes
 from sensei.config.behaviors import SEMANTIC_BEHAVIORS
+from sensei.config.variants import reward_options
 from sensei.errors import SenseiError
 from sensei.labeling.store import unlabelled_pairs
+from sensei.motif.sources import label_stores
 from sensei.paths import label_store_path as job_path
 from sensei.phases import Folder, annotate, check_call, collect, distill, explore, finetune, section_changes, train
 from sensei.report.markdown import write_report
@@ -41,7 +43,6 @@ from sensei.report.plots import plot_curves
 from sensei.results import PipelineResult, ReannotateResult
 from sensei.rundir import ResumeRules, RunFolder
 from sensei.utils import atomic_write_text, ensure_dir, read_jsonl
-from sensei.variants import reward_options
 
 STAGES = ("collect", "annotate", "distill", "explore", "finetune", "report")
 #: A resumed pipeline may change how it runs, not what it computes; more steps or epochs (never fewer)
@@ -80,14 +81,23 @@ class StageTracker:
                 print(f"[{label}] extending from stage {first!r}", flush=True)
                 self.done = self.done[: self.done.index(first)]
 
+    @classmethod
+    def saved_settings(cls, path: str | Path) -> dict[str, Any] | None:
+        """The settings stored in the stage file ``path``, or None when there is none yet."""
+        return cls._read_file(Path(path))["settings"] if Path(path).exists() else None
+
     def _read(self) -> dict[str, Any]:
+        return self._read_file(self.path)
+
+    @staticmethod
+    def _read_file(path: Path) -> dict[str, Any]:
         try:
-            saved = json.loads(self.path.read_text())
+            saved = json.loads(path.read_text())
             if not isinstance(saved, dict) or not {"settings", "done"} <= set(saved):
                 raise ValueError("not a stage file")
             return saved
         except (OSError, ValueError) as err:
-            raise SenseiError(f"{self.path} is unreadable ({err})", fix="delete it to re-check every stage (each "
+            raise SenseiError(f"{path} is unreadable ({err})", fix="delete it to re-check every stage (each "
                               "finished stage is found complete again and skipped quickly)") from err
 
     def save(self) -> None:
@@ -158,7 +168,9 @@ class Pipeline:
         ensure_dir(self.root)
         with guard.hold(self.root, "pipeline folder"), guard.sigterm_as_interrupt():  # its stages lock their own
             skip = {} if self.cfg.pipeline.finetune_steps > 0 else {"finetune": "--finetune-steps 0"}
-            self.tracker.run([(name, getattr(self, f"_stage_{name}")) for name in STAGES], skip=skip)
+            stages = {"collect": self._stage_collect, "annotate": self._stage_annotate, "distill": self._stage_distill,
+                      "explore": self._stage_explore, "finetune": self._stage_finetune, "report": self._stage_report}
+            self.tracker.run([(name, stages[name]) for name in STAGES], skip=skip)
         seeds = self.cfg.pipeline.seeds
         finetune = ({m: [self.finetune_dir(m, s) for s in seeds] for m in self.methods() + ["scratch"]}
                     if self.cfg.pipeline.finetune_steps > 0 else {})
@@ -259,7 +271,7 @@ def demo(run_dir: Folder = "runs/demo", cfg: Config | None = None, *, progress: 
     ``cfg``: a config in place of the preset; ``overrides``: changes on top (typed, or ``--set`` texts)."""
     check_call("demo", run_dir, cfg)
     changes = {"run.progress": progress, "annotate.progress": progress, **dict(typed_changes(overrides))}
-    cfg = load_config([], changes, base=cfg) if cfg is not None else load_config(["demo"], changes)
+    cfg = apply_changes(cfg, changes) if cfg is not None else load_config(["demo"], changes)
     start = time.time()
     result = pipeline(run_dir, cfg)
     result.seconds = time.time() - start
@@ -275,19 +287,16 @@ def reannotate(run_dir: Folder, cfg: Config | None = None, *, steps: int, pairs:
     Stages are tracked in ``RUN_DIR/reannotate.json``; re-running resumes."""
     run_dir = check_call("reannotate", run_dir, cfg)
     extra = section_changes("reannotate", "annotate", overrides)
-    if cfg is not None:
-        cfg = copy.deepcopy(cfg)  # its explore stage sets the new R_psi and step target on it
-    elif (run_dir / paths.CONFIG_FILE).exists():
+    if cfg is None and (run_dir / paths.CONFIG_FILE).exists():
         cfg = read_config(run_dir / paths.CONFIG_FILE)
     if cfg is None or not cfg.motif.checkpoint:
         raise SenseiError(f"{run_dir} is not a SENSEI run with a reward model (motif.checkpoint)",
                           fix="run `sensei explore` first")
     state_path = run_dir / paths.REANNOTATE_STATE_FILE
-    if state_path.exists():
-        state = json.loads(state_path.read_text())["settings"]
-    else:
+    state = StageTracker.saved_settings(state_path)
+    if state is None:
         gen1 = Path(cfg.motif.checkpoint)
-        stores = json.loads((gen1 / paths.MOTIF_METADATA_FILE).read_text())["label_source"]["stores"]
+        stores = label_stores(gen1)
         counters = RunFolder(run_dir).counters() or {"env_steps": 0}
         state = {"gen1": str(gen1), "old_labels": [st["path"] for st in stores], "annotator": stores[0]["annotator"],
                  # the train view's own model (a two-view job may have asked each view another model)
@@ -316,11 +325,10 @@ def reannotate(run_dir: Folder, cfg: Config | None = None, *, steps: int, pairs:
                 progress=progress)
 
     def stage_explore() -> None:
-        from sensei.run import Trainer  # torch: loaded when the stage runs
-
-        cfg.motif.checkpoint, cfg.run.steps, cfg.run.progress = str(gen2.resolve()), state["target_steps"], progress
-        print(f"[pipeline:reannotate:explore] continuing {run_dir} to step {cfg.run.steps} with {gen2}", flush=True)
-        Trainer(cfg, run_dir, kind="explore").run()
+        print(f"[pipeline:reannotate:explore] continuing {run_dir} to step {state['target_steps']} with {gen2}",
+              flush=True)
+        explore(run_dir, apply_changes(cfg, {"run.progress": progress}), motif=gen2, behavior=cfg.behavior.name,
+                steps=state["target_steps"])
 
     stages = dict(annotate=stage_annotate, distill=stage_distill, relabel=stage_relabel, explore=stage_explore)
     with guard.hold(run_dir), guard.sigterm_as_interrupt():  # the explore stage's trainer shares this lock

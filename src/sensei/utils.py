@@ -25,15 +25,17 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     atomic_write_bytes(path, text.encode())
 
 
-def atomic_torch_save(path: str | os.PathLike, obj: Any) -> None:
-    """``torch.save`` atomically; serialised in memory first, so a full disk is an OSError, not a torch one."""
+def atomic_torch_save(path: str | os.PathLike, obj: Any, before_replace=None) -> None:
+    """``torch.save`` atomically, the one writer of torch files (run checkpoints, saved agents, R_psi's
+    training state); serialised in memory first, so a full disk is an OSError naming the file, not a torch
+    one. ``before_replace``: as :func:`atomic_save`'s (a checkpoint rotates latest -> previous there)."""
     import io
 
     import torch
 
     buf = io.BytesIO()
     torch.save(obj, buf)
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_save(path, lambda tmp: Path(tmp).write_bytes(buf.getvalue()), before_replace=before_replace)
 
 
 def verified_torch_load(path: str | os.PathLike) -> Any:

@@ -10,6 +10,7 @@ to the transition s_t -> s_{t+1}.
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable
 
 import torch
 from torch import Tensor, nn
@@ -197,18 +198,22 @@ class ActorCritic(nn.Module):
         return sum(losses.values()), losses  # type: ignore[return-value]
 
     def update(self, traj: dict[str, Tensor], returns: dict[str, tuple[Tensor, Tensor]],
-               weights: dict[str, float | Tensor], actor_opt: Optimizer, critic_opt: Optimizer) -> dict[str, Tensor]:
-        """One actor step and one critic step with the owner's optimisers; returns metrics as 0-d tensors."""
+               weights: dict[str, float | Tensor], actor_opt: Optimizer, critic_opt: Optimizer,
+               actor_loss_fn: Callable[..., tuple[Tensor, Tensor]] | None = None,
+               critic_loss_fn: Callable[..., tuple[Tensor, dict[str, Tensor]]] | None = None) -> dict[str, Tensor]:
+        """One actor step and one critic step with the owner's optimisers; returns metrics as 0-d tensors.
+        ``actor_loss_fn`` / ``critic_loss_fn``: :meth:`actor_loss` / :meth:`critic_loss` as the owner calls
+        them (compiled or not, :class:`sensei.agent.compiled.StepFunctions`; None: the methods)."""
         advs = self.advantages(returns)
         adv = combine_advantages(advs, weights)  # (H, N)
         weight = traj["weight"].detach()
-        actor_loss, entropy = self.actor_loss(traj, adv, weight)
+        actor_loss, entropy = (actor_loss_fn or self.actor_loss)(traj, adv, weight)
         metrics: dict[str, Tensor] = {"actor_loss": actor_loss.detach(), "entropy": entropy.detach().mean()}
         metrics.update(advantage_balance(advs, weights))
         metrics["actor_grad_norm"] = actor_opt.step(actor_loss)
 
         rets = {name: ret.detach() for name, (ret, _value) in returns.items()}
-        critic_loss, losses = self.critic_loss(traj["feat"][:-1].detach(), rets, weight)
+        critic_loss, losses = (critic_loss_fn or self.critic_loss)(traj["feat"][:-1].detach(), rets, weight)
         for name, ret in rets.items():
             metrics[f"critic_loss/{name}"] = losses[name].detach()
             metrics[f"return/{name}"] = ret.mean()

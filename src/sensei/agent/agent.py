@@ -16,20 +16,18 @@ from torch import Tensor, nn
 from sensei.agent.actor_critic import ActorCritic
 from sensei.agent.behaviors import (
     ExplorationReward,
-    behavior_spec,
     imagined_rewards,
-    resolve_variant,
-    reward_head_gradient,
-    reward_sources,
 )
-from sensei.agent.compiled import compile_agent, decide
+from sensei.agent.compiled import decide, step_functions
 from sensei.agent.ensemble import Ensemble, transition_pairs
 from sensei.agent.optim import Optimizer
 from sensei.agent.precision import choose_precision
 from sensei.agent.world_model import WorldModel
 from sensei.config import Config, from_dict, resolve_sizes, to_dict
+from sensei.config.behaviors import behavior_spec, reward_head_gradient, reward_sources
+from sensei.config.variants import resolve_variant
 from sensei.errors import SenseiError
-from sensei.utils import atomic_save, resolve_device
+from sensei.utils import atomic_torch_save, resolve_device
 
 MODES = ("explore", "task", "eval")
 SAVE_FORMAT = "sensei.agent/1"
@@ -148,11 +146,18 @@ class Agent:
             if ac is not None:
                 self.optimizers.update({f"{name}.{part}": opt for part, opt in ac.optimizers().items()})
         self.train_steps = 0
-        self.compiled: tuple[str, ...] = ()
         wanted, self.compile_reason = decide(agent_cfg.compile, self.device, planned_updates,
                                              agent_cfg.compile_min_updates)
-        if wanted:
-            self.compiled = compile_agent(self, tuple(agent_cfg.compile_pieces), agent_cfg.compile_cache)
+        actor_critics = {name: ac for name, ac in (("expl_ac", self.expl_ac), ("task_ac", self.task_ac))
+                         if ac is not None}
+        self.steps = step_functions(self.world_model, self.ensemble, actor_critics,
+                                    tuple(agent_cfg.compile_pieces) if wanted else (), agent_cfg.compile_cache,
+                                    self.device)
+
+    @property
+    def compiled(self) -> tuple[str, ...]:
+        """The pieces of the train step that run compiled (:data:`sensei.agent.compiled.PIECES`)."""
+        return self.steps.compiled
 
     # -- spaces -------------------------------------------------------------------------------
     @staticmethod
@@ -253,7 +258,7 @@ class Agent:
 
     def _update_impl(self, data: dict[str, Tensor]) -> dict[str, Tensor]:
         with self._autocast():
-            wm_loss, parts, post = self.world_model.loss(data)
+            wm_loss, parts, post = self.steps.world_model_loss(data)
         metrics = {f"wm/{name}": value.detach() for name, value in parts.items()}
         metrics["wm/loss"] = wm_loss.detach()
         metrics["wm/grad_norm"] = self.optimizers["world_model"].step(wm_loss)
@@ -262,7 +267,7 @@ class Agent:
         if self.ensemble is not None:
             pairs = transition_pairs(deter, stoch, data["action"], data["is_first"])
             with self._autocast():
-                ensemble_loss = self.ensemble.loss(pairs["dense"], self.ensemble.stoch_index(pairs["stoch"]),
+                ensemble_loss = self.steps.ensemble_loss(pairs["dense"], self.ensemble.stoch_index(pairs["stoch"]),
                                                    pairs["target"], pairs["valid"])
             metrics["ensemble/loss"] = ensemble_loss.detach()
             metrics["ensemble/grad_norm"] = self.optimizers["ensemble"].step(ensemble_loss)
@@ -285,16 +290,17 @@ class Agent:
         the ensemble frozen by the caller)."""
         with self._autocast():
             with torch.set_grad_enabled(ac.backprop):
-                traj = self.world_model.imagine(ac.actor, start, ac.backprop,
-                                                cont_mode=self.cfg.behavior.continuation == "mode")
+                traj = self.steps.imagine(ac.actor, start, ac.backprop,
+                                          cont_mode=self.cfg.behavior.continuation == "mode")
                 rewards = imagined_rewards(ac.sources, self.world_model, self.ensemble, traj)
-                returns = ac.returns(traj, rewards)
+                returns = self.steps.returns[name](traj, rewards)
             if exploration:
                 weights, metrics = self.exploration_reward.weights(rewards, returns)
             else:
                 weights, metrics = {"reward": 1.0}, {}
             metrics.update(ac.update(traj, returns, weights, self.optimizers[f"{name}.actor"],
-                                     self.optimizers[f"{name}.critic"]))
+                                     self.optimizers[f"{name}.critic"], self.steps.actor_loss[name],
+                                     self.steps.critic_loss[name]))
         for source, reward in rewards.items():
             metrics[f"reward/{source}"] = reward.detach().float().mean()
             metrics[f"reward_std/{source}"] = reward.detach().float().std()
@@ -335,11 +341,12 @@ class Agent:
         """Write the agent (config, spaces, weights, optimisers, counters) to one file, atomically."""
         payload = {"format": SAVE_FORMAT, "config": to_dict(self.cfg), "obs_space": self.obs_space,
                    "act_space": self.act_space, "state": self.checkpoint_state()}
-        atomic_save(path, lambda tmp: torch.save(payload, tmp))
+        atomic_torch_save(path, payload)
 
     @classmethod
     def load(cls, path: str | os.PathLike, device: str | None = None) -> Agent:
-        """Rebuild an agent written by :meth:`save` (optionally on another ``device``, e.g. "cpu")."""
+        """Rebuild an agent written by :meth:`save` (optionally on another ``device``, e.g. "cpu"). A run's
+        agent (from its checkpoint) is :func:`sensei.trained.agent_from`'s."""
         if not os.path.exists(path):
             raise SenseiError(f"no saved agent at {path}; write one with Agent.save(path)")
         payload = torch.load(path, map_location="cpu", weights_only=False)
@@ -348,8 +355,13 @@ class Agent:
         cfg = from_dict(payload["config"])
         if device is not None:
             cfg.agent.device = device
-        agent = cls(payload["obs_space"], payload["act_space"], cfg)
-        agent.load_checkpoint_state(payload["state"])
+        return cls.from_state(payload["obs_space"], payload["act_space"], cfg, payload["state"])
+
+    @classmethod
+    def from_state(cls, obs_space: gym.spaces.Dict, act_space: gym.Space, cfg: Config, state: dict) -> Agent:
+        """An agent built for ``cfg`` with :meth:`checkpoint_state` output ``state`` restored into it."""
+        agent = cls(obs_space, act_space, cfg)
+        agent.load_checkpoint_state(state)
         return agent
 
     def parameter_count(self) -> dict[str, int]:

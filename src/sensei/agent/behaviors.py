@@ -1,7 +1,7 @@
 """The behaviours' reward machinery: the reward sources scored on imagined trajectories and SENSEI's switch.
 
 What each behaviour maximises is data, :data:`sensei.config.behaviors.BEHAVIOR_TABLE` (torch-free, so
-the config reads it; its names are importable from here too): source -> weight, where a source is a
+the config reads it): source -> weight, where a source is a
 reward of :data:`REWARD_FNS` (``reward`` the task reward r, ``r_sem`` the semantic-reward head,
 ``r_dis`` the ensemble disagreement) and a weight a constant or a :class:`~sensei.config.BehaviorConfig`
 field. A behaviour with ``go`` weights switches between its ``explore`` and ``go`` weights per imagined
@@ -14,9 +14,9 @@ behaviour (the authors' code; the paper: "to compute this normalization for the 
 policy we use alpha_explore and beta_explore of the high percentile region"), so explore and go
 see the same normalised advantages re-weighted.
 
-Where the paper's text and the authors' code differ, :data:`sensei.variants.VARIANTS` holds both
-(and the offset-free default) and ``behavior.variant`` picks one (:func:`resolve_variant`); README
-"Exploration reward" lists them.
+Where the paper's text and the authors' code differ, :data:`sensei.config.variants.VARIANTS` holds both
+(and the offset-free default) and ``behavior.variant`` picks one
+(:func:`sensei.config.variants.resolve_variant`); README "Exploration reward" lists them.
 """
 
 from __future__ import annotations
@@ -31,19 +31,16 @@ from sensei.agent.actor_critic import ReturnNormalizer
 from sensei.agent.nets import LatentFeat
 from sensei.config import BehaviorConfig
 
-# The behaviour table is torch-free data in sensei.config.behaviors; its names stay importable from here.
-from sensei.config.behaviors import (  # noqa: F401  # noqa: F401
+# Imported from here by sensei/experiment/spec.py only; their home is sensei.config.behaviors.
+from sensei.config.behaviors import (  # noqa: F401
     BEHAVIOR_TABLE,
     BEHAVIORS,
     SEMANTIC_BEHAVIORS,
-    BehaviorSpec,
     behavior_spec,
-    reward_head_gradient,
     reward_sources,
     source_weights,
 )
 from sensei.errors import ConfigError
-from sensei.variants import VARIANTS, resolve_variant  # noqa: F401  (re-exported)
 
 if TYPE_CHECKING:
     from sensei.agent.ensemble import Ensemble

@@ -5,7 +5,8 @@ update and whose backward AOTAutograd compiles with them: the world-model loss (
 observe loop, decoder, heads), the ensemble loss, the imagination rollout, and each actor-critic's
 lambda-returns, actor loss and critic loss (``actor_critic``). The optimiser
 steps, the return normalisers' EMA updates and SENSEI's switch stay eager (they are cheap and
-full of Python state). On a CPU, inductor's C++ backend needs a C++ compiler; without one the
+full of Python state). The agent calls the pieces through :class:`StepFunctions`, chosen once
+when it is built. On a CPU, inductor's C++ backend needs a C++ compiler; without one the
 agent warns once and runs eagerly.
 
 Compiling costs minutes on a 2-core CPU, so the compiled graphs are cached on disk
@@ -18,15 +19,17 @@ from __future__ import annotations
 
 import os
 import shutil
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Any
 
 import torch
 
+from sensei.agent.actor_critic import ActorCritic
+from sensei.agent.ensemble import Ensemble
+from sensei.agent.world_model import WorldModel
 from sensei.errors import ConfigError, warn
-
-if TYPE_CHECKING:
-    from sensei.agent.agent import Agent
 
 PIECES = ("world_model", "ensemble", "imagine", "actor_critic")
 
@@ -107,33 +110,49 @@ def decide(setting: bool | str, device: torch.device, planned_updates: int | Non
     return True, f"agent.compile=auto: compiling ({planned_updates} updates planned >= {min_updates})"
 
 
-def compile_agent(agent: Agent, pieces: tuple[str, ...] = PIECES, cache: str | None = None) -> tuple[str, ...]:
-    """Replace ``pieces`` of ``agent`` by compiled versions in place; returns the pieces compiled
-    (none, with one warning, where no C++ compiler is found for a CPU run)."""
+@dataclass(frozen=True)
+class StepFunctions:
+    """The functions one train step calls: each module's own method, or its ``torch.compile``d version.
+
+    The agent chooses them once when it is built (:func:`step_functions`) and calls them from here; the
+    modules' methods stay what they are (nothing is patched onto a live object). ``compiled``: the pieces
+    of :data:`PIECES` whose functions are compiled. The actor-critic functions are keyed by the agent's
+    name for each actor-critic (``expl_ac``, ``task_ac``).
+    """
+
+    world_model_loss: Callable[..., Any]
+    ensemble_loss: Callable[..., Any] | None
+    imagine: Callable[..., Any]
+    returns: dict[str, Callable[..., Any]]
+    actor_loss: dict[str, Callable[..., Any]]
+    critic_loss: dict[str, Callable[..., Any]]
+    compiled: tuple[str, ...] = ()
+
+
+def step_functions(world_model: WorldModel, ensemble: Ensemble | None, actor_critics: dict[str, ActorCritic],
+                   pieces: tuple[str, ...] = (), cache: str | None = None,
+                   device: torch.device | None = None) -> StepFunctions:
+    """The train step's functions with ``pieces`` compiled (none: every one eager); none compiled, with one
+    warning, where no C++ compiler is found for a CPU run."""
     unknown = sorted(set(pieces) - set(PIECES))
     if unknown:
         raise ConfigError(f"agent.compile_pieces: unknown piece(s) {', '.join(unknown)}; known: {', '.join(PIECES)}")
-    if agent.device.type == "cpu" and not compiler_available():
+    if pieces and (device is None or device.type == "cpu") and not compiler_available():
         warn("agent.compile=true but no C++ compiler (g++, c++, clang++ or $CXX) was found for inductor's CPU "
              "backend; running eagerly (install g++ to compile)")
-        return ()
-    configure_cache(cache)
-    done = []
-    wm = agent.world_model
-    if "world_model" in pieces:
-        wm.loss = torch.compile(wm.loss, dynamic=False)
-        done.append("world_model")
-    if "ensemble" in pieces and agent.ensemble is not None:
-        agent.ensemble.loss = torch.compile(agent.ensemble.loss, dynamic=False)
-        done.append("ensemble")
-    if "imagine" in pieces:
-        wm.imagine = torch.compile(wm.imagine, dynamic=False)
-        done.append("imagine")
-    if "actor_critic" in pieces:
-        for ac in (agent.expl_ac, agent.task_ac):
-            if ac is not None:
-                ac.returns = torch.compile(ac.returns, dynamic=False)
-                ac.actor_loss = torch.compile(ac.actor_loss, dynamic=False)
-                ac.critic_loss = torch.compile(ac.critic_loss, dynamic=False)
-        done.append("actor_critic")
-    return tuple(done)
+        pieces = ()
+    if pieces:
+        configure_cache(cache)
+    wanted = set(pieces) if ensemble is not None else set(pieces) - {"ensemble"}
+
+    def chosen(piece: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+        return torch.compile(fn, dynamic=False) if piece in wanted else fn
+
+    return StepFunctions(
+        world_model_loss=chosen("world_model", world_model.loss),
+        ensemble_loss=chosen("ensemble", ensemble.loss) if ensemble is not None else None,
+        imagine=chosen("imagine", world_model.imagine),
+        returns={name: chosen("actor_critic", ac.returns) for name, ac in actor_critics.items()},
+        actor_loss={name: chosen("actor_critic", ac.actor_loss) for name, ac in actor_critics.items()},
+        critic_loss={name: chosen("actor_critic", ac.critic_loss) for name, ac in actor_critics.items()},
+        compiled=tuple(piece for piece in PIECES if piece in wanted))

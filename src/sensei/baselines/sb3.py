@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import io
 import math
-import random
 import time
 from pathlib import Path
 from typing import Any
@@ -27,18 +26,19 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from sensei import guard
-from sensei.agent.agent import resolve_device
-from sensei.agent.behaviors import behavior_spec
 from sensei.baselines.rnd import RNDReward
-from sensei.config import Config, to_dict
+from sensei.config import Config
+from sensei.config.behaviors import behavior_spec
 from sensei.envs.base import ContractEnv, make_env
 from sensei.errors import ConfigError
 from sensei.paths import EPISODES_FILE, METRICS_FILE, TB_DIR
 from sensei.progress import ProgressBar
+from sensei.rollout import evaluate_policy
 from sensei.run import status_text
 from sensei.rundir import RunFolder
 from sensei.schedule import Every
-from sensei.utils import JsonlWriter, seed_everything
+from sensei.trained import checkpoint_state, restore_rng
+from sensei.utils import JsonlWriter, resolve_device, seed_everything
 
 # Model attributes not worth saving: the current observations (a resumed run resets its envs)
 # and SB3's episode-info buffers (sensei logs episodes itself).
@@ -248,9 +248,7 @@ class BaselineTrainer:
             model = PPO.load(io.BytesIO(state["sb3"]), env=venv, device=device)
             if self.rnd is not None:
                 self.rnd.load_state_dict(state["rnd"])
-            torch.set_rng_state(state["torch_rng"])
-            np.random.set_state(state["numpy_rng"])
-            random.setstate(state["python_rng"])
+            restore_rng(state)
             self.folder.drop_after(state)
         model.set_logger(configure(str(self.run_dir / TB_DIR), ["tensorboard"]))
         progress = ProgressBar(cfg.run.steps, f"{cfg.behavior.name} {cfg.env.id}", done=counters["env_steps"],
@@ -275,31 +273,19 @@ class BaselineTrainer:
         return counters
 
     def evaluate(self, model: PPO, steps: int) -> dict[str, Any]:
-        """``run.eval_episodes`` episodes with the deterministic policy on a fresh env copy."""
+        """``run.eval_episodes`` episodes with the deterministic policy on a fresh env copy (its episode
+        seeds drawn from ``(env.seed, run.eval_seed)``)."""
         cfg = self.cfg
-        env = _make_sb3_env(cfg, index=10_000, resume_episodes=0)
-        returns, lengths = [], []
+        env = _make_sb3_env(cfg, index=cfg.run.eval_seed, resume_episodes=0)
         try:
-            for _ in range(cfg.run.eval_episodes):
-                obs, _ = env.reset()
-                done, ret, length = False, 0.0, 0
-                while not done:
-                    action, _ = model.predict(obs, deterministic=True)
-                    obs, reward, terminated, truncated, _ = env.step(action)
-                    ret, length, done = ret + reward, length + 1, terminated or truncated
-                returns.append(ret)
-                lengths.append(length)
+            return {"env_steps": steps, **evaluate_policy(env, model, cfg.run.eval_episodes)}
         finally:
             env.close()
-        return {"env_steps": steps, "eval/return": float(np.mean(returns)), "eval/length": float(np.mean(lengths))}
 
     def save_checkpoint(self, model: PPO, counters: dict, totals: dict) -> None:
         """Write the run's latest checkpoint atomically (SB3 model bytes + sensei counters + RNG)."""
         buf = io.BytesIO()
         model.save(buf, exclude=_NOT_SAVED)
-        state = {"sb3": buf.getvalue(), "rnd": self.rnd.state_dict() if self.rnd else None,
-                 "counters": dict(counters), "totals": dict(totals), "torch_rng": torch.get_rng_state(),
-                 "numpy_rng": np.random.get_state(), "python_rng": random.getstate(),
-                 "config": to_dict(self.cfg)}
+        state = checkpoint_state(self.cfg, {"sb3": buf.getvalue(), "rnd": self.rnd.state_dict() if self.rnd else None},
+                                 counters, totals)
         self.folder.write_checkpoint(state, keep_previous=False)  # a baseline's folder keeps one checkpoint
-

@@ -7,9 +7,9 @@ from pathlib import Path
 
 from sensei.cli.args import add_config_arguments, config_from_args
 from sensei.config import read_config
+from sensei.config.variants import reward_options
 from sensei.errors import SenseiError
 from sensei.paths import CONFIG_FILE, MOTIF_DIR, PLOTS_DIR
-from sensei.variants import reward_options
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

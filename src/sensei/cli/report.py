@@ -35,7 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "explore: the exploration policy, sampled")
     e.add_argument("--video", action="store_true", help="write episode_<k>.mp4 (.gif without imageio-ffmpeg)")
     e.add_argument("--out", type=Path, help="output folder (default RUN/eval/POLICY)")
-    e.add_argument("--seed", type=int, default=10_000, help="seed of the first episode (then +1 per episode)")
+    e.add_argument("--seed", type=int, default=None, help="seed of the first episode (then +1 per episode)")
     e.set_defaults(func=_eval)
 
 

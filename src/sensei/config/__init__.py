@@ -15,7 +15,16 @@ Nothing here imports torch or the agent.
 """
 
 from sensei.config.helptext import field_help, keys_help
-from sensei.config.loader import Changes, apply_presets, from_dict, load_config, resolve_sizes, set_key, typed_changes
+from sensei.config.loader import (
+    Changes,
+    apply_changes,
+    apply_presets,
+    from_dict,
+    load_config,
+    resolve_sizes,
+    set_key,
+    typed_changes,
+)
 from sensei.config.presets import PRESETS
 from sensei.config.schema import (
     SIZES,
@@ -42,7 +51,7 @@ __all__ = [
     "PRESETS", "SIZES", "TRAINING_SECTIONS",
     "AgentConfig", "AnnotateConfig", "BaselineConfig", "BehaviorConfig", "Changes", "Config", "DistillConfig",
     "EnvConfig", "MotifConfig", "PipelineConfig", "ReplayConfig", "RunConfig",
-    "all_keys", "apply_presets", "changed_keys", "coerce",
+    "all_keys", "apply_changes", "apply_presets", "changed_keys", "coerce",
     "describe_changes", "field_help", "flat_dict", "from_dict", "keys_help", "load_config", "parse_override",
     "parse_value", "ranges", "read_config", "resolve_sizes", "save_config", "set_key", "setting", "to_dict",
     "typed_changes", "validate",

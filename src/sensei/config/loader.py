@@ -16,8 +16,8 @@ from sensei.config.presets import PRESETS
 from sensei.config.schema import SIZES, Config, field_type, find_field
 from sensei.config.validate import validate
 from sensei.config.values import KWARGS_PREFIX, coerce, parse_override, unknown_key
+from sensei.config.variants import unresolve_variant
 from sensei.errors import ConfigError, did_you_mean
-from sensei.variants import unresolve_variant
 
 #: Changes to a config: ``{dotted key: typed value}``; or the command line's ``"key=value"`` texts,
 #: read by :func:`sensei.config.values.parse_override`.
@@ -91,6 +91,12 @@ def load_config(presets: str | Sequence[str] = "default", changes: Changes | Non
     return validate(resolve_sizes(cfg))
 
 
+def apply_changes(cfg: Config, changes: Changes | None) -> Config:
+    """A validated copy of ``cfg`` (not changed) with ``changes`` ({dotted key: typed value}, or ``"key=value"``
+    texts) applied, sizes filled in: ``load_config`` with no preset on top of ``cfg``."""
+    return load_config([], changes, base=cfg)
+
+
 def from_dict(data: Mapping[str, Any] | None) -> Config:
     """Rebuild a config from :func:`sensei.config.serialize.to_dict` output, validating every key."""
     cfg = Config()
@@ -106,5 +112,5 @@ def from_dict(data: Mapping[str, Any] | None) -> Config:
         if getattr(cfg.agent, name) == value:
             _derived(cfg).add(f"agent.{name}")
     # Configs written before variant keys were stored as null hold every key filled in: a value
-    # equal to its variant's follows the variant (sensei.variants.unresolve_variant).
+    # equal to its variant's follows the variant (sensei.config.variants.unresolve_variant).
     return validate(resolve_sizes(unresolve_variant(cfg)))

@@ -13,7 +13,12 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from sensei.variants import DEFAULT_VARIANT
+#: The default for new runs: the authors' code everywhere except the switch, which is the
+#: paper's offset-free quantile rule (an EMA of the batch k-quantile), so the share of imagined
+#: steps in "explore" is about 1-k whatever R_psi's arbitrary additive constant. The signal is the
+#: predicted r_sem of the next state (the paper's s_t); README "Exploration reward" says why.
+#: The variants themselves: :data:`sensei.config.variants.VARIANTS`.
+DEFAULT_VARIANT = "offset_free"
 
 #: Ranges, "(a, b]" style (open or closed ends) or a bound; a tuple field's range holds for each element,
 #: and None (an optional field left unset) is always allowed.
@@ -140,7 +145,7 @@ class BehaviorConfig:
                                   bounds="[0, 1)")
     task_policy: bool = setting(False, "also train a task (dreamer) policy on the same world model")
     # Where the paper's text and the authors' code differ (README "Exploration reward"): every key
-    # below left at null follows `variant` (sensei.variants); each can also be set on its own.
+    # below left at null follows `variant` (sensei.config.variants); each can also be set on its own.
     variant: Literal["offset_free", "authors", "paper"] = setting(
         DEFAULT_VARIANT, "offset_free (default), authors, paper")
     r_dis: Literal["std", "variance"] | None = setting(None, "across members; authors std, paper variance")
@@ -195,6 +200,7 @@ class RunConfig:
         200, "env steps between metrics records (metrics.jsonl, TensorBoard, the progress line)", bounds=COUNT)
     eval_every: int = setting(0, "0 disables evaluation episodes", bounds=NONNEG)
     eval_episodes: int = setting(1, "episodes per evaluation (run.eval_every)", bounds=COUNT)
+    eval_seed: int = setting(10_000, "seed of the first evaluation episode (then +1 per episode; sensei eval too)")
     checkpoint_every: int = setting(
         500, "env steps between checkpoints (what an interrupted run resumes from)", bounds=COUNT)
     seed: int = setting(0, "seed of torch, numpy, replay sampling and random actions")

@@ -12,8 +12,8 @@ import yaml
 
 from sensei.config.loader import from_dict
 from sensei.config.schema import SIZES, Config
+from sensei.config.variants import describe_variant, resolve_variant
 from sensei.errors import ConfigError
-from sensei.variants import describe_variant, resolve_variant
 
 
 def to_dict(cfg: Config) -> dict[str, dict[str, Any]]:

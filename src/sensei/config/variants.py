@@ -1,4 +1,4 @@
-"""SENSEI's variants as data (torch-free, so the config layer can read them).
+"""SENSEI's variants as data, in the config layer (torch-free).
 
 Where the paper's text and the authors' public code differ, ``behavior.variant`` picks a
 consistent set of answers (README "Exploration reward"). Each point is also a config key of
@@ -15,11 +15,7 @@ from __future__ import annotations
 import copy
 from typing import Any
 
-#: The default for new runs: the authors' code everywhere except the switch, which is the
-#: paper's offset-free quantile rule (an EMA of the batch k-quantile), so the share of imagined
-#: steps in "explore" is about 1-k whatever R_psi's arbitrary additive constant. The signal is the
-#: predicted r_sem of the next state (the paper's s_t); README "Exploration reward" says why.
-DEFAULT_VARIANT = "offset_free"
+from sensei.config.schema import DEFAULT_VARIANT, Config
 
 VARIANTS: dict[str, dict[str, Any]] = {
     # The default: the authors' r_dis, continuation and raw clipped R_psi with the paper's switch.
@@ -46,28 +42,28 @@ VARIANT_NAMES = tuple(VARIANTS)
 VARIANT_KEYS = tuple(VARIANTS[DEFAULT_VARIANT])
 
 
-def _get(cfg: Any, key: str) -> Any:
+def _get(cfg: Config, key: str) -> Any:
     section, name = key.split(".")
     return getattr(getattr(cfg, section), name)
 
 
-def _set(cfg: Any, key: str, value: Any) -> None:
+def _set(cfg: Config, key: str, value: Any) -> None:
     section, name = key.split(".")
     setattr(getattr(cfg, section), name, value)
 
 
-def variant_values(cfg: Any) -> dict[str, Any]:
+def variant_values(cfg: Config) -> dict[str, Any]:
     """{key: value} of every variant key as the run uses it: the explicit value, else the variant's."""
     table = VARIANTS[cfg.behavior.variant]
     return {key: table[key] if _get(cfg, key) is None else _get(cfg, key) for key in VARIANT_KEYS}
 
 
-def following_keys(cfg: Any) -> tuple[str, ...]:
+def following_keys(cfg: Config) -> tuple[str, ...]:
     """The variant keys left at null, i.e. decided by ``behavior.variant``."""
     return tuple(key for key in VARIANT_KEYS if _get(cfg, key) is None)
 
 
-def resolve_variant(cfg: Any) -> Any:
+def resolve_variant(cfg: Config) -> Config:
     """A copy of ``cfg`` with every variant key left at null filled from ``behavior.variant`` (pure)."""
     out = copy.deepcopy(cfg)
     for key, value in variant_values(cfg).items():
@@ -75,7 +71,7 @@ def resolve_variant(cfg: Any) -> Any:
     return out
 
 
-def unresolve_variant(cfg: Any) -> Any:
+def unresolve_variant(cfg: Config) -> Config:
     """In place, for configs written before variant keys were stored as null: set back to null every
     variant key equal to its variant's value (it follows the variant).
 
@@ -92,14 +88,14 @@ def unresolve_variant(cfg: Any) -> Any:
     return cfg
 
 
-def reward_options(cfg: Any) -> dict[str, Any]:
+def reward_options(cfg: Config) -> dict[str, Any]:
     """How a run scores frames with R_psi: ``{normalize, center, clip}`` for ``RewardModel.score``."""
     values = variant_values(cfg)
     return {"normalize": bool(values["motif.normalize"]), "center": bool(values["motif.center"]),
             "clip": values["motif.clip"]}
 
 
-def describe_variant(cfg: Any) -> str:
+def describe_variant(cfg: Config) -> str:
     """``behavior.variant=X: k=v, ...`` of the keys following the variant, and the explicit ones."""
     values, follow = variant_values(cfg), set(following_keys(cfg))
     text = f"behavior.variant={cfg.behavior.variant}: " + ", ".join(

@@ -5,12 +5,9 @@ subprocess vector envs, ``list_envs()`` says which families and ids work here, a
 subclasses :class:`ContractEnv`.
 """
 
+from sensei.lazy import lazy_getattr
+
 __all__ = ["ContractEnv", "FamilyInfo", "env_factory", "list_envs", "make_env"]
 
-
-def __getattr__(name: str):  # imported on first use: `sensei envs --help` loads no gymnasium
-    if name in __all__:
-        from sensei.envs import base
-
-        return getattr(base, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+# Imported on first use: `sensei envs --help` loads no gymnasium.
+__getattr__ = lazy_getattr(__name__, dict.fromkeys(__all__, "sensei.envs.base"))

@@ -95,7 +95,7 @@ def relabel(run_dir: str | Path, model: RewardModel, normalize: bool = True, bat
             clip: float | None = None, allow_env_mismatch: bool = False, center: bool = False) -> RelabelReport:
     """Score every chunk of ``run_dir``'s replay not yet scored by ``model`` (or changed since), standardised
     when ``normalize`` (else centred when ``center``) and clipped to +-``clip`` (pass
-    ``sensei.variants.reward_options(run_cfg)`` so the
+    ``sensei.config.variants.reward_options(run_cfg)`` so the
     relabelled r_sem matches what exploration stores); at most ``limit`` chunks. A model distilled on
     another env than the run's is refused unless ``allow_env_mismatch``."""
     from sensei.labeling.job import env_id_of

@@ -40,7 +40,7 @@ def run_facts(run_dir: str | os.PathLike) -> dict[str, str]:
     if cfg is not None:
         a = cfg.agent
         size = f"{a.size} (deter {a.deter}, units {a.units}, cnn {a.cnn_depth})"
-        from sensei.agent.behaviors import BEHAVIOR_TABLE
+        from sensei.config.behaviors import BEHAVIOR_TABLE
 
         entry = BEHAVIOR_TABLE.get(cfg.behavior.name)
         if entry is not None and entry.model_free:

@@ -15,11 +15,10 @@ def openloop_pictures(run_dir: str | os.PathLike, out_dir: str | os.PathLike, la
     """Open-loop strip + GIF of one run's world model: ({caption: path}, notes); empty if none fits."""
     import json
 
-    from sensei.eval import load_agent
     from sensei.report.openloop import CONTEXT, HORIZON, write_openloop
+    from sensei.trained import agent_from  # torch: loaded when the pictures are drawn
 
-    agent, env, _ = load_agent(run_dir)
-    env.close()
+    agent = agent_from(run_dir).agent
     paths = write_openloop(agent, run_dir, out_dir, count=sequences)
     if paths is None:
         return {}, [f"No open-loop pictures for {label}: its replay holds no {CONTEXT + HORIZON // 4} "
