@@ -8,8 +8,8 @@ Everything runs in this process, in priority order: the eager updates, the explo
 the compiled updates while the budget lasts (a compile that would not finish in time is skipped or
 interrupted and reported as such). Each update is the one ``update_speed.py`` times (p2e with a task
 policy, B16 x T64, 8 ensemble members, 7 actions, random 64x64 images); the exploration run is a
-real ``Trainer`` run (MiniHack env, replay writes and sampling, an untrained R_psi scoring every
-step, logging, checkpoints) and reports the env steps/s after the prefill. Prints one line per
+real ``sensei.run.TrainingRun`` (MiniHack env, replay writes and sampling, an untrained R_psi scoring
+every step, logging, checkpoints) and reports the env steps/s after the prefill. Prints one line per
 measurement and writes the results as JSON to ``--out``. Not run in CI.
 """
 
@@ -121,9 +121,9 @@ def explore_run(args: argparse.Namespace) -> dict:
     """A short SENSEI exploration of KeyRoom-S15 at the paper's config; env steps/s after the prefill."""
     import torch
 
-    from sensei.agent.agent import resolve_device
     from sensei.config import load_config
-    from sensei.run import Trainer
+    from sensei.run import TrainingRun
+    from sensei.utils import resolve_device
 
     overrides = [f"env.id={args.env}", f"agent.device={args.device}", f"agent.precision={args.explore_precision}",
                  f"run.steps={args.explore_prefill + args.explore_steps}", f"run.prefill={args.explore_prefill}",
@@ -137,7 +137,7 @@ def explore_run(args: argparse.Namespace) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = Path(tmp) / "explore"
         start, start_cpu = time.perf_counter(), time.process_time()
-        counters = Trainer(cfg, run_dir, kind="explore", scorer=make_scorer(device)).run()
+        counters = TrainingRun(cfg, run_dir, kind="explore", scorer=make_scorer(device)).run()
         elapsed, cpu = time.perf_counter() - start, time.process_time() - start_cpu
         records = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line]
     # Steady state: log intervals that start after the prefill (the first one after it includes the switch).

@@ -1,6 +1,6 @@
-"""How much of a real training run is the train step: a short ``Trainer`` run with every stage timed.
+"""How much of a real training run is the train step: a short training run with every stage timed.
 
-Runs ``sensei explore``'s loop (``sensei.run.Trainer``: envs, R_psi scoring of every step, replay
+Runs ``sensei explore``'s loop (``sensei.run.TrainingRun`` / ``Trainer``: envs, R_psi scoring of every step, replay
 writes and sampling, the acting policy, logging, checkpoints) with an untrained R_psi of the
 paper's architecture, and times each stage by wrapping its method from here (the run code is
 unchanged). Reports wall and CPU seconds (``time.process_time``: all threads of this process,
@@ -35,7 +35,7 @@ STAGES = {  # (module, class, method) -> label
     ("sensei.data.replay", "Replay", "flush"): "replay flush",
     ("sensei.envs.vector", "VectorEnv", "step"): "env steps",
     ("sensei.envs.vector", "VectorEnv", "reset_one"): "env resets",
-    ("sensei.run", "Trainer", "_score"): "R_psi scoring",
+    ("sensei.trained", "FrameScorer", "__call__"): "R_psi scoring",
     ("sensei.run", "Trainer", "_save_checkpoint"): "checkpoints",
     ("sensei.run", "Trainer", "_evaluate"): "evaluation",
     ("sensei.utils", "JsonlWriter", "write"): "metrics logging",
@@ -83,9 +83,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from gpu import make_scorer
-    from sensei.agent.agent import resolve_device
     from sensei.config import load_config
-    from sensei.run import Trainer
+    from sensei.run import TrainingRun
+    from sensei.utils import resolve_device
 
     totals = instrument()
     cfg = load_config(args.preset, [f"env.id={args.env}", f"behavior.name={args.behavior}", f"run.steps={args.steps}",
@@ -93,8 +93,8 @@ def main(argv: list[str] | None = None) -> int:
     load_start = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         start, start_cpu = time.perf_counter(), time.process_time()
-        counters = Trainer(cfg, Path(tmp) / "run", kind="explore",
-                           scorer=make_scorer(str(resolve_device(cfg.agent.device)))).run()
+        counters = TrainingRun(cfg, Path(tmp) / "run", kind="explore",
+                               scorer=make_scorer(str(resolve_device(cfg.agent.device)))).run()
         wall, cpu = time.perf_counter() - start, time.process_time() - start_cpu
     train_wall, train_cpu, updates = totals["train step"]
     print(f"{args.preset} {args.env} {args.behavior}: {counters['env_steps']} env steps, "
