@@ -79,6 +79,16 @@ def test_summaries_of_a_finished_experiment(tmp_path, monkeypatch):
     shared = next(t for t in tasks if t.kind == "shared").run_dir
     again = run_summary(next(t for t in tasks if t.method == "motif").run_dir, shared)
     assert again["r_psi"]["mean"] == pytest.approx(motif["r_psi"]["mean"])
+    # The report rebuilt from the summary folders alone: the experiment's folder is not read.
+    import shutil
+
+    shutil.move(str(out), str(tmp_path / "moved-away"))
+    assert main(["experiment", str(spec_path), "--report", "--from-summaries", str(dest)]) == 0
+    report = (dest / "report" / "report.md").read_text()
+    assert "Trials: 2 done" in report and "R_psi per step (std units)" in report
+    rows = [line for line in report.splitlines() if line.startswith(("| motif | 1 |", "| random | 1 |"))]
+    assert len(rows) >= 2 and any(f"{motif['r_psi']['mean_standardized']:.3g}" in line for line in rows)
+    shutil.move(str(tmp_path / "moved-away"), str(out))
     # Up to date summaries are kept on a second call.
     stamp = (dest / files[0]).stat().st_mtime_ns
     assert main(["experiment", str(spec_path), "--summaries", str(dest)]) == 0

@@ -47,6 +47,9 @@ def register(sub) -> None:
                                      "The experiment folder must be on storage every node sees")
     p.add_argument("--num-cpus", type=int, help="CPUs of the local Ray (default: all cores)")
     p.add_argument("--report", action="store_true", help="only aggregate the finished trials into the report")
+    p.add_argument("--from-summaries", type=Path, metavar="DIR", dest="from_summaries",
+                   help="with --report: build the report from the summary folders in DIR alone (into DIR/report), "
+                        "without the experiment's own folder")
     p.add_argument("--summaries", type=Path, metavar="DIR",
                    help="only write each finished trial's small summary (counts, episodes, eval curve, mean R_psi "
                         "of the frames it visited, coverage; sensei.experiment.summary) as DIR/<trial>.json, to "
@@ -71,8 +74,17 @@ def _experiment(args) -> int:
 
     spec = load_spec(args.spec)
     out = output_dir(spec, args.spec)
+    if args.from_summaries is not None:
+        from sensei.experiment.archive import summaries_as_runs
+
+        if not args.from_summaries.is_dir():
+            raise SenseiError(f"{args.from_summaries} is not a folder of trial summaries",
+                              fix=f"write one with `sensei experiment {args.spec} --summaries DIR`")
+        report = write_experiment_report(summaries_as_runs(spec, args.from_summaries), args.from_summaries)
+        print(f"report: {report}")
+        return 0
     if args.summaries is not None:
-        from sensei.experiment.summary import write_summaries
+        from sensei.experiment.archive import write_summaries
 
         written, kept = write_summaries(spec, out, args.summaries)
         print(f"summaries: {len(written)} written, {len(kept)} up to date in {args.summaries}")

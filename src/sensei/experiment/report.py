@@ -16,6 +16,7 @@ Everything lands in ``OUT/report/``: ``report.md`` and one PNG per figure.
 
 from __future__ import annotations
 
+import json
 import warnings
 from pathlib import Path
 from typing import Any
@@ -23,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from sensei import paths
+from sensei.experiment.summary import SUMMARY_FILE
 from sensei.report.plots import binned, interaction_totals, pyplot, save_figure
 from sensei.utils import atomic_write_text, read_jsonl
 
@@ -174,6 +176,13 @@ def _fmt(mean: float, low: float, high: float, kind: str) -> str:
     return f"{mean:.1f} [{low:.1f}, {high:.1f}]" if kind == "ci95" else f"{mean:.1f} ± {mean - low:.1f}"
 
 
+def _fmt3(mean: float, low: float, high: float, kind: str) -> str:
+    """:func:`_fmt` with 3 significant digits (rates and standardised rewards are small numbers)."""
+    if kind == "one":
+        return f"{mean:.3g}"
+    return f"{mean:.3g} [{low:.3g}, {high:.3g}]" if kind == "ci95" else f"{mean:.3g} ± {mean - low:.3g}"
+
+
 WARNING_PREFIX = "sensei: warning: "
 
 
@@ -227,6 +236,30 @@ def balance_table(runs: dict[str, list[Path]]) -> list[str]:
     for method, rows in per_method.items():
         cells = [f"{np.mean(vals):.3g}" if (vals := [r[k] for r in rows if k in r]) else "–" for k in keys]
         lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def semantic_table(runs: dict[str, list[Path]]) -> list[str]:
+    """Markdown lines from the runs' summary.json (when they have one): mean R_psi per step of the visited frames
+    (standardised by each seed's R_psi), coverage and episodes with each interaction per 1000 steps, as mean
+    [interval] over seeds; empty when no run has a summary."""
+    loaded = {m: [json.loads((d / SUMMARY_FILE).read_text()) for d in dirs if (d / SUMMARY_FILE).exists()]
+              for m, dirs in runs.items()}
+    loaded = {m: rows for m, rows in loaded.items() if rows}
+    if not loaded:
+        return []
+    names = sorted({n for rows in loaded.values() for r in rows for n in r.get("rates", {})})
+    header = ["R_psi per step (std units)", "cells visited", *(f"episodes with {n} /1k steps" for n in names)]
+    lines = ["Per trial summaries (`sensei experiment SPEC --summaries`): R_psi of the frames each run visited, scored "
+             "with its seed's R_psi in units of that R_psi's training-set std about its mean; distinct cells the "
+             "agent stood on; episodes with each interaction per 1000 env steps. Mean [interval] over seeds.", "",
+             "| method | seeds | " + " | ".join(header) + " |", "|---|---|" + "---|" * len(header)]
+    for method, rows in loaded.items():
+        columns = [[r["r_psi"]["mean_standardized"] for r in rows if r.get("r_psi")],
+                   [r["coverage"] for r in rows if r.get("coverage") is not None],
+                   *([r["rates"].get(n, {}).get("episodes_per_1k", 0.0) for r in rows] for n in names)]
+        cells = [_fmt3(*interval(np.array(c, float))) if c else "–" for c in columns]
+        lines.append(f"| {method} | {len(rows)} | " + " | ".join(cells) + " |")
     return lines + [""]
 
 
@@ -289,6 +322,7 @@ def write_experiment_report(summary: dict[str, Any], out: Path) -> Path:
                 lines.append(f"| {other} | " + " | ".join(cells) + " |")
             lines.append("")
         lines += balance_table(runs)
+        lines += semantic_table(runs)
         shown = [n for n in names if any(finals[m][n][0] > 0 for m in runs)] or names[:3]
         if shown:
             curves = plot_interaction_curves(runs, shown, report_dir / f"interactions_{tag}.png",

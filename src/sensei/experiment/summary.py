@@ -16,7 +16,6 @@ read like run folders). ``summary.json`` holds:
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Any
@@ -116,36 +115,3 @@ def _visited(run_dir: Path, motif_dir: str | os.PathLike | None) -> dict[str, An
 #: The files of a run folder a summary folder copies (what the experiment report reads).
 COPIED = (paths.CONFIG_FILE, paths.EPISODES_FILE, paths.METRICS_FILE)
 SUMMARY_FILE = "summary.json"
-
-
-def write_summaries(spec, out: str | os.PathLike, dest: str | os.PathLike) -> tuple[list[Path], list[Path]]:
-    """A summary folder (module docstring) of every finished exploration and finetuning trial of ``spec``
-    (experiment folder ``out``) in ``dest``, at the trial's place (``<env>/<variant>/<kind>/<method>-s<seed>/``);
-    exploration runs are scored with their seed's R_psi when the experiment distilled one. A summary newer
-    than its run's checkpoint is kept. Returns (written, kept) summary.json paths."""
-    from sensei.experiment.runner import task_done
-    from sensei.experiment.tasks import build_tasks, env_slug
-    from sensei.utils import atomic_write_text
-
-    tasks = build_tasks(spec, Path(out))
-    motif = {(t.env, t.seed): t.run_dir for t in tasks if t.kind == "shared" and task_done(t)}
-    written, kept = [], []
-    for task in tasks:
-        if task.kind == "shared" or not task_done(task):
-            continue
-        folder = Path(dest) / env_slug(task.env) / task.variant / task.kind / task.id.rsplit("/", 1)[1]
-        path = folder / SUMMARY_FILE
-        checkpoint = task.run_dir / paths.CHECKPOINT_FILE
-        if path.exists() and checkpoint.exists() and path.stat().st_mtime_ns >= checkpoint.stat().st_mtime_ns:
-            kept.append(path)
-            continue
-        scorer = motif.get((task.env, task.seed)) if task.kind == "explore" else None
-        summary = run_summary(task.run_dir, scorer)
-        summary.update({"trial": task.id, "method": task.method, "kind": task.kind})
-        folder.mkdir(parents=True, exist_ok=True)
-        for name in COPIED:
-            if (task.run_dir / name).exists():
-                atomic_write_text(folder / name, (task.run_dir / name).read_text())
-        atomic_write_text(path, json.dumps(summary, indent=1, default=float) + "\n")
-        written.append(path)
-    return written, kept
