@@ -17,9 +17,13 @@ repeat; nothing else is patched.
 ``compare`` checks every file byte for byte. Files that legitimately embed wall-clock times are
 compared on what remains once the times are left out, and listed as such: run.json's ``created``,
 metrics.jsonl's ``fps`` / ``updates_per_s``, R_psi's metadata ``created``, the label stores'
-``created`` / ``updated`` columns (SQLite pages), TensorBoard event files (wall times and the host in
-the name: compared as their scalar series). A config key the new tree added (:data:`NEW_KEYS`) is left
-out of config.yaml and of the config a checkpoint holds (loaded, every tensor compared by its bytes).
+``created`` / ``updated`` / ``started`` / ``finished`` columns (SQLite pages), the ``.lock`` files' pid and
+start time, relabel.json's chunk mtimes, an SB3 model's start time and cloudpickled spaces,
+TensorBoard event files (wall times and the host in the name: compared as their scalar series
+without the speeds). ``sensei eval`` does not seed torch (nor did it before): its eval.json and videos
+differ from process to process in either tree and are listed apart, not as problems. A config key
+the new tree added (:data:`NEW_KEYS`) is left out of config.yaml and of the config a checkpoint holds
+(loaded, every tensor compared by its bytes).
 Exit status 1 when anything else differs.
 """
 
@@ -124,8 +128,11 @@ def _sqlite_rows(path: Path) -> dict[str, list[tuple]]:
         out = {}
         for (table,) in con.execute("SELECT name FROM sqlite_master WHERE type='table' ORDER BY name"):
             cols = [row[1] for row in con.execute(f"PRAGMA table_info({table})")
-                    if row[1] not in ("created", "updated")]
-            out[table] = list(con.execute(f"SELECT {', '.join(cols)} FROM {table} ORDER BY rowid"))
+                    if row[1] not in ("created", "updated", "started", "finished")]
+            rows = list(con.execute(f"SELECT {', '.join(cols)} FROM {table} ORDER BY rowid"))
+            if table == "meta":  # key/value rows: the job's creation time is one of them
+                rows = [row for row in rows if row[0] not in ("created", "updated")]
+            out[table] = rows
         return out
     finally:
         con.close()
@@ -138,7 +145,8 @@ def _tb_scalars(folder: Path) -> list[tuple]:
     for events in sorted(folder.glob("events.out.tfevents.*")):
         acc = EventAccumulator(str(events), size_guidance={"scalars": 0})
         acc.Reload()
-        scalars += [(tag, e.step, e.value) for tag in sorted(acc.Tags()["scalars"]) for e in acc.Scalars(tag)]
+        scalars += [(tag, e.step, e.value) for tag in sorted(acc.Tags()["scalars"]) for e in acc.Scalars(tag)
+                    if tag not in ("fps", "updates_per_s", "time/fps")]
     return sorted(scalars)
 
 
@@ -163,7 +171,7 @@ def _plain(obj: object) -> object:
     import torch
 
     if isinstance(obj, dict):
-        out = {k: _plain(v) for k, v in obj.items()}
+        out = {k: _sb3_members(v) if k == "sb3" else _plain(v) for k, v in obj.items()}
         if "config" in out and isinstance(out["config"], dict):
             for key in NEW_KEYS:
                 section, name = key.split(".")
@@ -178,6 +186,32 @@ def _plain(obj: object) -> object:
     return obj
 
 
+def _sb3_members(blob: bytes) -> dict[str, object]:
+    """An SB3 model's zip: every member, its ``data`` without the start time and the cloudpickled
+    objects (spaces with their own RNG state, classes), which differ between processes."""
+    import io
+    import zipfile
+
+    archive = zipfile.ZipFile(io.BytesIO(blob))
+    out: dict[str, object] = {name: archive.read(name) for name in archive.namelist() if name != "data"}
+    data = json.loads(archive.read("data"))
+    out["data"] = {k: v for k, v in data.items()
+                   if k != "start_time" and not (isinstance(v, dict) and ":serialized:" in v)}
+    return out
+
+
+def _lock_command(path: Path) -> object:
+    return json.loads(path.read_text()).get("command")
+
+
+def _relabel_without_mtimes(path: Path) -> object:
+    data = json.loads(path.read_text())
+    for entry in (data.get("chunks") or {}).values():
+        if isinstance(entry, dict):
+            entry.pop("file", None)
+    return data
+
+
 def _torch_without_new_keys(path: Path) -> object:
     import torch
 
@@ -189,6 +223,8 @@ _TIMED = {
     "run.json": ("the start time 'created'", lambda p: _json_without(p, {"created"})),
     "metrics.jsonl": ("speeds 'fps', 'updates_per_s'", lambda p: _jsonl_without(p, {"fps", "updates_per_s"})),
     "metadata.json": ("R_psi's training time 'created'", lambda p: _json_without(p, {"created"})),
+    ".lock": ("the holder's pid and start time", _lock_command),
+    "relabel.json": ("the chunk files' size and mtime ('file')", _relabel_without_mtimes),
 }
 
 
@@ -197,9 +233,9 @@ def compare(before: Path, after: Path) -> int:
     files_b = {p.relative_to(before) for p in before.rglob("*") if p.is_file()}
     files_a = {p.relative_to(after) for p in after.rglob("*") if p.is_file()}
     tb_dirs = sorted({rel.parent for rel in files_b | files_a if rel.name.startswith("events.out.tfevents.")})
-    problems, normalised, equal = [], [], 0
+    problems, normalised, unseeded, equal = [], [], [], 0
     for rel in sorted(files_b ^ files_a):
-        if not rel.name.startswith("events.out.tfevents."):
+        if not rel.name.startswith("events.out.tfevents.") and not rel.name.endswith(("-shm", "-wal")):
             problems.append(f"only in {'before' if rel in files_b else 'after'}: {rel}")
     for rel in sorted(files_b & files_a):
         b, a = before / rel, after / rel
@@ -211,9 +247,13 @@ def compare(before: Path, after: Path) -> int:
         elif rel.name == "config.yaml":
             why, view = f"the new key(s) {', '.join(NEW_KEYS)}", _yaml_without_new_keys
         elif rel.suffix == ".pt":
-            why, view = f"the new key(s) {', '.join(NEW_KEYS)} in the config it holds", _torch_without_new_keys
+            why, view = (f"the new key(s) {', '.join(NEW_KEYS)} in the config it holds (an SB3 model: without "
+                         "its start time and cloudpickled spaces)", _torch_without_new_keys)
         elif rel.suffix == ".sqlite":
             why, view = "the rows' 'created'/'updated' times", _sqlite_rows
+        elif rel.parts[-3:-2] == ("eval",) or "eval" in rel.parts[:-1]:
+            unseeded.append(str(rel))
+            continue
         else:
             problems.append(f"differs: {rel}")
             continue
@@ -230,6 +270,8 @@ def compare(before: Path, after: Path) -> int:
           f"{len(problems)} problems")
     for line in normalised:
         print("  timed:", line)
+    for line in unseeded:
+        print("  unseeded (sensei eval draws from an unseeded torch generator):", line)
     for line in problems:
         print("  PROBLEM:", line)
     return 1 if problems else 0

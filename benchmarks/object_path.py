@@ -10,8 +10,9 @@ config is copied on its way, each copy is the same config). Counted:
 
 - **modules passed**: the sensei modules with a carrying function;
 - **calls back up**: distinct call sites (nearest carrying caller -> callee function) of carrying
-  calls into a module the object had already been in and left: in the order of the carrying calls,
-  the callee's module is not the previous call's but one seen before (A -> B -> ... -> A).
+  calls from one module into another that the object had already been in and left: in the order of
+  the carrying calls, the callee's module is neither the caller's nor the previous call's, but one
+  seen before (A -> B -> ... -> A).
 
 The two paths: the run folder from ``sensei.stages.reannotate`` (generation 2 on a SENSEI run)
 and the config from ``sensei.phases.explore``. Debug sizes, one thread, a minute or two.
@@ -76,9 +77,8 @@ class Tracer:
             if m is not None and (not chain or chain[-1][0] != m):
                 chain.append((m, back.f_code.co_qualname))
             back = back.f_back
-        if self.last is not None and module != self.last and module in self.modules:
-            caller = f"{chain[0][0]}.{chain[0][1]}" if chain else f"{self.last} (returned to a caller outside)"
-            self.back_up.add((caller, f"{module}.{frame.f_code.co_qualname}"))
+        if chain and chain[0][0] != module and module != self.last and module in self.modules:
+            self.back_up.add((f"{chain[0][0]}.{chain[0][1]}", f"{module}.{frame.f_code.co_qualname}"))
         self.live[id(frame)] = module
         self.last = module
         self.modules[module] = self.modules.get(module, 0) + 1
