@@ -195,5 +195,5 @@ def distill(run_dir: Folder, cfg: Config | DistillConfig | None = None, *, label
 PHASES = {"collect": collect, "annotate": annotate, "distill": distill, "explore": explore, "train": train,
           "finetune": finetune}
 
-__all__ = ["PHASES", "AnnotateResult", "ReannotateResult", "RunResult", "TrainResult", "annotate", "check_call", "collect",
-           "distill", "explore", "finetune", "finetune_config", "section_changes", "train"]
+__all__ = ["PHASES", "AnnotateResult", "ReannotateResult", "RunResult", "TrainResult", "annotate", "check_call",
+           "collect", "distill", "explore", "finetune", "finetune_config", "section_changes", "train"]
