@@ -30,16 +30,7 @@ from torch import Tensor, nn
 from sensei.agent.actor_critic import ReturnNormalizer
 from sensei.agent.nets import LatentFeat
 from sensei.config import BehaviorConfig
-
-# Imported from here by sensei/experiment/spec.py only; their home is sensei.config.behaviors.
-from sensei.config.behaviors import (  # noqa: F401
-    BEHAVIOR_TABLE,
-    BEHAVIORS,
-    SEMANTIC_BEHAVIORS,
-    behavior_spec,
-    reward_sources,
-    source_weights,
-)
+from sensei.config.behaviors import behavior_spec, reward_sources, source_weights
 from sensei.errors import ConfigError
 
 if TYPE_CHECKING:

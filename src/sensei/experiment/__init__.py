@@ -4,26 +4,12 @@ Needs ``pip install 'sensei[experiment]'`` (Ray Tune, rliable). :func:`load_spec
 spec, :func:`run_experiment` runs (or resumes) it, :func:`write_experiment_report` aggregates.
 """
 
+from sensei.lazy import lazy_getattr
+
 __all__ = ["ExperimentSpec", "load_spec", "output_dir", "run_experiment", "write_experiment_report"]
 
-
-def __getattr__(name: str):  # imported on first use: the CLI's --help loads no torch
-    if name in ("ExperimentSpec", "load_spec", "output_dir"):
-        from sensei.experiment import spec
-
-        return getattr(spec, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def run_experiment(*args, **kwargs):
-    """See :func:`sensei.experiment.runner.run_experiment`."""
-    from sensei.experiment.runner import run_experiment as run
-
-    return run(*args, **kwargs)
-
-
-def write_experiment_report(*args, **kwargs):
-    """See :func:`sensei.experiment.report.write_experiment_report`."""
-    from sensei.experiment.report import write_experiment_report as write
-
-    return write(*args, **kwargs)
+# Imported on first use: the CLI's --help loads no torch.
+__getattr__ = lazy_getattr(__name__, {
+    "ExperimentSpec": "sensei.experiment.spec", "load_spec": "sensei.experiment.spec",
+    "output_dir": "sensei.experiment.spec", "run_experiment": "sensei.experiment.runner",
+    "write_experiment_report": "sensei.experiment.report"})

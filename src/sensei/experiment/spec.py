@@ -40,8 +40,8 @@ from typing import Any, Optional
 
 import yaml
 
-from sensei.agent.behaviors import BEHAVIOR_TABLE, BEHAVIORS, SEMANTIC_BEHAVIORS
 from sensei.config import load_config
+from sensei.config.behaviors import BEHAVIOR_TABLE, BEHAVIORS, SEMANTIC_BEHAVIORS
 from sensei.envs.base import split_id
 from sensei.errors import ConfigError
 

@@ -28,7 +28,7 @@ def run_step_data(data: dict[str, Any]) -> Any:
         raise SenseiError(f"unknown experiment phase {phase!r}; re-run `sensei experiment` to rebuild the steps")
     if phase in CONFIG_PHASES:
         kwargs["cfg"] = from_dict(kwargs["cfg"])
-    return getattr(phases, phase)(**kwargs)
+    return phases.PHASES[phase](**kwargs)
 
 
 def main(args: list[str]) -> int:
