@@ -102,3 +102,18 @@ def test_a_run_started_in_bf16_resumes_with_auto(measured, tmp_path):
     cfg = load_config("debug", base + ["run.steps=90", "agent.precision=auto"])
     counters = TrainingRun(cfg, tmp_path / "run").run()
     assert counters["env_steps"] >= 90
+
+
+def test_the_precision_notice_is_one_short_line_and_the_variant_the_next(measured, tmp_path, capsys):
+    pytest.importorskip("minigrid")
+    from sensei.run import TrainingRun
+
+    measured(2.4)
+    cfg = load_config("debug", ["env.id=minigrid:DoorKey-5x5", "env.max_steps=20", "run.steps=70", "run.prefill=64",
+                                "agent.precision=auto", "run.progress=false", "agent.device=cpu",
+                                "behavior.name=sensei"])
+    TrainingRun(cfg, tmp_path / "run", scorer=lambda frames, vector: frames.mean(axis=(1, 2, 3)) / 255.0).run()
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.strip()]
+    assert lines[0].startswith("agent.precision=auto: bf16 (") and "; agent.compile=false" in lines[0]
+    assert len(lines[0]) <= 100, lines[0]  # it was ~230 characters with the variant, 3-4 terminal lines
+    assert lines[1].startswith("behavior.variant=offset_free: ")

@@ -192,8 +192,10 @@ class Trainer:
         for i in range(self.envs.num):
             self._reset(i)
         self.folder.pin(cfg, self.info)
-        reason = f"{self.agent.precision.reason}; {self.agent.compile_reason}"
-        self.progress.print(f"{reason}; {describe_variant(cfg)}" if behavior_spec(cfg.behavior.name).switch else reason)
+        # One line for precision and compile, one for the switch's variant (each fits a terminal's width).
+        self.progress.print(f"{self.agent.precision.reason}; {self.agent.compile_reason}")
+        if behavior_spec(cfg.behavior.name).switch:
+            self.progress.print(describe_variant(cfg))
         start = counters["env_steps"]
         if self.resumed:
             self.progress.print(f"resumed {self.run_dir} at step {start} ({counters['updates']} updates, "

@@ -116,8 +116,8 @@ def cpu_speedup() -> float:
 
 
 def _cpu_text(speedup: float) -> str:
-    flags = ", ".join(cpu_bf16_flags()) or "no amx_bf16/avx512_bf16 flag"
-    return f"{cpu_model()} ({flags}): a {MATMUL_SIZE}^3 bf16 matmul runs at {speedup:.2g}x fp32's speed"
+    flags = ", ".join(cpu_bf16_flags()) or "no native bf16"
+    return f"{cpu_model()}, {flags}: bf16 matmul {speedup:.2g}x fp32"
 
 
 _warned: set[str] = set()
