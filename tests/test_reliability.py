@@ -317,8 +317,10 @@ def test_9_a_key_echoed_by_the_server_is_redacted_everywhere(tmp_path, monkeypat
         srv.stop()
     line = error_line(rc, err, "HTTP 401", "Incorrect API key")
     assert secret not in out + err and "sk-reject" not in line
-    for path in job_path(tmp_path, "openai").parent.iterdir():
-        assert secret.encode() not in path.read_bytes()
+    # A job whose first request failed leaves no label store behind (issue 34); nothing anywhere holds the key.
+    assert not job_path(tmp_path, "openai").exists()
+    for path in tmp_path.rglob("*"):
+        assert not path.is_file() or secret.encode() not in path.read_bytes()
 
 
 def test_9_redaction_covers_sk_tokens_and_registered_secrets():

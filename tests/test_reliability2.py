@@ -186,7 +186,10 @@ def test_2_sigterm_mid_annotate_stores_the_answers_in_flight_and_resumes(tmp_pat
             _stop(proc)
         assert proc.returncode == 143, err[-2000:]
         assert "Traceback" not in err
-        assert _sensei_lines(err) == ["sensei: terminated (SIGTERM); re-run the same command to resume"]
+        lines = _sensei_lines(err)  # first what it does while the replies in flight arrive (issue 34), then the end
+        assert lines[-1] == "sensei: terminated (SIGTERM); re-run the same command to resume"
+        assert lines[:-1] in ([], ["sensei: stopping (SIGTERM): storing the replies in flight as they arrive, for up "
+                                   "to 60 s; SIGTERM again to stop now"])
         paid = len(_pair_answers(state))
         assert 6 <= paid < 40
         assert _stored_requests(tmp_path) == (paid, paid)  # every answer the server sent is stored
