@@ -246,7 +246,7 @@ def test_a_labelled_method_runs_its_behaviour_with_its_overrides_and_every_stage
     assert authors["behavior"] == default["behavior"] == "sensei"
     assert authors["cfg"]["behavior"]["variant"] == "authors" and default["cfg"]["behavior"]["variant"] == "offset_free"
     distill = tasks["minigrid:DoorKey-5x5/shared-s3"].steps[-1]
-    assert distill.kwargs["seed"] == 3
+    assert distill.kwargs["overrides"]["distill.seed"] == 3
     with pytest.raises(Exception, match="BEHAVIOR@LABEL"):
         (tmp_path / "bad.yaml").write_text("envs: [minigrid:DoorKey-5x5]\nmethods: [senssei@x]\nsteps: 100\n")
         load_spec(tmp_path / "bad.yaml")

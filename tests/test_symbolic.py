@@ -6,6 +6,7 @@ oracle annotation on frames -> distill -> SENSEI explore -> finetune -> eval vid
 pictures), interrupted and resumed.
 """
 
+import dataclasses
 import json
 
 import gymnasium as gym
@@ -160,9 +161,9 @@ def test_imag_last_starts_from_the_last_states_of_each_sequence():
     assert last["cont"].tolist() == [1.0, 1.0, 1.0, 0.0]
     agent, env = _symbolic_agent(["agent.imag_last=2"])
     seen = []
-    original = agent.world_model.imagine
-    agent.world_model.imagine = lambda actor, start, *a, **k: seen.append(len(start["deter"])) or original(
-        actor, start, *a, **k)
+    original = agent.steps.imagine  # the agent's imagination step (compiled or eager, chosen at build time)
+    agent.steps = dataclasses.replace(agent.steps, imagine=lambda actor, start, *a, **k: seen.append(
+        len(start["deter"])) or original(actor, start, *a, **k))
     agent.train_step(_batch(env, B=3, T=8))
     assert seen == [6, 6]  # B * imag_last starts, for the exploration and the task policy
     with pytest.raises(ConfigError, match="imag_last"):
