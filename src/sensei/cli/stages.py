@@ -53,12 +53,12 @@ def register(sub) -> None:
     p.set_defaults(func=_pipeline)
 
     d = sub.add_parser("demo", help="the whole pipeline on MiniGrid DoorKey-5x5 with the oracle, SENSEI vs "
-                                    "Plan2Explore, sized for a laptop CPU (about 13 minutes on 2 cores); "
+                                    "Plan2Explore, sized for a laptop CPU (about 17 minutes on 2 cores); "
                                     "= sensei pipeline --preset demo --run-dir runs/demo",
                        description="The whole pipeline at laptop size: on minigrid:DoorKey-5x5, collect D_init, "
                                    "label 1500 pairs with the privileged oracle, distill R_psi, explore with "
                                    "SENSEI and Plan2Explore, finetune a task from each world model (and from "
-                                   "scratch) and write RUN_DIR/report/report.md; about 13 minutes on 2 CPU "
+                                   "scratch) and write RUN_DIR/report/report.md; about 17 minutes on 2 CPU "
                                    "cores. Interrupt it and run it again: it resumes. = sensei pipeline "
                                    "--preset demo --run-dir runs/demo.")
     d.add_argument("--run-dir", default="runs/demo", help="pipeline folder (default runs/demo); re-run resumes")
