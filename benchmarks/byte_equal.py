@@ -151,8 +151,9 @@ def _tb_scalars(folder: Path) -> list[tuple]:
 
 
 #: Config keys the "after" tree added (with their default): config.yaml and the checkpoints' config hold
-#: them too, and are compared without them. Issue 33 added ``run.eval_seed`` (10000, the old literal).
-NEW_KEYS = {"run.eval_seed": 10_000}
+#: them too, and are compared without them. Issue 33 added ``run.eval_seed`` (10000, the old literal);
+#: issue 31 ``run.eval_actions`` ("mode", the old behaviour).
+NEW_KEYS = {"run.eval_seed": 10_000, "run.eval_actions": "mode"}
 
 
 def _yaml_without_new_keys(path: Path) -> object:

@@ -9,7 +9,12 @@ episode is that of its shortest solution, found here by breadth-first search ove
 
     python benchmarks/learning_gate.py RUN [RUN ...] [--max-updates 3000] [--json out.json]
 
-The eval episodes are the trainer's: seeds ``10000 + k`` for k < ``run.eval_episodes``.
+The eval episodes are the trainer's: seeds ``10000 + k`` for k < ``run.eval_episodes``. They act with
+``run.eval_actions`` (the task policy's mode by default; DreamerV3's own eval samples it). Beside them, for
+runs whose acting policy is the task policy (``--behavior dreamer``), the sampled policy's training
+episodes: the mean return and the share that reach the goal over the last ``--window`` episodes up to
+the budget, against the mean optimum of the eval episodes (training layouts are drawn unseeded, so
+their own optimum is not known; in DoorKey-5x5 the layouts' optima differ by a few hundredths).
 """
 
 from __future__ import annotations
@@ -66,7 +71,23 @@ def optimum(env_id: str, episodes: int, max_steps: int | None) -> tuple[float, l
     return sum(returns) / len(returns), lengths
 
 
-def check_run(run_dir: Path, max_updates: int, fraction: float) -> dict:
+def training_window(records: list[dict], episodes: list[dict], max_updates: int, window: int) -> dict | None:
+    """The last ``window`` training episodes finished by ``max_updates`` updates: mean return, share with a
+    positive return (MiniGrid: the goal reached), and where they end (env steps, updates)."""
+    steps_at = [(r["updates"], r["env_steps"]) for r in records if "updates" in r and "eval/return" not in r]
+    within = [u_s[1] for u_s in steps_at if u_s[0] <= max_updates]
+    if not within or not episodes:
+        return None
+    last_step = max(within)
+    done = [e for e in episodes if e["env_steps"] <= last_step][-window:]
+    if not done:
+        return None
+    return {"episodes": len(done), "mean_return": sum(e["return"] for e in done) / len(done),
+            "success": sum(e["return"] > 0 for e in done) / len(done), "env_steps": last_step,
+            "updates": max(u for u, s in steps_at if s == last_step)}
+
+
+def check_run(run_dir: Path, max_updates: int, fraction: float, window: int = 20) -> dict:
     """The gate for one run folder: its eval curve, the optimum, and the first update that reaches the bar."""
     from sensei.config.serialize import read_config
 
@@ -76,12 +97,16 @@ def check_run(run_dir: Path, max_updates: int, fraction: float) -> dict:
     evals = [r for r in records if "eval/return" in r]
     bar = fraction * best
     reached = next((r for r in evals if r["eval/return"] >= bar and r.get("updates", 0) <= max_updates), None)
+    episodes_file = run_dir / "episodes.jsonl"
+    episodes = ([json.loads(line) for line in episodes_file.read_text().splitlines() if line.strip()]
+                if episodes_file.exists() else [])
+    train = training_window(records, episodes, max_updates, window) if cfg.behavior.name == "dreamer" else None
     return {"run": str(run_dir), "env": cfg.env.id, "seed": cfg.run.seed, "optimum": best,
             "optimal_lengths": lengths, "bar": bar,
             "curve": [(r["env_steps"], r.get("updates"), r["eval/return"], r["eval/length"]) for r in evals],
             "solved_at_updates": None if reached is None else reached.get("updates"),
             "solved_at_steps": None if reached is None else reached["env_steps"],
-            "passed": reached is not None}
+            "passed": reached is not None, "eval_actions": cfg.run.eval_actions, "training": train}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -89,15 +114,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("runs", nargs="+", type=Path, help="run folders of dreamer runs with evaluations")
     parser.add_argument("--max-updates", type=int, default=3000, help="the gate's budget of updates")
     parser.add_argument("--fraction", type=float, default=0.9, help="share of the optimal return to reach")
+    parser.add_argument("--window", type=int, default=20, help="training episodes in the sampled policy's window")
     parser.add_argument("--json", type=Path, default=None, help="write the results here too")
     args = parser.parse_args(argv)
-    results = [check_run(run, args.max_updates, args.fraction) for run in args.runs]
+    results = [check_run(run, args.max_updates, args.fraction, args.window) for run in args.runs]
     for r in results:
         status = (f"solved at {r['solved_at_updates']} updates ({r['solved_at_steps']} steps)" if r["passed"]
                   else "NOT solved")
         last = r["curve"][-1] if r["curve"] else None
         print(f"{r['env']} seed {r['seed']}: optimum {r['optimum']:.3f} (shortest {r['optimal_lengths']}), "
-              f"bar {r['bar']:.3f}: {status}; last eval {last}")
+              f"bar {r['bar']:.3f}: {status} (eval actions: {r['eval_actions']}); last eval {last}")
+        if r["training"]:
+            t = r["training"]
+            share = t["mean_return"] / r["optimum"]
+            print(f"  sampled task policy, last {t['episodes']} training episodes by {t['updates']} updates "
+                  f"({t['env_steps']} steps): mean return {t['mean_return']:.3f} = {share:.2f} of the optimum, "
+                  f"goal reached in {100 * t['success']:.0f}%")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2) + "\n")
     return 0 if all(r["passed"] for r in results) else 1

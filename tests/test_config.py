@@ -12,6 +12,25 @@ def test_size_preset_fills_dimensions_unless_overridden():
     assert cfg.agent.units == 300
 
 
+def test_sizes_follow_agent_size_without_hidden_state():
+    # Every config is filled (no "unresolved" state), and nothing is kept outside its fields: a size at
+    # the old agent.size's value follows a new agent.size, one set to another value stays.
+    assert Config().agent.deter == SIZES["debug"]["deter"]
+    cfg = load_config("debug", ["agent.units=300"])
+    changed = load_config([], ["agent.size=S"], base=cfg)
+    assert (changed.agent.deter, changed.agent.layers, changed.agent.units) == (512, 2, 300)
+    assert not [k for obj in (changed, changed.agent) for k in vars(obj) if k.startswith("_")]
+    reread = read_config_text(to_dict(cfg))
+    assert load_config([], ["agent.size=tiny"], base=reread).agent.deter == SIZES["tiny"]["deter"]
+    assert load_config([], ["agent.deter=null"], base=changed).agent.deter == 512  # null: the size's
+
+
+def read_config_text(data):
+    from sensei.config import from_dict
+
+    return from_dict(yaml.safe_load(yaml.safe_dump(data)))
+
+
 def test_overrides_are_typed():
     cfg = load_config("debug", ["agent.model_lr=1e-5", "env.num_envs=3", "env.parallel=true",
                                 "env.max_steps=null", "env.kwargs.foo=2"])

@@ -119,7 +119,12 @@ def test_eval_plots_r_dis_of_a_p2e_run(tmp_path):
         TrainingRun(cfg, run_dir).run()
     finally:
         torch.set_num_threads(threads)
+    before = torch.random.get_rng_state()
     summary = evaluate(run_dir, episodes=1, policy="explore", video=True)
+    assert torch.equal(torch.random.get_rng_state(), before)  # the caller's torch stream is left as it was
+    torch.manual_seed(123)  # another state of the global generator: the sampled episode is the same
+    again = evaluate(run_dir, episodes=1, policy="explore", out_dir=tmp_path / "again")
+    assert again["episodes"] == [{k: v for k, v in summary["episodes"][0].items() if k != "video"}]
     record = summary["episodes"][0]
     assert record["r_dis_mean"] is not None and record["r_dis_mean"] > 0
     assert (run_dir / "eval" / "explore" / record["video"]).exists()

@@ -87,3 +87,19 @@ def test_kill_9_then_rerun_resumes_from_the_last_checkpoint(tmp_path):
     assert logged == sorted(set(logged)) and logged[-1] == target  # one timeline, no repeats
     state = torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=False)
     assert state["counters"] == final
+
+
+def test_the_loops_evaluation_takes_the_mode_or_samples_as_run_eval_actions_says(tmp_path, monkeypatch):
+    import sensei.run as run_module
+
+    seen, real = [], run_module.evaluate_policy
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs["deterministic"])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(run_module, "evaluate_policy", spy)
+    for actions in ("mode", "sample"):  # random prefill covers the run: nothing trains, the eval still runs
+        TrainingRun(_cfg(40, "run.prefill=1000", "run.eval_every=40", f"run.eval_actions={actions}"),
+                    tmp_path / actions).run()
+    assert seen == [True, False]

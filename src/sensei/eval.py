@@ -84,10 +84,16 @@ def evaluate(run_dir: str | os.PathLike, episodes: int = 1, policy: str = "task"
              out_dir: str | os.PathLike | None = None, seed: int | None = None, fps: float = 8.0) -> dict[str, Any]:
     """Run ``episodes`` episodes of the saved ``policy`` (``task``: its mode; ``explore``: sampled), the first
     with ``seed`` (default: the run's ``run.eval_seed``, as the loop's evaluation); writes eval.json (and
-    videos) and returns its content."""
+    videos) and returns its content. The sampled actions draw from torch's generator seeded with ``seed``
+    (forked: the caller's stream is left as it was), so the same call writes the same eval.json in any process."""
     if policy not in WHICH:
         raise SenseiError(f"--policy must be one of {', '.join(WHICH)}, got {policy!r}")
-    run_dir = Path(run_dir)
+    with torch.random.fork_rng(devices=[]):
+        return _evaluate(Path(run_dir), episodes, policy, video, out_dir, seed, fps)
+
+
+def _evaluate(run_dir: Path, episodes: int, policy: str, video: bool, out_dir: str | os.PathLike | None,
+              seed: int | None, fps: float) -> dict[str, Any]:
     out_dir = Path(out_dir) if out_dir is not None else run_dir / paths.EVAL_DIR / policy
     trained = agent_from(run_dir)
     agent, cfg = trained.agent, trained.cfg
@@ -96,6 +102,7 @@ def evaluate(run_dir: str | os.PathLike, episodes: int = 1, policy: str = "task"
     deterministic = policy == "task"
     env = trained.make_env()
     records = []
+    torch.manual_seed(seed)
     try:
         scorer = FrameScorer.for_config(cfg)
         for k in range(episodes):

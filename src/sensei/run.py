@@ -13,6 +13,7 @@ episodes are :mod:`sensei.rollout`'s. A finished run re-run does nothing.
 
 from __future__ import annotations
 
+import math
 import time
 from collections import defaultdict
 from dataclasses import dataclass
@@ -25,11 +26,11 @@ import torch
 from sensei import guard, paths
 from sensei.agent import Agent
 from sensei.agent.behaviors import SwitchWatch
-from sensei.config import Config
+from sensei.config import Config, to_dict
 from sensei.config.behaviors import behavior_spec, reward_sources
-from sensei.config.variants import describe_variant, resolve_variant
+from sensei.config.variants import describe_variant
 from sensei.data import chunks
-from sensei.data.replay import Replay, check_batch_length
+from sensei.data.replay import Replay
 from sensei.envs.base import env_factory
 from sensei.envs.codec import ActionCodec
 from sensei.envs.vector import VectorEnv, stack_obs
@@ -75,6 +76,23 @@ def make_replay(cfg: Config, folder: RunFolder, info: dict[str, Any]) -> Replay:
                   sources=tuple(info.get("replay_sources") or ()))
 
 
+def check_batch_length(cfg: Config, sources: tuple = ()) -> None:
+    """A ConfigError before any work when no stream of the run could ever hold ``agent.batch_length``
+    steps, so that the world model would never get one update (e.g. a batch length above the run's
+    length). A run with replay ``sources`` (finetuning) samples their streams too: not checked."""
+    if sources or cfg.run.prefill >= cfg.run.steps:
+        return  # nothing trains (prefill covers the run), or the reused replay has streams of its own
+    acted = math.ceil(cfg.run.steps / max(cfg.env.num_envs, 1))
+    longest = 2 * acted + 1  # each step of an env, plus one first step per episode (episodes of >= 1 step)
+    limit, why = longest, f"a run of run.steps={cfg.run.steps} with env.num_envs={cfg.env.num_envs} stores at " \
+                          f"most {longest} consecutive steps per env"
+    if cfg.replay.capacity is not None and cfg.replay.capacity < limit:
+        limit, why = cfg.replay.capacity, f"replay.capacity={cfg.replay.capacity} keeps fewer steps"
+    if cfg.agent.batch_length > limit:
+        raise ConfigError(f"agent.batch_length={cfg.agent.batch_length} can never be sampled: {why}, so the run "
+                          f"would end with 0 updates; lower agent.batch_length (or raise run.steps)")
+
+
 @dataclass
 class RunLogs:
     """Where the loop logs: metrics.jsonl, episodes.jsonl and the scalar logger (TensorBoard / wandb)."""
@@ -84,10 +102,12 @@ class RunLogs:
     scalars: RunLogger
 
     @classmethod
-    def open(cls, cfg: Config, folder: RunFolder, resumed_at: int | None) -> RunLogs:
-        """The logs of ``folder``, appended to; ``resumed_at``: the step a resumed run continues from."""
-        return cls(JsonlWriter(folder / paths.METRICS_FILE), JsonlWriter(folder / paths.EPISODES_FILE),
-                   RunLogger(folder.path, cfg, purge_step=resumed_at + 1 if resumed_at is not None else None))
+    def open(cls, cfg: Config, run_dir: Path, resumed_at: int | None) -> RunLogs:
+        """The logs of the run folder ``run_dir``, appended to; ``resumed_at``: the step a resumed run continues
+        from."""
+        return cls(JsonlWriter(run_dir / paths.METRICS_FILE), JsonlWriter(run_dir / paths.EPISODES_FILE),
+                   RunLogger(run_dir, cfg.run, purge_step=resumed_at + 1 if resumed_at is not None else None,
+                             config=to_dict(cfg) if cfg.run.logger in ("wandb", "both") else None))
 
     def close(self) -> None:
         for log in (self.metrics, self.episodes, self.scalars):
@@ -151,7 +171,7 @@ class TrainingRun:
             restore_rng(state)
         elif self.info.get("init_from"):
             world_model_into(agent, self.info["init_from"])
-        logs = RunLogs.open(cfg, self.folder, state["counters"]["env_steps"] if state is not None else None)
+        logs = RunLogs.open(cfg, self.folder.path, state["counters"]["env_steps"] if state is not None else None)
         return Trainer(cfg, self.folder, self.info, agent=agent, replay=replay, envs=envs, logs=logs,
                        scorer=self.scorer, resumed=state)
 
@@ -167,7 +187,8 @@ class Trainer:
         self.agent, self.replay, self.envs, self.logs, self.scorer = agent, replay, envs, logs, scorer
         self.resumed = resumed is not None
         self.codec = ActionCodec(envs.action_space)
-        self.eval_policy = Policy(agent, cfg, "task")  # the task policy's mode
+        self.eval_policy: Policy | None = None  # the task policy, made at the first evaluation
+        self.config_record = to_dict(cfg)  # as every checkpoint stores it
         self.counters = {"env_steps": 0, "updates": 0, "episodes": 0, **(resumed or {}).get("counters", {})}
         self.totals: dict[str, int] = defaultdict(int, (resumed or {}).get("totals", {}))
         self.rng = (np.random.default_rng([cfg.run.seed, self.counters["env_steps"]]) if resumed is not None
@@ -179,7 +200,7 @@ class Trainer:
         self.policy_state = agent.initial_state(envs.num)
         self.train_sums: dict[str, float] = defaultdict(float)
         self.train_count = 0
-        self.switch_watch = SwitchWatch(resolve_variant(cfg).behavior.threshold, quantile=cfg.behavior.quantile)
+        self.switch_watch = SwitchWatch(agent.cfg.behavior.threshold, quantile=cfg.behavior.quantile)  # resolved
         steps = self.counters["env_steps"]
         self.last_log = (time.time(), steps, self.counters["updates"])
         self.progress = ProgressBar(cfg.run.steps, f"{cfg.behavior.name} {cfg.env.id}", done=steps,
@@ -309,11 +330,14 @@ class Trainer:
         self.last_log = (now, counters["env_steps"], counters["updates"])
 
     def _evaluate(self) -> None:
-        """``run.eval_episodes`` episodes of the task policy's mode on a fresh env, seeds from ``run.eval_seed``."""
+        """``run.eval_episodes`` episodes of the task policy (its mode, or sampled: ``run.eval_actions``) on a fresh
+        env, seeds from ``run.eval_seed``."""
         cfg = self.cfg
         env = env_factory(cfg.env.id, max_steps=cfg.env.max_steps, obs=cfg.env.obs, **cfg.env.kwargs)()
         try:
-            played = evaluate_policy(env, self.eval_policy, cfg.run.eval_episodes, cfg.run.eval_seed)
+            self.eval_policy = self.eval_policy or Policy(self.agent, cfg, "task")
+            played = evaluate_policy(env, self.eval_policy, cfg.run.eval_episodes, cfg.run.eval_seed,
+                                     deterministic=cfg.run.eval_actions == "mode")
         finally:
             env.close()
         step = self.counters["env_steps"]
@@ -326,7 +350,7 @@ class Trainer:
 
     def _save_checkpoint(self) -> None:
         self.replay.flush()
-        self.folder.write_checkpoint(checkpoint_state(self.cfg, {"agent": self.agent.checkpoint_state()},
+        self.folder.write_checkpoint(checkpoint_state(self.config_record, {"agent": self.agent.checkpoint_state()},
                                                       self.counters, self.totals, self.replay.state()))
 
 

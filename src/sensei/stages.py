@@ -286,6 +286,7 @@ def reannotate(run_dir: Folder, cfg: Config | None = None, *, steps: int, pairs:
     changes on top of the first generation's annotator, model and prompt (e.g. ``{"annotate.base_url": ...}``).
     Stages are tracked in ``RUN_DIR/reannotate.json``; re-running resumes."""
     run_dir = check_call("reannotate", run_dir, cfg)
+    gen2_labels = job_path(run_dir, "gen2")
     extra = section_changes("reannotate", "annotate", overrides)
     if cfg is None and (run_dir / paths.CONFIG_FILE).exists():
         cfg = read_config(run_dir / paths.CONFIG_FILE)
@@ -314,7 +315,7 @@ def reannotate(run_dir: Folder, cfg: Config | None = None, *, steps: int, pairs:
         annotate(run_dir, overrides={**{f"annotate.{k}": v for k, v in settings.items()}, **extra})
 
     def stage_distill() -> None:
-        labels = [*state["old_labels"], str(job_path(run_dir, "gen2"))]
+        labels = [*state["old_labels"], str(gen2_labels)]
         distill(run_dir, labels=labels, out=gen2, progress=progress, epochs=epochs)
 
     def stage_relabel() -> None:

@@ -4,7 +4,7 @@ Where a run folder's files lie, the latest -> previous fallback and the atomic w
 :class:`sensei.rundir.RunFolder`'s (the bytes through :func:`sensei.utils.atomic_torch_save`, the one
 torch writer); what goes into a checkpoint and how a trained run's parts are rebuilt from one are here::
 
-    checkpoint_state(cfg, model, counters, totals, replay)  the one checkpoint format (Trainer, SB3 baselines)
+    checkpoint_state(config, model, counters, totals, replay)  the one checkpoint format (Trainer, SB3 baselines)
     restore_rng(state)                                     the RNG states it holds, put back on resume
     agent_from(path, cfg=None, device=None)                a run's agent: eval, the policy API, the report
     world_model_into(agent, run_dir)                       another run's world model (finetune)
@@ -27,7 +27,7 @@ import torch
 from sensei import paths
 from sensei.agent import Agent
 from sensei.agent.agent import SAVE_FORMAT
-from sensei.config import Config, from_dict, read_config, to_dict
+from sensei.config import Config, from_dict, read_config
 from sensei.config.variants import reward_options
 from sensei.envs.base import make_env
 from sensei.errors import SenseiError
@@ -44,15 +44,16 @@ Score = Callable[[np.ndarray, "np.ndarray | None"], np.ndarray]
 
 
 # -- the checkpoint's content ------------------------------------------------------------------
-def checkpoint_state(cfg: Config, model: dict[str, Any], counters: dict[str, int], totals: dict[str, int],
+def checkpoint_state(config: dict[str, Any], model: dict[str, Any], counters: dict[str, int], totals: dict[str, int],
                      replay: dict[str, Any] | None = None) -> dict[str, Any]:
     """A run's checkpoint: ``model`` (``{"agent": ...}``, or a baseline's ``{"sb3": ..., "rnd": ...}``), the
     counters and interaction totals, the replay's state (the chunks it counts; None: a run without
-    replay), the torch / numpy / Python RNG states and the config (the truth a resume checks against)."""
+    replay), the torch / numpy / Python RNG states and ``config``, the run's config as ``to_dict`` wrote it (the
+    truth a resume checks against)."""
     return {**model, "counters": dict(counters), "totals": dict(totals),
             **({"replay": replay} if replay is not None else {}),
             "torch_rng": torch.get_rng_state(), "numpy_rng": np.random.get_state(), "python_rng": random.getstate(),
-            "config": to_dict(cfg)}
+            "config": config}
 
 
 def restore_rng(state: dict[str, Any]) -> None:

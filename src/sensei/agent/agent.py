@@ -23,7 +23,7 @@ from sensei.agent.ensemble import Ensemble, transition_pairs
 from sensei.agent.optim import Optimizer
 from sensei.agent.precision import choose_precision
 from sensei.agent.world_model import WorldModel
-from sensei.config import Config, from_dict, resolve_sizes, to_dict
+from sensei.config import Config, from_dict, to_dict
 from sensei.config.behaviors import behavior_spec, reward_head_gradient, reward_sources
 from sensei.config.variants import resolve_variant
 from sensei.errors import SenseiError
@@ -97,7 +97,7 @@ class Agent:
 
     def __init__(self, obs_space: gym.spaces.Dict, act_space: gym.Space, cfg: Config,
                  planned_updates: int | None = None):
-        self.cfg = cfg = resolve_variant(resolve_sizes(copy.deepcopy(cfg)))
+        self.cfg = cfg = resolve_variant(copy.deepcopy(cfg))
         agent_cfg, behavior_cfg = cfg.agent, cfg.behavior
         self.device = resolve_device(agent_cfg.device)
         if agent_cfg.threads is not None:

@@ -27,7 +27,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from sensei import guard
 from sensei.baselines.rnd import RNDReward
-from sensei.config import Config
+from sensei.config import Config, to_dict
 from sensei.config.behaviors import behavior_spec
 from sensei.envs.base import ContractEnv, make_env
 from sensei.errors import ConfigError
@@ -286,6 +286,6 @@ class BaselineTrainer:
         """Write the run's latest checkpoint atomically (SB3 model bytes + sensei counters + RNG)."""
         buf = io.BytesIO()
         model.save(buf, exclude=_NOT_SAVED)
-        state = checkpoint_state(self.cfg, {"sb3": buf.getvalue(), "rnd": self.rnd.state_dict() if self.rnd else None},
-                                 counters, totals)
+        model_state = {"sb3": buf.getvalue(), "rnd": self.rnd.state_dict() if self.rnd else None}
+        state = checkpoint_state(to_dict(self.cfg), model_state, counters, totals)
         self.folder.write_checkpoint(state, keep_previous=False)  # a baseline's folder keeps one checkpoint

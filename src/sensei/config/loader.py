@@ -10,10 +10,10 @@ from __future__ import annotations
 import copy
 import dataclasses
 from collections.abc import Iterable, Mapping, Sequence
-from typing import Any, cast
+from typing import Any
 
 from sensei.config.presets import PRESETS
-from sensei.config.schema import SIZES, Config, field_type, find_field
+from sensei.config.schema import SIZES, Config, field_type, fill_sizes, find_field
 from sensei.config.validate import validate
 from sensei.config.values import KWARGS_PREFIX, coerce, parse_override, unknown_key
 from sensei.config.variants import unresolve_variant
@@ -35,27 +35,20 @@ def set_key(cfg: Config, key: str, value: Any) -> None:
     section_name, name = key.split(".")
     section = getattr(cfg, section_name)
     value = coerce(value, field_type(key), key)
-    derived = _derived(cfg)
     if key == "agent.size" and value != cfg.agent.size:
-        for size_key in list(derived):  # the sizes filled from the old agent.size follow the new one
-            setattr(cfg.agent, size_key.split(".", 1)[1], None)
-            derived.discard(size_key)
-    derived.discard(key)  # set explicitly: no longer filled from agent.size
+        old = SIZES[cfg.agent.size]  # a size at the old agent.size's value follows the new one
+        for size_key, size_value in old.items():
+            if getattr(cfg.agent, size_key) == size_value:
+                setattr(cfg.agent, size_key, None)
     setattr(section, name, value)
-
-
-def _derived(cfg: Config) -> set[str]:
-    """The keys :func:`resolve_sizes` filled in (not set by anyone): a change of agent.size refills them."""
-    return cast(set[str], cfg.__dict__.setdefault("_derived_sizes", set()))
+    if section_name == "agent":
+        fill_sizes(cfg.agent)  # a size set to null, or left by a change of agent.size, from agent.size
 
 
 def resolve_sizes(cfg: Config) -> Config:
-    """Fill the model dimensions left at None from ``agent.size``."""
-    derived = _derived(cfg)
-    for name, value in SIZES[cfg.agent.size].items():
-        if getattr(cfg.agent, name) is None:
-            setattr(cfg.agent, name, value)
-            derived.add(f"agent.{name}")
+    """Fill the model dimensions left at None from ``agent.size`` (a config is kept filled; this fills
+    one whose sizes were set to None by hand)."""
+    fill_sizes(cfg.agent)
     return cfg
 
 
@@ -108,9 +101,6 @@ def from_dict(data: Mapping[str, Any] | None) -> Config:
             raise ConfigError(f"config section {section!r} must map keys to values, got {values!r:.60}")
         for key, value in (values or {}).items():
             set_key(cfg, f"{section}.{key}", value)
-    for name, value in SIZES[cfg.agent.size].items():  # sizes equal to agent.size's follow it
-        if getattr(cfg.agent, name) == value:
-            _derived(cfg).add(f"agent.{name}")
     # Configs written before variant keys were stored as null hold every key filled in: a value
     # equal to its variant's follows the variant (sensei.config.variants.unresolve_variant).
     return validate(resolve_sizes(unresolve_variant(cfg)))

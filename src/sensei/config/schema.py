@@ -118,6 +118,9 @@ class AgentConfig:
     actor_grad_cont: Literal["backprop", "reinforce"] = setting("backprop", "actor gradient for continuous actions")
     task_heads: list[str] = setting(factory=list, doc="extra twohot heads predicting batch[name] (stop-gradient)")
 
+    def __post_init__(self) -> None:
+        fill_sizes(self)
+
 
 #: The model sizes: ``agent.size`` fills every one of these keys left at null.
 SIZES: dict[str, dict[str, int]] = {
@@ -127,6 +130,13 @@ SIZES: dict[str, dict[str, int]] = {
     "M": {"deter": 1024, "units": 640, "layers": 3, "cnn_depth": 48, "ensemble_units": 640, "ensemble_layers": 3},
     "L": {"deter": 2048, "units": 768, "layers": 4, "cnn_depth": 64, "ensemble_units": 768, "ensemble_layers": 4},
 }
+
+
+def fill_sizes(agent: AgentConfig) -> None:
+    """Fill the model sizes left at null from ``agent.size``, in place (every AgentConfig is made filled)."""
+    for name, value in SIZES[agent.size].items():
+        if getattr(agent, name) is None:
+            setattr(agent, name, value)
 
 
 @dataclass
@@ -201,6 +211,8 @@ class RunConfig:
     eval_every: int = setting(0, "0 disables evaluation episodes", bounds=NONNEG)
     eval_episodes: int = setting(1, "episodes per evaluation (run.eval_every)", bounds=COUNT)
     eval_seed: int = setting(10_000, "seed of the first evaluation episode (then +1 per episode; sensei eval too)")
+    eval_actions: Literal["mode", "sample"] = setting(
+        "mode", "the loop's evaluation takes the task policy's mode, or samples it (as DreamerV3's eval does)")
     checkpoint_every: int = setting(
         500, "env steps between checkpoints (what an interrupted run resumes from)", bounds=COUNT)
     seed: int = setting(0, "seed of torch, numpy, replay sampling and random actions")

@@ -22,7 +22,7 @@ import numpy as np
 from sensei.config import ReplayConfig
 from sensei.data import chunks
 from sensei.data.reader import read_chunk_file
-from sensei.errors import ConfigError, SenseiError
+from sensei.errors import SenseiError
 
 #: Keys kept in memory and returned by :meth:`Replay.sample`.
 TRAIN_KEYS = ("image", "cells", "vector", "action", "reward", "is_first", "is_terminal", "r_sem")
@@ -225,21 +225,3 @@ def _collate(steps: list[dict[str, Any]]) -> dict[str, np.ndarray]:
             out["frames/" + name] = np.zeros((0, *shape), np.uint8)
     return out
 
-
-def check_batch_length(cfg, sources: tuple = ()) -> None:
-    """A ConfigError before any work when no stream of the run could ever hold ``agent.batch_length``
-    steps, so that the world model would never get one update (e.g. a batch length above the run's
-    length). A run with replay ``sources`` (finetuning) samples their streams too: not checked."""
-    import math
-
-    if sources or cfg.run.prefill >= cfg.run.steps:
-        return  # nothing trains (prefill covers the run), or the reused replay has streams of its own
-    acted = math.ceil(cfg.run.steps / max(cfg.env.num_envs, 1))
-    longest = 2 * acted + 1  # each step of an env, plus one first step per episode (episodes of >= 1 step)
-    limit, why = longest, f"a run of run.steps={cfg.run.steps} with env.num_envs={cfg.env.num_envs} stores at " \
-                          f"most {longest} consecutive steps per env"
-    if cfg.replay.capacity is not None and cfg.replay.capacity < limit:
-        limit, why = cfg.replay.capacity, f"replay.capacity={cfg.replay.capacity} keeps fewer steps"
-    if cfg.agent.batch_length > limit:
-        raise ConfigError(f"agent.batch_length={cfg.agent.batch_length} can never be sampled: {why}, so the run "
-                          f"would end with 0 updates; lower agent.batch_length (or raise run.steps)")

@@ -132,9 +132,10 @@ def plan_pairs(run_dir: str | os.PathLike, settings: JobSettings) -> list[PairRe
 
 
 def open_job(run_dir: str | os.PathLike, settings: JobSettings, annotator: Annotators,
-             prompt: PromptTemplate | None, env_id: str = "") -> tuple[LabelStore, int]:
-    """Create or resume the job's label store; returns it and the number of pairs added now."""
-    path = job_path(run_dir, settings.job)
+             prompt: PromptTemplate | None, env_id: str = "", path: Path | None = None) -> tuple[LabelStore, int]:
+    """Create or resume the job's label store (at ``path``, default: the job's in ``run_dir``); returns it
+    and the number of pairs added now."""
+    path = path if path is not None else job_path(run_dir, settings.job)
     planned = None if path.exists() else plan_pairs(run_dir, settings)  # a new job's pairs: checked before its store
     store = LabelStore(path)
     wanted = job_meta(run_dir, settings, annotator, prompt, env_id)

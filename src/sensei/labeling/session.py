@@ -117,13 +117,13 @@ def run_annotation(run_dir: Path, cfg: AnnotateConfig, env_id: str | None = None
     prompt = _prompt(cfg, env_id)
     view_models(cfg)  # a per-view model list that does not fit the views fails before any work
     annotator = make_annotators(cfg, _max_tokens(cfg, prompt))
-    folder = job_path(run_dir, settings.job).parent
-    new_job = not job_path(run_dir, settings.job).exists()
+    store_path = job_path(run_dir, settings.job)
+    folder, new_job = store_path.parent, not store_path.exists()
     empty = False
     try:
         # One process per job (two would pay for the same pairs twice); SIGTERM commits what was answered.
         with guard.hold(folder, "annotation job"), guard.sigterm_as_interrupt():
-            store, added = open_job(run_dir, settings, annotator, prompt, env_id)
+            store, added = open_job(run_dir, settings, annotator, prompt, env_id, store_path)
             failed = True
             try:
                 if reask_unparseable:

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from sensei.config import Config, to_dict
+from sensei.config import RunConfig
 from sensei.errors import ConfigError
 from sensei.paths import TB_DIR, WANDB_ID_FILE
 from sensei.utils import atomic_write_text
@@ -23,12 +23,14 @@ from sensei.utils import atomic_write_text
 class RunLogger:
     """``add_scalar`` / ``add_image`` / ``close`` over the configured backends (SummaryWriter-like)."""
 
-    def __init__(self, run_dir: str | Path, cfg: Config, purge_step: int | None = None):
-        """``purge_step``: TensorBoard hides the events a resumed run logged after its checkpoint."""
+    def __init__(self, run_dir: str | Path, run: RunConfig, purge_step: int | None = None,
+                 config: dict[str, Any] | None = None):
+        """``run``: the run section (``run.logger``, ``run.wandb_project``); ``purge_step``: TensorBoard hides the
+        events a resumed run logged after its checkpoint; ``config``: the run's config as a dict (``to_dict``),
+        given to W&B (needed only with ``run.logger`` wandb or both)."""
         run_dir = Path(run_dir)
-        self._tb = (_tensorboard(run_dir / TB_DIR, purge_step) if cfg.run.logger in ("tensorboard", "both")
-                    else None)
-        self._wandb = _wandb_run(run_dir, cfg) if cfg.run.logger in ("wandb", "both") else None
+        self._tb = _tensorboard(run_dir / TB_DIR, purge_step) if run.logger in ("tensorboard", "both") else None
+        self._wandb = _wandb_run(run_dir, run, config or {}) if run.logger in ("wandb", "both") else None
         self._pending: dict[str, Any] = {}
         self._pending_step: int | None = None
 
@@ -78,20 +80,20 @@ def _tensorboard(path: Path, purge_step: int | None = None):
     return SummaryWriter(str(path), purge_step=purge_step)
 
 
-def _wandb_run(run_dir: Path, cfg: Config):
+def _wandb_run(run_dir: Path, cfg: RunConfig, config: dict[str, Any]):
     try:
         import wandb
     except ImportError as err:
-        raise ConfigError(f"run.logger={cfg.run.logger} needs Weights & Biases: pip install 'sensei[wandb]' "
+        raise ConfigError(f"run.logger={cfg.logger} needs Weights & Biases: pip install 'sensei[wandb]' "
                           "(or run.logger=tensorboard)") from err
     id_path = run_dir / WANDB_ID_FILE
     if id_path.exists():
         run_id = json.loads(id_path.read_text())["id"]
     else:
         run_id = uuid.uuid4().hex[:12]
-        atomic_write_text(id_path, json.dumps({"id": run_id, "project": cfg.run.wandb_project}))
-    run = wandb.init(project=cfg.run.wandb_project, id=run_id, resume="allow", name=run_dir.name,
-                     dir=str(run_dir), config=to_dict(cfg))
+        atomic_write_text(id_path, json.dumps({"id": run_id, "project": cfg.wandb_project}))
+    run = wandb.init(project=cfg.wandb_project, id=run_id, resume="allow", name=run_dir.name,
+                     dir=str(run_dir), config=config)
     run.define_metric("env_steps")
     run.define_metric("*", step_metric="env_steps")
     return run
