@@ -7,6 +7,7 @@ times them in alternating blocks, so that every preset sees the same load; the t
 median and best block and the ratio of medians.
 
     python benchmarks/evidence_speed.py --presets cpu-task,cpu-evidence --precision auto --rounds 5
+    python benchmarks/evidence_speed.py --set agent.batch_size=32     # both at the evidence preset's batch
 """
 
 from __future__ import annotations
@@ -31,6 +32,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--rounds", type=int, default=5, help="alternating rounds")
     parser.add_argument("--block", type=int, default=3, help="timed updates per preset per round")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a config change applied to every preset (e.g. agent.batch_size=32)")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
     import torch
@@ -39,7 +42,8 @@ def main(argv: list[str] | None = None) -> int:
     presets = [p.strip() for p in args.presets.split(",") if p.strip()]
     agents = {}
     for preset in presets:
-        agent, obs_space, actions = build_preset_agent(preset, args.env, args.precision, args.threads)
+        agent, obs_space, actions = build_preset_agent(preset, args.env, args.precision, args.threads,
+                                                       changes=args.set)
         batch = random_batch(agent.cfg.agent.batch_size, agent.cfg.agent.batch_length, actions, 0, obs_space)
         agent.train_step(batch)  # warm-up
         agents[preset] = (agent, batch)
@@ -51,7 +55,8 @@ def main(argv: list[str] | None = None) -> int:
                 agent.train_step(batch)
             times[preset].append((time.perf_counter() - start) / args.block)
     info = machine_info()
-    print(f"machine: {info['cpu']}, native bf16: {info['cpu_bf16']}, {args.threads} threads, torch {info['torch']}")
+    print(f"machine: {info['cpu']}, native bf16: {info['cpu_bf16']}, {args.threads} threads, torch {info['torch']}"
+          + (f"; every preset with {' '.join(args.set)}" if args.set else ""))
     print("| preset | precision (chosen) | batch | median s/update | best block s/update | blocks |")
     print("|---|---|---|---|---|---|")
     rows = {}

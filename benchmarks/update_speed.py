@@ -115,8 +115,10 @@ def random_batch(batch_size: int, batch_length: int, num_actions: int, seed: int
     return batch
 
 
-def build_preset_agent(preset: str, env_id: str, precision: str, threads: int | None = None, seed: int = 0):
-    """sensei's p2e agent with a task policy as the preset ``preset`` configures it, on ``env_id``'s spaces."""
+def build_preset_agent(preset: str, env_id: str, precision: str, threads: int | None = None, seed: int = 0,
+                       changes: list[str] | None = None):
+    """sensei's p2e agent with a task policy as the preset ``preset`` configures it (then ``changes``,
+    ``key=value`` texts), on ``env_id``'s spaces."""
     import torch
 
     from sensei.agent import Agent
@@ -127,7 +129,7 @@ def build_preset_agent(preset: str, env_id: str, precision: str, threads: int | 
                  f"agent.precision={precision}"]
     if threads is not None:
         overrides.append(f"agent.threads={threads}")
-    cfg = load_config(preset, overrides)
+    cfg = load_config(preset, [*overrides, *(changes or [])])
     env = make_env(env_id, obs=cfg.env.obs, max_steps=cfg.env.max_steps)
     torch.manual_seed(seed)
     agent = Agent(env.observation_space, env.action_space, cfg)

@@ -1,11 +1,11 @@
 # Gate c of issue 31: does pure Motif follow an oracle-distilled R_psi at the evidence preset? motif vs random
-# on MiniHack KeyChest, 4000 updates per run (16.5K steps), 3 seeds, each with its own D_init, labels and R_psi.
+# on MiniHack KeyChest, 4000 updates per run (64.5K steps), 3 seeds, each with its own D_init, labels and R_psi.
 # The first part of keychest-evidence.yaml (issue 32): the same trials in the same folder, so they count there.
 #   sensei experiment reports/cpu-reproduction/keychest-evidence-gate.yaml     # resumes; skips finished trials
 envs: [minihack:KeyChest]
 methods: [motif, random]
 seeds: [0, 1, 2]
-steps: 16500
+steps: 64500
 presets: [keychest, cpu-evidence]  # the paper's KeyChest weights, then the evidence preset's model and batch
 overrides: []
 collect_steps: 5000

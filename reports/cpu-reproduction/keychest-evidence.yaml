@@ -1,6 +1,6 @@
 # The CPU reproduction at the evidence preset (issue 32), MiniHack KeyChest: 5 methods x 3 seeds, 4000 updates
-# per exploration run (16.5K steps, a 500-step prefill, train ratio 128, B16 x T32), each seed with its own
-# D_init (Plan2Explore), oracle labels and R_psi. The same model, batch, ratio and steps for every method.
+# per exploration run (64.5K steps: a 500-step prefill, then train ratio 64 at B32 x T32, 16 env steps per
+# update), each seed with its own D_init (Plan2Explore), oracle labels and R_psi. The same model, batch, ratio and steps for every method.
 # keychest-evidence-gate.yaml is its first part (motif and random, gate c of issue 31), in the same folder:
 # its finished trials are this spec's too.
 # Run from a frozen copy of the commit named in reports/cpu-reproduction.md, with its own venv:
@@ -10,7 +10,7 @@ envs: [minihack:KeyChest]
 methods: [sensei, sensei@authors, p2e, motif, random]
 method_overrides: {sensei@authors: [behavior.variant=authors]}
 seeds: [0, 1, 2]
-steps: 16500
+steps: 64500
 presets: [keychest, cpu-evidence]  # the paper's KeyChest weights, then the evidence preset's model and batch
 overrides: []
 collect_steps: 5000

@@ -98,27 +98,38 @@ cpu-task:
   agent.precision: auto
   run.prefill: 500
 
-# The evidence preset (issue 31): MiniHack / MiniGrid exploration and finetuning on a CPU, ~7x cheaper per
-# update than cpu-task. What it changes from the paper, each measured (benchmarks/README.md "Evidence preset",
-# AMD EPYC with avx512_bf16, 2 threads, the p2e + task-policy update of update_speed.py on KeyChest's spaces):
+# The evidence preset (issue 31): MiniHack / MiniGrid exploration and finetuning on a CPU. What it changes from
+# the paper, each measured (benchmarks/README.md "Evidence preset", AMD EPYC with avx512_bf16, 2 threads, the
+# p2e + task-policy update of update_speed.py on KeyChest's spaces at B16 x T32):
 # - env.obs symbolic: the world model reads the 5x5 (MiniHack) / 7x7 (MiniGrid) crop as cell ids (one-hot in,
 #   a categorical per cell out) instead of the 64x64 image; frames are still rendered for the VLM, R_psi, the
 #   oracle and every picture. Symbolic alone: 7.2 -> 5.3 s per update (fp32).
 # - agent.imag_last 4: imagination starts from the last 4 states of each sequence, 64 starts instead of 512
 #   (DreamerV3's imag_last): 5.3 -> 1.1 s. 8 starts per sequence cost 0.44 s (bf16), 2 bought nothing more.
 # - agent.stoch / classes 16 x 16 latents instead of 32 x 32 (a 25-cell crop of ~30 kinds): 1.1 -> 0.47 s fp32.
-# - the rest as cpu-task (tiny sizes, B16 x T32, train ratio 128, 8 ensemble members, horizon 15).
-# precision auto: bf16 where the CPU multiplies it natively (0.30 s there), else fp32 (0.42-0.47 s).
+# - learning in a few thousand updates (gate b, DreamerV3 from scratch on minigrid:DoorKey-5x5): at B16 x T32,
+#   ratio 128 or 32, DoorKey was not solved in 3000 updates (the actor stayed uniform); batch 32 x 32 (at ratio
+#   64: the same 16 env steps per update as ratio 32 at B16) started it (55% of the sampled episodes at the goal
+#   by 3000 updates, eval 0), and actor / critic lr 1e-4 instead of DreamerV3's 3e-5 on top solved it (eval
+#   0.94 of an optimum of 0.96 at 2843 updates). B64 at lr 3e-5 had not left the uniform policy by 2093.
+# - the rest as cpu-task (tiny sizes, T32, 8 ensemble members, horizon 15).
+# precision auto: bf16 where the CPU multiplies it natively, else fp32.
+# run.eval_actions sample: evaluations sample the task policy, as DreamerV3's eval does (the mode of a policy
+# still close to uniform walks in circles: DoorKey's eval was 0 while 55% of its sampled episodes succeeded).
 cpu-evidence:
   include: [tiny]
   env.obs: symbolic
+  agent.batch_size: 32
   agent.batch_length: 32
-  agent.train_ratio: 128
+  agent.train_ratio: 64
   agent.imag_last: 4
   agent.stoch: 16
   agent.classes: 16
+  agent.actor_lr: 1.0e-4
+  agent.critic_lr: 1.0e-4
   agent.precision: auto
   run.prefill: 500
+  run.eval_actions: sample
   run.log_every: 1000
   run.checkpoint_every: 2000
 
