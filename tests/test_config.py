@@ -23,6 +23,8 @@ def test_sizes_follow_agent_size_without_hidden_state():
     reread = read_config_text(to_dict(cfg))
     assert load_config([], ["agent.size=tiny"], base=reread).agent.deter == SIZES["tiny"]["deter"]
     assert load_config([], ["agent.deter=null"], base=changed).agent.deter == 512  # null: the size's
+    written = read_config_text({"agent": {"deter": 64, "size": "tiny"}})  # a file's explicit size, in any order
+    assert (written.agent.deter, written.agent.units) == (64, 256)
 
 
 def read_config_text(data):

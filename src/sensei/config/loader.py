@@ -99,7 +99,8 @@ def from_dict(data: Mapping[str, Any] | None) -> Config:
             raise ConfigError(f"unknown config section {section!r}")
         if values is not None and not isinstance(values, Mapping):
             raise ConfigError(f"config section {section!r} must map keys to values, got {values!r:.60}")
-        for key, value in (values or {}).items():
+        items = sorted((values or {}).items(), key=lambda kv: kv[0] != "size")  # agent.size before the sizes it fills
+        for key, value in items:
             set_key(cfg, f"{section}.{key}", value)
     # Configs written before variant keys were stored as null hold every key filled in: a value
     # equal to its variant's follows the variant (sensei.config.variants.unresolve_variant).
