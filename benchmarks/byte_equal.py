@@ -20,8 +20,8 @@ metrics.jsonl's ``fps`` / ``updates_per_s``, R_psi's metadata ``created``, the l
 ``created`` / ``updated`` / ``started`` / ``finished`` columns (SQLite pages), the ``.lock`` files' pid and
 start time, relabel.json's chunk mtimes, an SB3 model's start time and cloudpickled spaces,
 TensorBoard event files (wall times and the host in the name: compared as their scalar series
-without the speeds). ``sensei eval`` does not seed torch (nor did it before): its eval.json and videos
-differ from process to process in either tree and are listed apart, not as problems. A config key
+without the speeds). ``sensei eval`` seeds torch's sampling since session 9 (issue 33); trees before that do
+not, so against one of them its eval.json and videos are listed apart, not as problems. A config key
 the new tree added (:data:`NEW_KEYS`) is left out of config.yaml and of the config a checkpoint holds
 (loaded, every tensor compared by its bytes).
 Exit status 1 when anything else differs.
@@ -272,7 +272,7 @@ def compare(before: Path, after: Path) -> int:
     for line in normalised:
         print("  timed:", line)
     for line in unseeded:
-        print("  unseeded (sensei eval draws from an unseeded torch generator):", line)
+        print("  eval (unseeded before session 9, so compared apart):", line)
     for line in problems:
         print("  PROBLEM:", line)
     return 1 if problems else 0
