@@ -335,7 +335,8 @@ class Trainer:
         cfg = self.cfg
         env = env_factory(cfg.env.id, max_steps=cfg.env.max_steps, obs=cfg.env.obs, **cfg.env.kwargs)()
         try:
-            self.eval_policy = self.eval_policy or Policy(self.agent, cfg, "task")
+            if self.eval_policy is None:
+                self.eval_policy = Policy(self.agent, cfg, "task")
             played = evaluate_policy(env, self.eval_policy, cfg.run.eval_episodes, cfg.run.eval_seed,
                                      deterministic=cfg.run.eval_actions == "mode")
         finally:

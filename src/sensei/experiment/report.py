@@ -170,17 +170,14 @@ def plot_return_curves(runs: dict[str, list[Path]], out: Path, title: str, smoot
     return save_figure(fig, out)
 
 
-def _fmt(mean: float, low: float, high: float, kind: str) -> str:
+def _fmt(mean: float, low: float, high: float, kind: str, spec: str = ".1f") -> str:
+    """``mean [low, high]`` (ci95), ``mean ± half-width`` or, for one seed, the value, each number as ``spec``
+    (".3g" for rates and standardised rewards, which are small numbers)."""
     if kind == "one":  # one seed: a value, not an interval ("± 0.0" would claim a spread of zero)
-        return f"{mean:.1f}"
-    return f"{mean:.1f} [{low:.1f}, {high:.1f}]" if kind == "ci95" else f"{mean:.1f} ± {mean - low:.1f}"
-
-
-def _fmt3(mean: float, low: float, high: float, kind: str) -> str:
-    """:func:`_fmt` with 3 significant digits (rates and standardised rewards are small numbers)."""
-    if kind == "one":
-        return f"{mean:.3g}"
-    return f"{mean:.3g} [{low:.3g}, {high:.3g}]" if kind == "ci95" else f"{mean:.3g} ± {mean - low:.3g}"
+        return f"{mean:{spec}}"
+    if kind == "ci95":
+        return f"{mean:{spec}} [{low:{spec}}, {high:{spec}}]"
+    return f"{mean:{spec}} ± {mean - low:{spec}}"
 
 
 WARNING_PREFIX = "sensei: warning: "
@@ -258,7 +255,7 @@ def semantic_table(runs: dict[str, list[Path]]) -> list[str]:
         columns = [[r["r_psi"]["mean_standardized"] for r in rows if r.get("r_psi")],
                    [r["coverage"] for r in rows if r.get("coverage") is not None],
                    *([r["rates"].get(n, {}).get("episodes_per_1k", 0.0) for r in rows] for n in names)]
-        cells = [_fmt3(*interval(np.array(c, float))) if c else "–" for c in columns]
+        cells = [_fmt(*interval(np.array(c, float)), spec=".3g") if c else "–" for c in columns]
         lines.append(f"| {method} | {len(rows)} | " + " | ".join(cells) + " |")
     return lines + [""]
 
