@@ -12,11 +12,11 @@ import pytest
 from fake_vlm_server import CHATTY, FakeVLMServer, Faults, ServerState, make_run
 from sensei.cli import main
 from sensei.labeling.replies import RAW_CAP
-from sensei.labeling.store import job_path
+from sensei.rundir import label_store_path
 
 
 def rows(run_dir, job="openai"):
-    db = sqlite3.connect(job_path(run_dir, job))
+    db = sqlite3.connect(label_store_path(run_dir, job))
     pairs = db.execute("SELECT id, ref_a, ref_b, swapped, status, label FROM pairs ORDER BY id").fetchall()
     requests = db.execute("SELECT pair_id, answer, raw, attempts, error FROM requests ORDER BY id").fetchall()
     db.close()
@@ -69,7 +69,7 @@ def test_a_server_that_only_sends_protocol_faults_leaves_no_label_store_and_a_re
     assert annotate(tmp_path, server, "--pairs", "6", "--retries", "1", "--concurrency", "6") == 0
     out = capsys.readouterr().out
     assert "6 failed" in out and "label store was removed" in out
-    assert not job_path(tmp_path, "openai").parent.exists()
+    assert not label_store_path(tmp_path, "openai").parent.exists()
     server.state.mode = "good"
     assert annotate(tmp_path, server, "--pairs", "6") == 0
     assert all(p[4] == "done" for p in rows(tmp_path)[0])
@@ -82,7 +82,7 @@ def test_a_huge_reply_is_stored_cut_with_its_length_noted(tmp_path, server):
     pairs, requests = rows(tmp_path)
     assert all(p[4] == "done" for p in pairs)  # the answer on its last line was read from the whole reply
     assert all(len(r[2]) < RAW_CAP + 60 and "300,000 characters in all" in r[2] for r in requests)
-    assert job_path(tmp_path, "openai").stat().st_size < 300_000
+    assert label_store_path(tmp_path, "openai").stat().st_size < 300_000
 
 
 def test_a_chatty_model_stops_the_job_with_one_line_and_its_pairs_are_asked_again(tmp_path, server, capsys):
@@ -140,7 +140,7 @@ def test_a_base_url_without_http_fails_at_once(tmp_path, capsys):
     assert time.monotonic() - start < 5
     err = capsys.readouterr().err
     assert "is not an http(s) URL" in err and "http://localhost:8000/v1" in err
-    assert not job_path(tmp_path, "openai").exists()
+    assert not label_store_path(tmp_path, "openai").exists()
 
 
 def test_while_the_server_refuses_connections_the_progress_line_says_it_retries(tmp_path, monkeypatch, capsys):
@@ -199,7 +199,7 @@ def test_the_oracle_refuses_an_env_without_privileged_state(tmp_path, capsys):
                  "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert "privileged state" in err and "gym:CartPole-v1" in err and "--annotator openai" in err
-    assert not job_path(tmp_path, "oracle").exists()
+    assert not label_store_path(tmp_path, "oracle").exists()
 
 
 def test_an_answer_arriving_during_a_sigterm_stop_is_stored(tmp_path, server, monkeypatch, capsys):

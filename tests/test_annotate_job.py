@@ -13,11 +13,11 @@ from sensei.labeling.annotators import Annotator, Answer, Query, parse_models
 from sensei.labeling.job import JobSettings, open_job, run_job
 from sensei.labeling.pricing import estimate, image_tokens, load_prices
 from sensei.labeling.prompts import load_prompt
-from sensei.labeling.store import job_path
+from sensei.rundir import label_store_path
 
 
 def labels(run_dir, job):
-    db = sqlite3.connect(job_path(run_dir, job))
+    db = sqlite3.connect(label_store_path(run_dir, job))
     rows = db.execute("SELECT id, ref_a, ref_b, status, label, swapped FROM pairs ORDER BY id").fetchall()
     requests = db.execute("SELECT pair_id, view, answer FROM requests ORDER BY id").fetchall()
     meta = dict(db.execute("SELECT key, value FROM meta"))
@@ -43,7 +43,7 @@ def test_oracle_job_through_the_cli_follows_the_label_store_contract(tmp_path, c
     assert json.loads(meta["views"]) == ["main"] and meta["env"] == "minigrid:DoorKey-5x5"
     assert {"annotator", "model", "prompt", "prompt_version", "created"} <= set(meta)
     # What distillation does with the store.
-    db = sqlite3.connect(job_path(tmp_path, "oracle"))
+    db = sqlite3.connect(label_store_path(tmp_path, "oracle"))
     (pair_id, ref_a, ref_b, label), *_ = db.execute(
         "SELECT id, ref_a, ref_b, label FROM pairs WHERE status = 'done' AND label IN (0, 1, 2)").fetchall()
     assert db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
@@ -172,7 +172,7 @@ def test_dry_run_estimates_and_sends_nothing(tmp_path, capsys):
                  "--model", "my-vlm", "--prices", str(prices)]) == 0
     out = capsys.readouterr().out
     assert "25 pairs to label, 25 requests" in out and "estimated cost: $" in out
-    assert not job_path(tmp_path, "openai").exists()
+    assert not label_store_path(tmp_path, "openai").exists()
     one = estimate(25, {"main": "my-vlm"}, load_prompt("robodesk"), load_prices(str(prices)), "low", 16,
                    frame_size=(16, 16))
     two = estimate(25, {"main": "my-vlm", "left": "my-vlm"}, load_prompt("robodesk"), load_prices(str(prices)),

@@ -6,7 +6,7 @@ import pytest
 
 from fake_vlm_server import make_run
 from sensei.cli import main
-from sensei.labeling.store import job_path
+from sensei.rundir import label_store_path
 
 transformers = pytest.importorskip("transformers")
 tokenizers = pytest.importorskip("tokenizers")
@@ -71,7 +71,7 @@ def test_local_model_answers_and_labels_are_stored(run_dir, tmp_path):
     assert main(["annotate", str(run_dir), "--annotator", "transformers", "--model-path", str(tmp_path / "vlm"),
                  "--device", "cpu", "--prompt", "robodesk", "--pairs", "6", "--max-tokens", "1",
                  "--temperature", "0", "--no-progress", "--job", "local"]) == 0
-    db = sqlite3.connect(job_path(run_dir, "local"))
+    db = sqlite3.connect(label_store_path(run_dir, "local"))
     rows = db.execute("SELECT status, label, swapped FROM pairs").fetchall()
     requests = db.execute("SELECT answer, raw, prompt_tokens, completion_tokens FROM requests").fetchall()
     meta = dict(db.execute("SELECT key, value FROM meta"))
@@ -88,7 +88,7 @@ def test_random_local_model_replies_are_kept_raw(run_dir, tmp_path):
                "--device", "cpu", "--prompt", "general", "--pairs", "4", "--max-tokens", "3",
                "--no-progress", "--job", "random"])
     assert rc in (0, 2)  # 2: most replies gave no answer, so the job stopped and left those pairs re-askable
-    db = sqlite3.connect(job_path(run_dir, "random"))
+    db = sqlite3.connect(label_store_path(run_dir, "random"))
     statuses = [s for (s,) in db.execute("SELECT status FROM pairs")]
     assert len(statuses) == 4 and ("pending" in statuses) == (rc == 2)
     for answer, raw, error in db.execute("SELECT answer, raw, error FROM requests"):

@@ -15,7 +15,8 @@ import pytest
 from fake_vlm_server import FakeVLMServer, Faults, ServerState, make_run
 from sensei.cli import main
 from sensei.labeling.pricing import load_prices
-from sensei.labeling.store import LabelStore, job_path
+from sensei.labeling.store import LabelStore
+from sensei.rundir import label_store_path
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 
@@ -27,7 +28,7 @@ def presented_key(refs, ref_a, ref_b, swapped, view=0):
 
 
 def read_pairs(run_dir, job):
-    db = sqlite3.connect(job_path(run_dir, job))
+    db = sqlite3.connect(label_store_path(run_dir, job))
     pairs = db.execute("SELECT id, ref_a, ref_b, swapped, status, label FROM pairs ORDER BY id").fetchall()
     requests = db.execute("SELECT pair_id, answer, raw, prompt_tokens, completion_tokens, attempts, error"
                           " FROM requests").fetchall()
@@ -83,7 +84,7 @@ def test_faulty_server_every_pair_labelled_or_invalid_and_nothing_resent(tmp_pat
     report = capsys.readouterr().out
     assert f"{sum(r[5] - 1 for r in requests)} retries" in report
     assert "position bias" in report and "cost $" in report
-    db_text = job_path(tmp_path, "openai").read_bytes()
+    db_text = label_store_path(tmp_path, "openai").read_bytes()
     assert b"sk-test-secret-123" not in db_text  # the key is never stored
 
 
@@ -102,7 +103,7 @@ def test_multi_turn_context_is_generated_once(tmp_path, server):
     for _, ref_a, ref_b, _, status, _ in pairs:
         # Binary prompt: the server's "2" for a tie is not an allowed answer.
         assert status == ("invalid" if refs[ref_a][1] == refs[ref_b][1] else "done")
-    db = sqlite3.connect(job_path(tmp_path, "poke"))
+    db = sqlite3.connect(label_store_path(tmp_path, "poke"))
     assert "context" in dict(db.execute("SELECT key, value FROM meta"))
 
 
@@ -156,7 +157,7 @@ def test_kill_9_loses_no_label_and_resends_no_completed_pair(tmp_path):
                "--model", "m", "--prompt", "robodesk", "--pairs", "150", "--concurrency", "4", "--no-progress"]
         env = {**os.environ, "PYTHONPATH": str(SRC), "OPENAI_API_KEY": ""}
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        path = job_path(tmp_path, "openai")
+        path = label_store_path(tmp_path, "openai")
         deadline = time.time() + 60
         done = 0
         while done < 30 and time.time() < deadline and proc.poll() is None:
@@ -207,14 +208,14 @@ def test_two_views_with_one_model_each_are_recorded_and_costed_per_model(tmp_pat
         # The server sees each camera's request from its own model (view 0 = right, 1 = left).
         assert srv.state.log and all(r["model"] == ("gpt-4-turbo", "gpt-4o")[r["key"][2]] for r in srv.state.log)
         assert {r["key"][2] for r in srv.state.log} == {0, 1}
-        store = LabelStore(job_path(tmp_path, "two"), readonly=True)
+        store = LabelStore(label_store_path(tmp_path, "two"), readonly=True)
         meta, report, done = store.meta(), store.report(), store.done_pairs()
         store.close()
         assert json.loads(meta["models"]) == {"right": "gpt-4-turbo", "left": "gpt-4o"}
         assert meta["model"] == "right=gpt-4-turbo,left=gpt-4o"
         assert len(done) == sum(p[4] == "done" for p in read_pairs(tmp_path, "two")[0]) > 0
         prices = load_prices()
-        db = sqlite3.connect(job_path(tmp_path, "two"))
+        db = sqlite3.connect(label_store_path(tmp_path, "two"))
         per_view = dict(db.execute("SELECT view, SUM(cost) FROM requests GROUP BY view").fetchall())
         tokens = db.execute("SELECT view, prompt_tokens, completion_tokens, cost FROM requests").fetchall()
         db.close()
@@ -237,7 +238,7 @@ def test_two_views_with_one_model_each_are_recorded_and_costed_per_model(tmp_pat
         assert main([*args, "--model", "gpt-4o"]) == 2  # resuming with other models is refused
         assert "--job" in capsys.readouterr().err
         assert main([*args, "--job", "one", "--model", "gpt-4o"]) == 0  # a plain model serves every view
-        store = LabelStore(job_path(tmp_path, "one"), readonly=True)
+        store = LabelStore(label_store_path(tmp_path, "one"), readonly=True)
         assert store.models() == {"right": "gpt-4o", "left": "gpt-4o"}
         store.close()
         assert srv.errors == []  # the fake server keeps handler exceptions instead of printing them

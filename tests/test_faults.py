@@ -22,8 +22,10 @@ pytest.importorskip("minigrid")
 from fake_vlm_server import FakeVLMServer, ServerState, make_run  # noqa: E402
 from kill_helpers import SUBPROCESS_ENV  # noqa: E402
 from reliability_helpers import ENV, assert_consistent, cli  # noqa: E402
-from sensei.labeling.store import job_path  # noqa: E402
-from sensei.rundir import RunFolder  # noqa: E402
+from sensei.rundir import (
+    RunFolder,  # noqa: E402
+    label_store_path,  # noqa: E402
+)
 from sensei.utils import read_jsonl  # noqa: E402
 
 TRIALS = int(os.environ.get("SENSEI_FAULT_TRIALS", "2"))
@@ -92,7 +94,7 @@ def test_kill_annotate_at_a_random_moment(tmp_path, capsys, trial):
         def labelled() -> bool:
             try:
                 # read-only: a plain connect would create an empty store file before the job does
-                with sqlite3.connect(f"{job_path(tmp_path, 'openai').as_uri()}?mode=ro", uri=True) as db:
+                with sqlite3.connect(f"{label_store_path(tmp_path, 'openai').as_uri()}?mode=ro", uri=True) as db:
                     return db.execute("SELECT COUNT(*) FROM pairs WHERE status != 'pending'").fetchone()[0] >= at
             except sqlite3.Error:
                 return False
@@ -100,7 +102,7 @@ def test_kill_annotate_at_a_random_moment(tmp_path, capsys, trial):
         what = kill_when(SENSEI + argv, labelled, rng.uniform(0.0, 0.3))
         rc, _, err = cli(argv, capsys)
         assert rc == 0, f"after a kill at {at} labels ({what}): {err[-800:]}"
-        db = sqlite3.connect(job_path(tmp_path, "openai"))
+        db = sqlite3.connect(label_store_path(tmp_path, "openai"))
         statuses = Counter(s for (s,) in db.execute("SELECT status FROM pairs"))
         requests = Counter(p for (p,) in db.execute("SELECT pair_id FROM requests WHERE error IS NULL"))
         db.close()

@@ -150,7 +150,7 @@ def test_4_more_steps_extend_a_finished_pipeline_from_the_stage_they_change(tmp_
 # 5. Silent loss and silent wrong results -------------------------------------------------------
 def test_5_a_label_store_deleted_mid_job_stops_the_job(tmp_path, monkeypatch, capsys):
     from sensei.labeling.annotators import OracleAnnotator
-    from sensei.labeling.store import job_path
+    from sensei.rundir import label_store_path
 
     make_run(tmp_path, episodes=4)
     original = OracleAnnotator.annotate
@@ -160,7 +160,7 @@ def test_5_a_label_store_deleted_mid_job_stops_the_job(tmp_path, monkeypatch, ca
         answered["n"] += 1
         if answered["n"] == 10:
             for suffix in ("", "-wal", "-shm"):
-                path = job_path(tmp_path, "oracle").with_name("labels.sqlite" + suffix)
+                path = label_store_path(tmp_path, "oracle").with_name("labels.sqlite" + suffix)
                 if path.exists():
                     path.unlink()
         return await original(self, query)
@@ -304,7 +304,7 @@ def test_8_a_refused_connection_names_the_url_and_the_reason(tmp_path, monkeypat
 
 # 9. The API key is never printed or stored ---------------------------------------------------------
 def test_9_a_key_echoed_by_the_server_is_redacted_everywhere(tmp_path, monkeypatch, capsys):
-    from sensei.labeling.store import job_path
+    from sensei.rundir import label_store_path
 
     secret = "sk-reject-0123456789abcdefghij"
     monkeypatch.setenv("SENSEI_TEST_KEY", secret)
@@ -318,7 +318,7 @@ def test_9_a_key_echoed_by_the_server_is_redacted_everywhere(tmp_path, monkeypat
     line = error_line(rc, err, "HTTP 401", "Incorrect API key")
     assert secret not in out + err and "sk-reject" not in line
     # A job whose first request failed leaves no label store behind (issue 34); nothing anywhere holds the key.
-    assert not job_path(tmp_path, "openai").exists()
+    assert not label_store_path(tmp_path, "openai").exists()
     for path in tmp_path.rglob("*"):
         assert not path.is_file() or secret.encode() not in path.read_bytes()
 
@@ -362,18 +362,18 @@ def test_10_distill_says_when_it_resumes(tmp_path, capsys):
 
 
 def test_label_store_readers_find_the_replay_next_to_the_store_even_if_meta_points_elsewhere(tmp_path):
-    from sensei.labeling.store import job_path
     from sensei.motif.data import load_preferences
+    from sensei.rundir import label_store_path
 
     make_run(tmp_path / "a", episodes=4)
     from sensei.phases import annotate
 
     annotate(tmp_path / "a", annotator="oracle", pairs=20, progress=False)
-    db = sqlite3.connect(job_path(tmp_path / "a", "oracle"))
+    db = sqlite3.connect(label_store_path(tmp_path / "a", "oracle"))
     db.execute("UPDATE meta SET value = '/nonexistent/elsewhere' WHERE key = 'run_dir'")
     db.commit()
     db.close()
-    data = load_preferences([job_path(tmp_path / "a", "oracle")])
+    data = load_preferences([label_store_path(tmp_path / "a", "oracle")])
     assert len(data) > 0 and data.sources[0]["run_dir"] == str((tmp_path / "a").resolve())
 
 

@@ -21,8 +21,10 @@ from fake_vlm_server import FakeVLMServer, ServerState, make_run  # noqa: E402
 from kill_helpers import SUBPROCESS_ENV  # noqa: E402
 from reliability_helpers import ENV, QUICK_FLAGS, assert_consistent, cli, error_line  # noqa: E402
 from sensei import paths  # noqa: E402
-from sensei.labeling.store import job_path  # noqa: E402
-from sensei.rundir import RunFolder  # noqa: E402
+from sensei.rundir import (
+    RunFolder,  # noqa: E402
+    label_store_path,  # noqa: E402
+)
 from sensei.utils import read_jsonl  # noqa: E402
 
 KEY = "sk-test-Zq8xWvT3kLmN4pRs7uYb2cEf"  # a throwaway key; conftest forgets it after each test
@@ -67,7 +69,7 @@ def _pair_answers(state: ServerState) -> list[tuple]:
 
 def _stored_requests(run_dir, job="openai") -> tuple[int, int]:
     """(request rows, distinct (pair, view)) of a job's store."""
-    db = sqlite3.connect(job_path(run_dir, job))
+    db = sqlite3.connect(label_store_path(run_dir, job))
     try:
         return db.execute("SELECT COUNT(*), COUNT(DISTINCT pair_id || '/' || view) FROM requests").fetchone()
     finally:
@@ -221,7 +223,7 @@ def test_3_a_key_echoed_in_200_replies_is_absent_from_every_file_of_the_run(tmp_
     for path in files:
         data = path.read_bytes()
         assert stripped.encode() not in data and KEY[8:24].encode() not in data, path
-    db = sqlite3.connect(job_path(tmp_path, "openai"))
+    db = sqlite3.connect(label_store_path(tmp_path, "openai"))
     context = json.loads(db.execute("SELECT value FROM meta WHERE key = 'context'").fetchone()[0])
     labels = db.execute("SELECT COUNT(*) FROM pairs WHERE status = 'done'").fetchone()[0]
     db.close()
@@ -264,7 +266,7 @@ def test_4_annotate_on_a_full_disk_is_one_line_and_resumes(tmp_path, monkeypatch
 
     monkeypatch.setattr(sqlite3, "connect", full)
     rc, _, err = cli(argv, capsys)
-    error_line(rc, err, "no space left", str(job_path(tmp_path, "oracle")), "re-run")
+    error_line(rc, err, "no space left", str(label_store_path(tmp_path, "oracle")), "re-run")
     monkeypatch.setattr(sqlite3, "connect", real_connect)
     rc, out, err = cli(argv, capsys)
     assert rc == 0, err
@@ -314,7 +316,7 @@ def test_5_more_pairs_than_exist_is_one_line_in_under_a_second(tmp_path, capsys)
         signal.signal(signal.SIGALRM, previous)
     error_line(rc, err, "3,750 distinct pairs", "at most 3750")
     assert time.time() - started < 1.5
-    assert not job_path(tmp_path, "oracle").exists()
+    assert not label_store_path(tmp_path, "oracle").exists()
 
 
 def test_5_the_pair_count_matches_what_sampling_can_draw(tmp_path):
@@ -357,7 +359,7 @@ def test_6_a_zero_byte_or_tableless_label_store_is_refused_as_damaged(tmp_path, 
     make_run(tmp_path, episodes=4)
     argv = ["annotate", tmp_path, "--annotator", "oracle", "--pairs", 20, "--no-progress", "--env", ENV]
     assert cli(argv, capsys)[0] == 0
-    store = job_path(tmp_path, "oracle")
+    store = label_store_path(tmp_path, "oracle")
     for suffix in ("", "-wal", "-shm"):
         store.with_name(store.name + suffix).unlink(missing_ok=True)
     if damage == "empty":

@@ -26,7 +26,7 @@ from pathlib import Path
 from sensei import paths
 from sensei.config import from_dict, read_config, save_config
 from sensei.errors import ConfigError, SenseiError
-from sensei.rundir import RunFolder, load_checkpoint, manifest_problem
+from sensei.rundir import RunFolder, label_store_paths, load_checkpoint, manifest_problem
 
 FIX_QUARANTINE = f"move it to {paths.QUARANTINE_DIR}/"
 
@@ -181,7 +181,7 @@ def _check_label_stores(run_dir: Path) -> tuple[int, list[Finding]]:
     from sensei.labeling.store import LabelStore
 
     findings = []
-    stores = paths.label_store_paths(run_dir)
+    stores = label_store_paths(run_dir)
     for path in stores:
         try:
             LabelStore(path, readonly=True).close()

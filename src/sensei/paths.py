@@ -29,13 +29,11 @@ METRICS_FILE. A pipeline folder (``sensei pipeline``) holds PIPELINE_STATE_FILE 
 COLLECT_DIR, MOTIF_DIR, EXPLORE_DIR/<method>-s<seed>, FINETUNE_DIR/<method>-s<seed> (method_dir_name())
 and REPORT_DIR/REPORT_FILE.
 
-Every name is relative; join it to the folder (``run_dir / CONFIG_FILE``).
+Every name is relative; join it to the folder (``run_dir / CONFIG_FILE``). The names only: what
+turns a folder into paths (a job's label store, every label store) is in :mod:`sensei.rundir`.
 """
 
 from __future__ import annotations
-
-import os
-from pathlib import Path
 
 CONFIG_FILE = "config.yaml"
 RUN_INFO_FILE = "run.json"
@@ -69,16 +67,6 @@ EXPLORE_DIR = "explore"
 FINETUNE_DIR = "finetune"
 REPORT_DIR = "report"
 REPORT_FILE = "report.md"
-
-
-def label_store_path(run_dir: str | os.PathLike, job: str) -> Path:
-    """Where annotation job ``job`` of a run keeps its labels."""
-    return Path(run_dir) / ANNOTATIONS_DIR / job / LABELS_FILE
-
-
-def label_store_paths(run_dir: str | os.PathLike) -> list[Path]:
-    """Every label store of a run folder, sorted by job name."""
-    return sorted((Path(run_dir) / ANNOTATIONS_DIR).glob(f"*/{LABELS_FILE}"))
 
 
 def finetune_dir_name(task: str, scratch: bool = False) -> str:

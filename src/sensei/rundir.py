@@ -21,6 +21,7 @@ so a typo in a command leaves the folder usable.
 from __future__ import annotations
 
 import json
+import os
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -39,6 +40,17 @@ from sensei.config import (
     save_config,
 )
 from sensei.errors import ConfigError, SenseiError, warn
+
+
+def label_store_path(run_dir: str | os.PathLike, job: str) -> Path:
+    """Where annotation job ``job`` of a run keeps its labels."""
+    return Path(run_dir) / paths.ANNOTATIONS_DIR / job / paths.LABELS_FILE
+
+
+def label_store_paths(run_dir: str | os.PathLike) -> list[Path]:
+    """Every label store of a run folder, sorted by job name."""
+    return sorted((Path(run_dir) / paths.ANNOTATIONS_DIR).glob(f"*/{paths.LABELS_FILE}"))
+
 
 
 @dataclass(frozen=True)

@@ -35,13 +35,12 @@ from sensei.config.variants import reward_options
 from sensei.errors import SenseiError
 from sensei.labeling.store import unlabelled_pairs
 from sensei.motif.sources import label_stores
-from sensei.paths import label_store_path as job_path
 from sensei.phases import Folder, annotate, check_call, collect, distill, explore, finetune, section_changes, train
 from sensei.report.markdown import write_report
 from sensei.report.pictures import run_pictures
 from sensei.report.plots import plot_curves
 from sensei.results import PipelineResult, ReannotateResult
-from sensei.rundir import ResumeRules, RunFolder
+from sensei.rundir import ResumeRules, RunFolder, label_store_path
 from sensei.utils import atomic_write_text, ensure_dir, read_jsonl
 
 STAGES = ("collect", "annotate", "distill", "explore", "finetune", "report")
@@ -286,7 +285,7 @@ def reannotate(run_dir: Folder, cfg: Config | None = None, *, steps: int, pairs:
     changes on top of the first generation's annotator, model and prompt (e.g. ``{"annotate.base_url": ...}``).
     Stages are tracked in ``RUN_DIR/reannotate.json``; re-running resumes."""
     run_dir = check_call("reannotate", run_dir, cfg)
-    gen2_labels = job_path(run_dir, "gen2")
+    gen2_labels = label_store_path(run_dir, "gen2")
     extra = section_changes("reannotate", "annotate", overrides)
     if cfg is None and (run_dir / paths.CONFIG_FILE).exists():
         cfg = read_config(run_dir / paths.CONFIG_FILE)

@@ -77,10 +77,9 @@ class RNDReward(VecEnvWrapper):
         self.device = torch.device(device)
         height, width, channels = venv.observation_space["image"].shape
         self.image_shape = (channels, height, width)
-        torch_rng = torch.random.get_rng_state()
-        torch.manual_seed(seed)  # the target net is a fixed function of the seed
-        self.nets = RNDNets(self.image_shape, cfg.rnd_features).to(self.device)
-        torch.random.set_rng_state(torch_rng)
+        with torch.random.fork_rng(devices=[]):  # the caller's torch stream untouched
+            torch.manual_seed(seed)  # the target net is a fixed function of the seed
+            self.nets = RNDNets(self.image_shape, cfg.rnd_features).to(self.device)
         self.optimizer = torch.optim.Adam(self.nets.predictor.parameters(), lr=cfg.rnd_lr)
         self.obs_rms = RunningMeanStd(shape=self.image_shape)
         self.ret_rms = RunningMeanStd(shape=())

@@ -8,10 +8,10 @@ _NAMES = {"Annotator": "annotators", "Answer": "annotators", "OracleAnnotator": 
           "AnnotationJob": "job", "JobSettings": "job", "open_job": "job", "run_job": "job",
           "PairRef": "pairs", "index_steps": "pairs", "sample_pairs": "pairs",
           "canonical_label": "parse", "parse_answer": "parse", "PromptTemplate": "prompts", "load_prompt": "prompts",
-          "LabelStore": "store", "job_path": "store"}
+          "LabelStore": "store"}
 __getattr__ = lazy_getattr(__name__, {name: f"sensei.labeling.{module}" for name, module in _NAMES.items()})
 
 __all__ = ["AnnotationJob", "Annotator", "Answer", "JobSettings", "LabelStore", "OracleAnnotator", "PairRef",
-           "PromptTemplate", "Query", "canonical_label", "index_steps", "job_path", "load_prompt", "open_job",
+           "PromptTemplate", "Query", "canonical_label", "index_steps", "load_prompt", "open_job",
            "parse_answer", "run_job", "sample_pairs"]
 

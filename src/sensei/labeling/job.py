@@ -36,10 +36,10 @@ from sensei.labeling.pairs import PairRef, count_pairs, index_steps, sample_pair
 from sensei.labeling.parse import final_label
 from sensei.labeling.prompts import PromptTemplate, pick_context
 from sensei.labeling.replies import RAW_CAP, cap_text
-from sensei.labeling.store import LabelStore, PendingPair, job_path
+from sensei.labeling.store import LabelStore, PendingPair
 from sensei.labeling.watch import ParseWatch
 from sensei.paths import CONFIG_FILE
-from sensei.rundir import ResumeRules
+from sensei.rundir import ResumeRules, label_store_path
 
 #: The per-step values a query reads besides the frames.
 QUERY_KEYS = ("oracle_score", "vector")
@@ -135,7 +135,7 @@ def open_job(run_dir: str | os.PathLike, settings: JobSettings, annotator: Annot
              prompt: PromptTemplate | None, env_id: str = "", path: Path | None = None) -> tuple[LabelStore, int]:
     """Create or resume the job's label store (at ``path``, default: the job's in ``run_dir``); returns it
     and the number of pairs added now."""
-    path = path if path is not None else job_path(run_dir, settings.job)
+    path = path if path is not None else label_store_path(run_dir, settings.job)
     planned = None if path.exists() else plan_pairs(run_dir, settings)  # a new job's pairs: checked before its store
     store = LabelStore(path)
     wanted = job_meta(run_dir, settings, annotator, prompt, env_id)

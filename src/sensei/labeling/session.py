@@ -27,9 +27,10 @@ from sensei.labeling.local import TransformersAnnotator
 from sensei.labeling.pricing import estimate, load_prices
 from sensei.labeling.prompts import PromptTemplate, default_prompt, load_prompt
 from sensei.labeling.replies import one_line
-from sensei.labeling.store import LabelStore, job_path
+from sensei.labeling.store import LabelStore
 from sensei.progress import ProgressBar
 from sensei.results import AnnotateResult
+from sensei.rundir import label_store_path, label_store_paths
 
 
 def job_settings(cfg: AnnotateConfig) -> JobSettings:
@@ -117,7 +118,7 @@ def run_annotation(run_dir: Path, cfg: AnnotateConfig, env_id: str | None = None
     prompt = _prompt(cfg, env_id)
     view_models(cfg)  # a per-view model list that does not fit the views fails before any work
     annotator = make_annotators(cfg, _max_tokens(cfg, prompt))
-    store_path = job_path(run_dir, settings.job)
+    store_path = label_store_path(run_dir, settings.job)
     folder, new_job = store_path.parent, not store_path.exists()
     empty = False
     try:
@@ -177,7 +178,7 @@ def dry_run(run_dir: Path, cfg: AnnotateConfig, env_id: str | None = None, log=p
     settings = job_settings(cfg)
     prompt = _prompt(cfg, env_id or env_id_of(run_dir))
     max_tokens = _max_tokens(cfg, prompt)
-    path = job_path(run_dir, settings.job)
+    path = label_store_path(run_dir, settings.job)
     pending_refs: list[str] = []
     context_done = False
     stored: set[tuple[str, str]] = set()
@@ -217,9 +218,9 @@ def dry_run(run_dir: Path, cfg: AnnotateConfig, env_id: str | None = None, log=p
 
 def print_report(run_dir: Path, job: str, log=print) -> None:
     """Print a job's labels, position bias, view agreement, requests and cost."""
-    path = job_path(run_dir, job)
+    path = label_store_path(run_dir, job)
     if not path.exists():
-        found = [p.parent.name for p in paths.label_store_paths(run_dir)]
+        found = [p.parent.name for p in label_store_paths(run_dir)]
         raise SenseiError(f"no annotation job {job!r} in {run_dir} (jobs: {', '.join(found) or 'none'}); "
                           "pass --job NAME")
     store = LabelStore(path)

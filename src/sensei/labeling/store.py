@@ -29,8 +29,8 @@ from sensei.labeling.annotators import Answer
 from sensei.labeling.pairs import PairRef
 from sensei.labeling.replies import cap_text
 from sensei.labeling.store_report import REASKED, UNPARSEABLE, job_report
-from sensei.paths import ANNOTATIONS_DIR, QUARANTINE_DIR, label_store_paths
-from sensei.paths import label_store_path as job_path  # noqa: F401 (re-exported)
+from sensei.paths import ANNOTATIONS_DIR, QUARANTINE_DIR
+from sensei.rundir import label_store_paths
 from sensei.utils import ensure_dir
 
 SCHEMA = """

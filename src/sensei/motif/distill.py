@@ -14,8 +14,8 @@ from sensei.motif.data import load_preferences
 from sensei.motif.grid import grid_search
 from sensei.motif.train import train_reward_model
 from sensei.paths import ANNOTATIONS_DIR, MOTIF_DIR
-from sensei.paths import label_store_paths as find_label_stores
 from sensei.results import TrainResult
+from sensei.rundir import label_store_paths
 
 
 def distill(run_dir: str | os.PathLike[str], label_paths: list[str | os.PathLike[str]] | None = None,
@@ -41,7 +41,7 @@ def distill(run_dir: str | os.PathLike[str], label_paths: list[str | os.PathLike
 
 def _the_label_store(run_dir: Path) -> list[Path]:
     """The run's label store: the only one, or the only one of several that holds labels."""
-    found = find_label_stores(run_dir)
+    found = label_store_paths(run_dir)
     if not found:
         raise SenseiError(f"{run_dir} has no label store ({run_dir / ANNOTATIONS_DIR}/JOB/labels.sqlite)",
                           fix=f"run `sensei annotate {run_dir}` first, or pass --labels PATH")
