@@ -174,7 +174,7 @@ def test_the_evidence_preset_is_symbolic_with_fewer_starts_and_smaller_latents()
     cfg = load_config("cpu-evidence")
     assert cfg.env.obs == "symbolic" and cfg.agent.imag_last == 4
     assert (cfg.agent.stoch, cfg.agent.classes) == (16, 16) and cfg.agent.precision == "auto"
-    assert (cfg.agent.batch_size, cfg.agent.batch_length, cfg.agent.train_ratio) == (32, 32, 64)
+    assert (cfg.agent.batch_size, cfg.agent.batch_length, cfg.agent.train_ratio) == (64, 32, 128)
     assert (cfg.agent.actor_lr, cfg.agent.critic_lr, cfg.run.eval_actions) == (1e-4, 1e-4, "sample")
     assert load_config("default").env.obs == "pixels" and load_config("keychest").env.obs == "pixels"
 

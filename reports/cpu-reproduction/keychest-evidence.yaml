@@ -1,5 +1,5 @@
 # The CPU reproduction at the evidence preset (issue 32), MiniHack KeyChest: 5 methods x 3 seeds, 4000 updates
-# per exploration run (64.5K steps: a 500-step prefill, then train ratio 64 at B32 x T32, 16 env steps per
+# per exploration run (64.5K steps: a 500-step prefill, then train ratio 128 at B64 x T32, 16 env steps per
 # update), each seed with its own D_init (Plan2Explore), oracle labels and R_psi. The same model, batch, ratio and steps for every method.
 # keychest-evidence-gate.yaml is its first part (motif and random, gate c of issue 31), in the same folder:
 # its finished trials are this spec's too.

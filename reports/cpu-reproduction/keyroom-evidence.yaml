@@ -1,5 +1,5 @@
 # The CPU reproduction at the evidence preset (issue 32), MiniHack KeyRoom-S15: 5 methods x 3 seeds, 4000 updates
-# per exploration run (64.5K steps: a 500-step prefill, then train ratio 64 at B32 x T32, 16 env steps per
+# per exploration run (64.5K steps: a 500-step prefill, then train ratio 128 at B64 x T32, 16 env steps per
 # update), each seed with its own D_init (Plan2Explore), oracle labels and R_psi. The same model, batch, ratio and steps for every method.
 # The second env (after KeyChest). KeyRoom-S15's episodes are 600 steps (107 per run); if no random or p2e run
 # opens its door in 3 seeds, a smaller MiniHack key room is added beside it (issue 32) and this row says why.
