@@ -64,6 +64,12 @@ def main(argv: list[str] | None = None) -> int:
         holds = bool(cells["motif"] and cells["random"] and cells["motif"][1] > cells["random"][2])
         print(f"  -> motif above random without overlap: {'yes' if holds else 'NO'}")
         passed = passed and holds
+    for method, rows in runs.items():  # gate a's whole-run clock (summaries since session 10 hold it)
+        clocks = [(s["seed"], (s.get("clock_s") or {}).get("total"), (s.get("clock_s") or {}).get("per_update"))
+                  for s in rows]
+        parts = [f"s{seed} {total / 60:.1f} min" + (f" ({per:.2f} s/update)" if per else "") if total
+                 else f"s{seed} -" for seed, total, per in clocks]
+        print(f"clock ({method}): " + ", ".join(parts))
     print(f"gate c: {'holds' if passed else 'does not hold'}")
     return 0 if passed else 1
 

@@ -16,7 +16,12 @@ pytest.importorskip("ray")
 from sensei.cli import main  # noqa: E402
 from sensei.experiment.runner import run_step, task_done  # noqa: E402
 from sensei.experiment.spec import load_spec, output_dir  # noqa: E402
-from sensei.experiment.summary import interaction_rates, run_summary, second_half_means  # noqa: E402
+from sensei.experiment.summary import (  # noqa: E402
+    clock_seconds,
+    interaction_rates,
+    run_summary,
+    second_half_means,
+)
 from sensei.experiment.tasks import build_tasks  # noqa: E402
 
 SPEC = """\
@@ -44,6 +49,16 @@ def test_rates_count_events_and_episodes_with_an_event_per_1000_steps():
     assert rates["goal_reached"] == {"events_per_1k": 2.0, "episodes_per_1k": 2.0}
     metrics = [{"env_steps": s, "train/x": float(s)} for s in (100, 200, 300, 400)] + [{"env_steps": 400}]
     assert second_half_means(metrics) == {"train/x": 350.0}
+
+
+def test_clock_seconds_add_each_logged_interval_at_its_speed():
+    metrics = [{"env_steps": 100, "updates": 0, "fps": 50.0},        # 2 s (prefill)
+               {"env_steps": 300, "updates": 10, "fps": 20.0},       # 10 s
+               {"env_steps": 300, "eval/return": 1.0},              # an eval record: no speed
+               {"env_steps": 400, "updates": 15, "fps": 0.0},        # no speed: not counted
+               {"env_steps": 500, "updates": 20, "fps": 25.0}]       # 4 s
+    assert clock_seconds(metrics) == {"total": 16.0, "per_update": 0.8}
+    assert clock_seconds([{"env_steps": 10}]) == {"total": None, "per_update": None}
 
 
 def test_summaries_of_a_finished_experiment(tmp_path, monkeypatch):
@@ -74,6 +89,7 @@ def test_summaries_of_a_finished_experiment(tmp_path, monkeypatch):
         assert summary["r_psi"]["frames"] >= 120 and np.isfinite(summary["r_psi"]["mean"])
         assert summary["coverage"] >= 1 and set(summary["rates"]) >= {"picked_up", "goal_reached"}
         assert summary["episodes"] >= 3  # 30-step episodes
+        assert summary["clock_s"]["total"] > 0
     assert motif["method"] == "motif" and "train/wm/r_sem" in motif["train"]
     # The same R_psi scores both runs: scoring the motif run's folder directly gives the same mean.
     shared = next(t for t in tasks if t.kind == "shared").run_dir

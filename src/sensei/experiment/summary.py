@@ -12,6 +12,8 @@ read like run folders). ``summary.json`` holds:
   reward model (raw, and in units of its training-set std about its mean), when a model is given;
 * ``coverage``: distinct map cells the agent stood on (envs whose oracle records positions);
 * ``train``: every ``train/*`` metric averaged over the run's second half (explore share, entropies, ...).
+* ``clock_s``: the run's clock time, summed over its logged intervals (env steps / fps each; the time a
+  killed run spent past its last checkpoint, redone on resume, is counted once), and per update.
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ def run_summary(run_dir: str | os.PathLike, motif_dir: str | os.PathLike | None 
         "format": FORMAT, "run": run_dir.name, "env": cfg.env.id, "behavior": cfg.behavior.name,
         "variant": cfg.behavior.variant, "seed": cfg.run.seed, "counters": counters,
         "episodes": len(episodes), "evals": len(evals), "rates": interaction_rates(episodes, steps),
-        "train": second_half_means(metrics),
+        "train": second_half_means(metrics), "clock_s": clock_seconds(metrics),
     }
     visited = _visited(run_dir, motif_dir)
     summary["coverage"] = visited["coverage"]
@@ -62,6 +64,23 @@ def interaction_rates(episodes: list[dict[str, Any]], steps: int) -> dict[str, d
     return {name: {"events_per_1k": per * sum(r.get(f"interactions/{name}", 0) for r in episodes),
                    "episodes_per_1k": per * sum(1 for r in episodes if r.get(f"interactions/{name}", 0) > 0)}
             for name in names}
+
+
+def clock_seconds(metrics: list[dict[str, Any]]) -> dict[str, float | None]:
+    """The run's clock seconds from its metrics records (each covers the env steps since the one before at
+    its ``fps``), in all and per update; None without speed records."""
+    total, last, timed = 0.0, 0, False
+    for r in metrics:
+        if "fps" not in r:
+            continue
+        steps = r["env_steps"] - last
+        if steps > 0 and r["fps"] > 0:
+            total, timed = total + steps / r["fps"], True
+        last = r["env_steps"]
+    updates = max((r.get("updates", 0) for r in metrics), default=0)
+    if not timed:
+        return {"total": None, "per_update": None}
+    return {"total": total, "per_update": total / updates if updates else None}
 
 
 def second_half_means(metrics: list[dict[str, Any]]) -> dict[str, float]:
