@@ -113,7 +113,7 @@ cpu-task:
 #   by 3000 updates, eval 0), and actor / critic lr 1e-4 instead of DreamerV3's 3e-5 on top solved seed 0 (eval
 #   0.94 of an optimum of 0.96 at 2843 updates) but not seed 1 (eval 0; lr 3e-4 did not either: 15% sampled
 #   success); batch 64 x 32 at ratio 128 (still 16 env steps per update) with lr 1e-4 solved both seeds, at 2343
-#   / 2468 updates, and Empty-5x5 (seed 0 at 1343 updates; B32: 1343 / 1468) (B64 at lr 3e-5 had not left the uniform policy by 2093). The
+#   / 2468 updates, and Empty-5x5 at 1343 / 1468 (B64 at lr 3e-5 had not left the uniform policy by 2093). The
 #   batch costs: 0.95 s per update (bf16) against 0.48 at B32 and 0.36 at B16; still 8x faster than cpu-task's.
 # - the rest as cpu-task (tiny sizes, T32, 8 ensemble members, horizon 15).
 # precision auto: bf16 where the CPU multiplies it natively, else fp32.
