@@ -69,16 +69,16 @@ def interaction_rates(episodes: list[dict[str, Any]], steps: int) -> dict[str, d
 def clock_seconds(metrics: list[dict[str, Any]]) -> dict[str, float | None]:
     """The run's clock seconds from its metrics records (each covers the env steps since the one before at
     its ``fps``), in all and per update; None without speed records."""
-    total, last, timed = 0.0, 0, False
+    total, last = 0.0, 0
     for r in metrics:
         if "fps" not in r:
             continue
         steps = r["env_steps"] - last
         if steps > 0 and r["fps"] > 0:
-            total, timed = total + steps / r["fps"], True
+            total += steps / r["fps"]  # every interval counted adds a positive time
         last = r["env_steps"]
     updates = max((r.get("updates", 0) for r in metrics), default=0)
-    if not timed:
+    if not total:
         return {"total": None, "per_update": None}
     return {"total": total, "per_update": total / updates if updates else None}
 
