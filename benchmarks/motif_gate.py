@@ -8,7 +8,8 @@ Reads the trial summaries of ``reports/cpu-reproduction/keychest-evidence-gate.y
 * episodes with the key picked up per 1000 env steps,
 
 each as a mean with the experiment report's interval (95% percentile bootstrap over >= 3 seeds, rliable). The
-gate holds when motif's interval lies above random's, without overlap, on both.
+gate holds when motif's interval lies above random's, without overlap, on both. Beside it (not the gate) it
+prints motif minus random per seed: the two runs of a seed share its D_init and R_psi.
 
     python benchmarks/motif_gate.py reports/cpu-reproduction/keychest-evidence [--env minihack_KeyChest]
 """
@@ -28,6 +29,12 @@ def metrics(interaction: str) -> dict:
     return {"mean R_psi per step (standardised)": lambda s: s["r_psi"]["mean_standardized"],
             f"episodes with {interaction} per 1000 steps":
                 lambda s: s["rates"].get(interaction, {}).get("episodes_per_1k", 0.0)}
+
+
+def paired_differences(runs: dict[str, list[dict]], get) -> list[tuple[int, float]]:
+    """motif minus random per seed both ran (each seed has its own D_init and R_psi, shared by its methods)."""
+    random = {s["seed"]: get(s) for s in runs["random"]}
+    return [(s["seed"], get(s) - random[s["seed"]]) for s in runs["motif"] if s["seed"] in random]
 
 
 def load(summaries: Path, env: str, variant: str, method: str) -> list[dict]:
@@ -63,10 +70,12 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{name}: {method} {mean:.3f} [{low:.3f}, {high:.3f}] ({kind}; seeds {per_seed})")
         holds = bool(cells["motif"] and cells["random"] and cells["motif"][1] > cells["random"][2])
         print(f"  -> motif above random without overlap: {'yes' if holds else 'NO'}")
+        paired = paired_differences(runs, get)  # not the gate: the same seed's R_psi and D_init on both sides
+        if paired:
+            print("  motif - random per seed (same R_psi): " + ", ".join(f"s{seed} {d:+.3f}" for seed, d in paired))
         passed = passed and holds
     for method, rows in runs.items():  # gate a's whole-run clock (summaries since session 10 hold it)
-        clocks = [(s["seed"], (s.get("clock_s") or {}).get("total"), (s.get("clock_s") or {}).get("per_update"))
-                  for s in rows]
+        clocks = [(s["seed"], *((s.get("clock_s") or {}).get(k) for k in ("total", "per_update"))) for s in rows]
         parts = [f"s{seed} {total / 60:.1f} min" + (f" ({per:.2f} s/update)" if per else "") if total
                  else f"s{seed} -" for seed, total, per in clocks]
         print(f"clock ({method}): " + ", ".join(parts))

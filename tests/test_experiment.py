@@ -116,7 +116,7 @@ def _episodes(run_dir, counts, returns, steps_per_episode=100):
     lines = []
     for k, (count, ret) in enumerate(zip(counts, returns)):
         lines.append(json.dumps({"env_steps": (k + 1) * steps_per_episode, "episode": k + 1, "length": 100,
-                                 "return": ret, "terminated": False, "interactions/picked_up": count,
+                                 "return": ret, "terminated": ret > 0.55, "interactions/picked_up": count,
                                  "interactions/door_opened": 0}))
     (run_dir / "episodes.jsonl").write_text("\n".join(lines) + "\n")
 
@@ -151,12 +151,14 @@ def test_report_numbers_intervals_and_plots(tmp_path):
     mean, low, high = (float(x) for x in cells[3].replace("[", "").replace("]", "").replace(",", "").split())
     assert mean == 12.0 and 10.0 <= low < 12.0 < high <= 14.0  # bootstrap CI of [10, 12, 14]
     assert "| p2e | 0.50 [0.50, 0.50] | 1.00 [1.00, 1.00] |" in report  # P(sensei > p2e); ties count half
-    assert "| sensei | 3 | 0.7 [0.7, 0.7] |" in report  # mean return of the last 5 finetuning episodes
-    assert "| scratch | 3 | 0.0 [0.0, 0.0] |" in report
+    # finetuning: the last 5 episodes' mean return (0.5..0.9 -> 0.7), their success share (returns 0.6..0.9
+    # terminated: 4 of 5) and the successes over all episodes (4 per seed)
+    assert "| sensei | 3 | 0.7 [0.7, 0.7] | 0.80 [0.80, 0.80] | 12 of 30 |" in report
+    assert "| scratch | 3 | 0.0 [0.0, 0.0] | 0.00 [0.00, 0.00] | 0 of 30 |" in report
     out = tmp_path / "report"
     names = sorted(p.name for p in out.glob("*.png"))
     assert names == [f"{kind}_minigrid_DoorKey-5x5_base.png" for kind in
-                     ("final_counts", "finetune", "interactions", "task_return")]
+                     ("final_counts", "finetune", "finetune_success", "interactions", "task_return")]
     for name in names:
         assert f"]({name})" in report
         image = matplotlib.image.imread(out / name)[..., :3]
@@ -292,8 +294,8 @@ def test_balance_table_averages_the_second_half_of_each_run_then_the_seeds(tmp_p
             run = tmp_path / f"{method}-s{seed}"
             run.mkdir()
             records = [{"env_steps": 0}]  # before training: no source metrics, left out
-            for share in (early, early, late, late):
-                record = {"env_steps": 1, "train/expl/adv_share/r_dis": share, "train/expl/return_scale/r_dis": 1.0,
+            for step, share in zip((100, 200, 300, 400), (early, early, late, late)):  # second half: > 200 steps
+                record = {"env_steps": step, "train/expl/adv_share/r_dis": share, "train/expl/return_scale/r_dis": 1.0,
                           "train/expl/adv_abs/r_dis": 9.0}  # adv_abs is not a balance column
                 if method == "sensei":
                     record.update({"train/expl/adv_share/r_sem": 1.0 - share, "train/expl/sensei/explore_fraction": 0.0,
@@ -313,6 +315,31 @@ def test_balance_table_averages_the_second_half_of_each_run_then_the_seeds(tmp_p
     assert "| p2e | 1 | – | 1 | – |" in lines
     assert not any(line.startswith("| random") for line in lines)  # no sources logged: no row
     assert balance_table({"random": runs["random"]}) == []
+
+
+def test_per_seed_table_puts_the_switches_side_by_side_with_an_interval(tmp_path):
+    from sensei.experiment.report import per_seed_table
+
+    runs = {}
+    for method, shares in (("sensei", (0.1, 0.2, 0.3)), ("sensei@authors", (0.0, 0.6, 0.9)), ("random", None)):
+        for seed in range(3):
+            run = tmp_path / f"{method}-s{seed}"
+            run.mkdir()
+            records = [{"env_steps": 100 * (k + 1), "train/wm/loss": 1.0} for k in range(4)]
+            if shares:
+                for k, record in enumerate(records):  # the first half's 0.99 is left out
+                    record.update({"train/expl/sensei/explore_fraction": shares[seed] if k >= 2 else 0.99,
+                                   "train/expl/entropy": 1.0 + seed})
+            (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+            runs.setdefault(method, []).append(run)
+    lines = per_seed_table(runs, "sensei/explore_fraction")
+    assert lines[2] == "| seed | sensei | sensei@authors |"  # random logged no switch: no column
+    assert lines[4:7] == ["| 0 | 0.1 | 0 |", "| 1 | 0.2 | 0.6 |", "| 2 | 0.3 | 0.9 |"]
+    cell = lines[7].split("|")[2]
+    mean, low, high = (float(x) for x in cell.replace("[", "").replace("]", "").replace(",", "").split())
+    assert mean == pytest.approx(0.2) and 0.1 <= low < 0.2 < high <= 0.3  # bootstrap CI of [0.1, 0.2, 0.3]
+    assert "| 2 | 3 | 3 |" in per_seed_table(runs, "entropy")
+    assert per_seed_table({"random": runs["random"]}, "entropy") == []
 
 
 def test_a_changed_upstream_call_reruns_everything_that_consumed_it(tmp_path):

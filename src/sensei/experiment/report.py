@@ -8,8 +8,10 @@ Per env and variant, from the trials' ``episodes.jsonl``:
   there are >= 3 seeds, else mean ± standard error; the probability that the first method
   beats each other one (``rliable``'s probability of improvement) with its interval;
 * task return per episode during exploration (mean ± s.e.);
-* downstream finetuning curves from each explored world model vs DreamerV3 from scratch,
-  smoothed over 3 bins as the paper does (mean ± s.e.).
+* from the trials' ``metrics.jsonl``: the reward balance per method and, per seed, the switch's explore
+  share and the policy entropy over the second half of exploration (the switches side by side);
+* downstream finetuning curves (return and success) from each explored world model vs DreamerV3 from
+  scratch, smoothed over 3 bins as the paper does (mean ± s.e.), and the last episodes' numbers.
 
 Everything lands in ``OUT/report/``: ``report.md`` and one PNG per figure.
 """
@@ -24,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from sensei import paths
-from sensei.experiment.summary import SUMMARY_FILE
+from sensei.experiment.summary import SUMMARY_FILE, second_half_means
 from sensei.report.plots import binned, interaction_totals, pyplot, save_figure
 from sensei.utils import atomic_write_text, read_jsonl
 
@@ -154,17 +156,19 @@ def plot_final_counts(finals: dict[str, dict[str, tuple]], names: list[str], out
     return save_figure(fig, out)
 
 
-def plot_return_curves(runs: dict[str, list[Path]], out: Path, title: str, smoothing: int = 1) -> Path:
-    """Episode return over env steps, mean ± s.e. across seeds (optionally smoothed per seed)."""
+def plot_return_curves(runs: dict[str, list[Path]], out: Path, title: str, smoothing: int = 1,
+                       key: str = "return", ylabel: str = "episode return") -> Path:
+    """Episode ``key`` (the return; ``terminated`` gives the success rate) over env steps, mean ± s.e.
+    across seeds (optionally smoothed per seed)."""
     plt = pyplot()
     grid = _grid(runs)
     fig, ax = plt.subplots(figsize=(7, 4))
     for k, (method, dirs) in enumerate(runs.items()):
-        curves = np.array([smooth(binned(d, "return", grid), smoothing) if smoothing > 1
-                           else binned(d, "return", grid) for d in dirs])
+        curves = np.array([smooth(binned(d, key, grid), smoothing) if smoothing > 1
+                           else binned(d, key, grid) for d in dirs])
         _band(ax, grid, curves, f"{method} (n={len(dirs)})", _STYLES[k % len(_STYLES)])
     ax.set_xlabel("env steps")
-    ax.set_ylabel("episode return")
+    ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.legend(fontsize=8)
     return save_figure(fig, out)
@@ -208,14 +212,12 @@ BALANCE_KEYS = ("adv_share/", "return_scale/", "reward/", "sensei/explore_fracti
 
 
 def balance(run_dir: Path) -> dict[str, float]:
-    """A run's reward balance over the second half of its log records: the mean of each logged
-    ``train/expl/`` source metric that says whether a term acts (issue 10's "visible balance")."""
-    records = [{k[len(BALANCE_PREFIX):]: v for k, v in r.items() if k.startswith(BALANCE_PREFIX)}
-               for r in read_jsonl(run_dir / paths.METRICS_FILE)]
-    records = [r for r in records if r]
-    records = records[len(records) // 2:]
-    keys = sorted({k for r in records for k in r if k.startswith(BALANCE_KEYS)})
-    return {k: float(np.mean([r[k] for r in records if k in r])) for k in keys}
+    """A run's reward balance over the second half of exploration (by env steps, as in its summary): the
+    mean of each logged ``train/expl/`` source metric that says whether a term acts (issue 10's "visible
+    balance")."""
+    late = second_half_means(read_jsonl(run_dir / paths.METRICS_FILE))
+    return {k[len(BALANCE_PREFIX):]: v for k, v in late.items()
+            if k.startswith(BALANCE_PREFIX) and k[len(BALANCE_PREFIX):].startswith(BALANCE_KEYS)}
 
 
 def balance_table(runs: dict[str, list[Path]]) -> list[str]:
@@ -233,6 +235,38 @@ def balance_table(runs: dict[str, list[Path]]) -> list[str]:
     for method, rows in per_method.items():
         cells = [f"{np.mean(vals):.3g}" if (vals := [r[k] for r in rows if k in r]) else "–" for k in keys]
         lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+SEED_COLUMNS = {"sensei/explore_fraction": "share of imagined steps in explore mode",
+                "entropy": "policy entropy (nats)"}
+
+
+def _seed(run_dir: Path) -> str:
+    """The seed in a trial folder's name (``<method>-s<seed>``)."""
+    return Path(run_dir).name.rsplit("-s", 1)[-1]
+
+
+def per_seed_table(runs: dict[str, list[Path]], key: str) -> list[str]:
+    """Markdown lines: one row per seed, one column per method that logged ``train/expl/<key>``, each cell the
+    mean over the run's second half; a last row with the mean [interval] over seeds. Empty when no method
+    logged it (the per-seed explore shares of the switches side by side, and the policies' entropies)."""
+    cells: dict[str, dict[str, float]] = {}
+    for method, dirs in runs.items():
+        for d in dirs:
+            late = second_half_means(read_jsonl(Path(d) / paths.METRICS_FILE))
+            if BALANCE_PREFIX + key in late:
+                cells.setdefault(method, {})[_seed(d)] = late[BALANCE_PREFIX + key]
+    if not cells:
+        return []
+    seeds = sorted({s for column in cells.values() for s in column}, key=lambda s: (len(s), s))
+    lines = [f"Per seed, over the second half of exploration: `{key}`, the {SEED_COLUMNS.get(key, key)}.", "",
+             "| seed | " + " | ".join(cells) + " |", "|---|" + "---|" * len(cells)]
+    for seed in seeds:
+        row = [f"{cells[m][seed]:.3g}" if seed in cells[m] else "–" for m in cells]
+        lines.append(f"| {seed} | " + " | ".join(row) + " |")
+    means = [_fmt(*interval(np.array(list(cells[m].values()))), spec=".3g") for m in cells]
+    lines.append("| mean | " + " | ".join(means) + " |")
     return lines + [""]
 
 
@@ -258,6 +292,34 @@ def semantic_table(runs: dict[str, list[Path]]) -> list[str]:
         cells = [_fmt(*interval(np.array(c, float)), spec=".3g") if c else "–" for c in columns]
         lines.append(f"| {method} | {len(rows)} | " + " | ".join(cells) + " |")
     return lines + [""]
+
+
+LAST_EPISODES = 5  # the finetuning table's "end of the run": its last 5 episodes, as the paper's final numbers
+
+
+def finetune_section(ft: dict[str, list[Path]], report_dir: Path, env: str, variant: str, tag: str) -> list[str]:
+    """Markdown lines and two PNGs for the downstream runs of one env: return and success (episodes that
+    ended by the task, not the time limit: on the key envs and MiniGrid the task solved) per start."""
+    ft_png = plot_return_curves(ft, report_dir / f"finetune_{tag}.png",
+                                f"Finetuning: {env} ({variant}), smoothed over {SMOOTH} bins", smoothing=SMOOTH)
+    success_png = plot_return_curves(ft, report_dir / f"finetune_success_{tag}.png",
+                                     f"Finetuning success: {env} ({variant}), smoothed over {SMOOTH} bins",
+                                     smoothing=SMOOTH, key="terminated", ylabel="episodes ended by the task")
+    episodes = {m: [read_jsonl(d / paths.EPISODES_FILE) for d in dirs] for m, dirs in ft.items()}
+    lines = ["### Downstream finetuning from each explored world model vs from scratch", "",
+             f"Mean [interval] over seeds of each run's last {LAST_EPISODES} episodes; success: the share of "
+             "them that ended by the task (terminated, not truncated by the time limit); all: successes over "
+             "every episode of the seeds' runs.", "",
+             f"| start | seeds | return, last {LAST_EPISODES} episodes | success, last {LAST_EPISODES} | "
+             "success, all episodes |", "|---|---|---|---|---|"]
+    for method, runs in episodes.items():
+        ret = interval(np.array([np.mean([r["return"] for r in rs][-LAST_EPISODES:] or [0.0]) for rs in runs]))
+        won = interval(np.array([np.mean([bool(r.get("terminated")) for r in rs][-LAST_EPISODES:] or [False])
+                                 for rs in runs]))
+        total = sum(bool(r.get("terminated")) for rs in runs for r in rs)
+        lines.append(f"| {method} | {len(runs)} | {_fmt(*ret)} | {_fmt(*won, spec='.2f')} | "
+                     f"{total} of {sum(len(rs) for rs in runs)} |")
+    return lines + ["", f"![finetuning]({ft_png.name})", "", f"![finetuning success]({success_png.name})", ""]
 
 
 def _groups(summary: dict[str, Any], kind: str) -> dict[tuple[str, str], dict[str, list[Path]]]:
@@ -319,6 +381,8 @@ def write_experiment_report(summary: dict[str, Any], out: Path) -> Path:
                 lines.append(f"| {other} | " + " | ".join(cells) + " |")
             lines.append("")
         lines += balance_table(runs)
+        for key in SEED_COLUMNS:
+            lines += per_seed_table(runs, key)
         lines += semantic_table(runs)
         shown = [n for n in names if any(finals[m][n][0] > 0 for m in runs)] or names[:3]
         if shown:
@@ -331,16 +395,7 @@ def write_experiment_report(summary: dict[str, Any], out: Path) -> Path:
                                       f"Task return during exploration: {env} ({variant})")
         lines += [f"![task return]({task_png.name})", ""]
         if (env, variant) in finetune:
-            ft = finetune[(env, variant)]
-            ft_png = plot_return_curves(ft, report_dir / f"finetune_{tag}.png",
-                                        f"Finetuning: {env} ({variant}), smoothed over {SMOOTH} bins",
-                                        smoothing=SMOOTH)
-            final_ft = {m: interval(np.array([np.mean([r["return"] for r in read_jsonl(d / paths.EPISODES_FILE)][-5:]
-                                                      or [0.0]) for d in dirs])) for m, dirs in ft.items()}
-            lines += ["### Downstream finetuning from each explored world model vs from scratch", "",
-                      "| start | seeds | return, last 5 episodes |", "|---|---|---|"]
-            lines += [f"| {m} | {len(ft[m])} | {_fmt(*final_ft[m])} |" for m in ft]
-            lines += ["", f"![finetuning]({ft_png.name})", ""]
+            lines += finetune_section(finetune[(env, variant)], report_dir, env, variant, tag)
     report = report_dir / paths.REPORT_FILE
     atomic_write_text(report, "\n".join(lines) + "\n")
     return report
