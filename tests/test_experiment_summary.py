@@ -95,6 +95,15 @@ def test_summaries_of_a_finished_experiment(tmp_path, monkeypatch):
     shared = next(t for t in tasks if t.kind == "shared").run_dir
     again = run_summary(next(t for t in tasks if t.method == "motif").run_dir, shared)
     assert again["r_psi"]["mean"] == pytest.approx(motif["r_psi"]["mean"])
+    # Where the run spent its time: each oracle feature's mean over the visited steps, and per quarter.
+    from sensei.data import reader
+    from sensei.report.replay_io import counted_chunk_names
+
+    run_dir = next(t for t in tasks if t.method == "motif").run_dir
+    scores = [reader.read_chunk(run_dir, n, keys=("oracle_score",)).values["oracle_score"]
+              for n in counted_chunk_names(run_dir)]
+    assert motif["oracle"]["oracle_score"]["mean"] == pytest.approx(float(np.concatenate(scores).mean()))
+    assert len(motif["oracle"]["oracle/carrying"]["quarters"]) == 4 and "oracle/agent_x" not in motif["oracle"]
     # The report rebuilt from the summary folders alone: the experiment's folder is not read.
     import shutil
 
@@ -109,3 +118,8 @@ def test_summaries_of_a_finished_experiment(tmp_path, monkeypatch):
     stamp = (dest / files[0]).stat().st_mtime_ns
     assert main(["experiment", str(spec_path), "--summaries", str(dest)]) == 0
     assert (dest / files[0]).stat().st_mtime_ns == stamp
+    # One written by an older sensei (another format) is written anew, with what the new format holds.
+    old = {k: v for k, v in motif.items() if k != "oracle"} | {"format": "sensei.run-summary/1"}
+    (dest / files[0]).write_text(json.dumps(old))
+    assert main(["experiment", str(spec_path), "--summaries", str(dest)]) == 0
+    assert json.loads((dest / files[0]).read_text())["oracle"] == motif["oracle"]

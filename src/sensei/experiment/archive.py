@@ -14,7 +14,7 @@ from typing import Any
 
 from sensei import paths
 from sensei.experiment.runner import task_done
-from sensei.experiment.summary import COPIED, SUMMARY_FILE, run_summary
+from sensei.experiment.summary import COPIED, FORMAT, SUMMARY_FILE, run_summary
 from sensei.experiment.tasks import build_tasks, env_slug
 from sensei.utils import atomic_write_text
 
@@ -23,7 +23,8 @@ def write_summaries(spec, out: str | os.PathLike, dest: str | os.PathLike) -> tu
     """A summary folder (module docstring) of every finished exploration and finetuning trial of ``spec``
     (experiment folder ``out``) in ``dest``, at the trial's place (``<env>/<variant>/<kind>/<method>-s<seed>/``);
     exploration runs are scored with their seed's R_psi when the experiment distilled one. A summary newer
-    than its run's checkpoint is kept. Returns (written, kept) summary.json paths."""
+    than its run's checkpoint and of the current format is kept (one from an older sensei is written anew, with
+what the newer format adds). Returns (written, kept) summary.json paths."""
     tasks = build_tasks(spec, Path(out))
     motif = {(t.env, t.seed): t.run_dir for t in tasks if t.kind == "shared" and task_done(t)}
     written, kept = [], []
@@ -33,7 +34,8 @@ def write_summaries(spec, out: str | os.PathLike, dest: str | os.PathLike) -> tu
         folder = summary_folder(dest, task)
         path = folder / SUMMARY_FILE
         checkpoint = task.run_dir / paths.CHECKPOINT_FILE
-        if path.exists() and checkpoint.exists() and path.stat().st_mtime_ns >= checkpoint.stat().st_mtime_ns:
+        if (path.exists() and checkpoint.exists() and path.stat().st_mtime_ns >= checkpoint.stat().st_mtime_ns
+                and _format(path) == FORMAT):
             kept.append(path)
             continue
         scorer = motif.get((task.env, task.seed)) if task.kind == "explore" else None
@@ -46,6 +48,14 @@ def write_summaries(spec, out: str | os.PathLike, dest: str | os.PathLike) -> tu
         atomic_write_text(path, json.dumps(summary, indent=1, default=float) + "\n")
         written.append(path)
     return written, kept
+
+
+def _format(path: Path) -> str | None:
+    """The ``format`` a summary.json says it has (None if unreadable)."""
+    try:
+        return json.loads(path.read_text()).get("format")
+    except (OSError, ValueError):
+        return None
 
 
 def summary_folder(dest: str | os.PathLike, task) -> Path:

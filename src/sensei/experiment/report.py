@@ -322,6 +322,31 @@ def finetune_section(ft: dict[str, list[Path]], report_dir: Path, env: str, vari
     return lines + ["", f"![finetuning]({ft_png.name})", "", f"![finetuning success]({success_png.name})", ""]
 
 
+def oracle_table(runs: dict[str, list[Path]]) -> list[str]:
+    """Markdown lines from the runs' summary.json: where each method spent its time, as each privileged oracle
+    feature's mean over the visited steps (whole run, and its last quarter), mean [interval] over seeds; one
+    row per feature, one column per method. Empty without summaries that hold oracle features."""
+    loaded = {m: [json.loads((d / SUMMARY_FILE).read_text()) for d in dirs if (d / SUMMARY_FILE).exists()]
+              for m, dirs in runs.items()}
+    loaded = {m: [r["oracle"] for r in rows if r.get("oracle")] for m, rows in loaded.items()}
+    loaded = {m: rows for m, rows in loaded.items() if rows}
+    if not loaded:
+        return []
+    features = sorted({f for rows in loaded.values() for r in rows for f in r})
+    lines = ["Where the runs spent their time (summaries): each oracle feature's mean over the steps a run visited, "
+             "over the whole run / its last quarter; mean [interval] over seeds.", "",
+             "| feature | " + " | ".join(loaded) + " |", "|---|" + "---|" * len(loaded)]
+    for feature in features:
+        cells = []
+        for rows in loaded.values():
+            whole = [r[feature]["mean"] for r in rows if feature in r]
+            last = [r[feature]["quarters"][-1] for r in rows if feature in r and r[feature]["quarters"][-1] is not None]
+            parts = (_fmt(*interval(np.array(v, float)), spec=".3g") if v else "–" for v in (whole, last))
+            cells.append(" / ".join(parts))
+        lines.append(f"| `{feature}` | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
 def _groups(summary: dict[str, Any], kind: str) -> dict[tuple[str, str], dict[str, list[Path]]]:
     groups: dict[tuple[str, str], dict[str, list[Path]]] = {}
     for row in summary["tasks"]:
@@ -384,6 +409,7 @@ def write_experiment_report(summary: dict[str, Any], out: Path) -> Path:
         for key in SEED_COLUMNS:
             lines += per_seed_table(runs, key)
         lines += semantic_table(runs)
+        lines += oracle_table(runs)
         shown = [n for n in names if any(finals[m][n][0] > 0 for m in runs)] or names[:3]
         if shown:
             curves = plot_interaction_curves(runs, shown, report_dir / f"interactions_{tag}.png",

@@ -11,6 +11,9 @@ read like run folders). ``summary.json`` holds:
 * ``r_psi``: R_psi's mean and std per step over the frames the run visited, scored with the given
   reward model (raw, and in units of its training-set std about its mean), when a model is given;
 * ``coverage``: distinct map cells the agent stood on (envs whose oracle records positions);
+* ``oracle``: each privileged oracle feature (``oracle/*``, ``oracle_score``; positions left out) as its mean
+  over the visited steps, and per quarter of the run: where the run spent its time (holding the key, the
+  target in view, ...);
 * ``train``: every ``train/*`` metric averaged over the run's second half (explore share, entropies, ...).
 * ``clock_s``: the run's clock time, summed over its logged intervals (env steps / fps each; the time a
   killed run spent past its last checkpoint, redone on resume, is counted once), and per update.
@@ -30,8 +33,10 @@ from sensei.data import reader
 from sensei.report.replay_io import checkpoint_summary, counted_chunk_names
 from sensei.utils import read_jsonl
 
-FORMAT = "sensei.run-summary/1"
+FORMAT = "sensei.run-summary/2"  # 2: the oracle features
 SCORE_BATCH = 512  # frames scored by R_psi at once
+QUARTERS = 4  # the oracle features' means per quarter of a run (by replay chunks), besides the whole run's
+POSITION_KEYS = ("oracle/agent_x", "oracle/agent_y")  # coverage, not features a mean says anything of
 
 
 def run_summary(run_dir: str | os.PathLike, motif_dir: str | os.PathLike | None = None) -> dict[str, Any]:
@@ -51,7 +56,7 @@ def run_summary(run_dir: str | os.PathLike, motif_dir: str | os.PathLike | None 
         "train": second_half_means(metrics), "clock_s": clock_seconds(metrics),
     }
     visited = _visited(run_dir, motif_dir)
-    summary["coverage"] = visited["coverage"]
+    summary["coverage"], summary["oracle"] = visited["coverage"], visited["oracle"]
     if motif_dir is not None:
         summary["r_psi"] = visited["r_psi"]
     return summary
@@ -95,7 +100,8 @@ def second_half_means(metrics: list[dict[str, Any]]) -> dict[str, float]:
 
 
 def _visited(run_dir: Path, motif_dir: str | os.PathLike | None) -> dict[str, Any]:
-    """Coverage (distinct cells) and, with a reward model, R_psi's mean over the frames of the counted chunks."""
+    """Coverage (distinct cells), the oracle features' means (whole run and per quarter) and, with a reward
+    model, R_psi's mean over the frames of the counted chunks."""
     model = None
     if motif_dir is not None:
         from sensei.motif.model import load_reward_model  # torch: only when scoring
@@ -104,11 +110,20 @@ def _visited(run_dir: Path, motif_dir: str | os.PathLike | None) -> dict[str, An
         view = model.metadata.get("train_view", "main")
     cells: set[tuple[float, float]] = set()
     total, total_sq, count = 0.0, 0.0, 0
-    for name in counted_chunk_names(run_dir):
-        keys = ("oracle/agent_x", "oracle/agent_y", "vector")
+    names = counted_chunk_names(run_dir)
+    sums: dict[str, np.ndarray] = {}  # per oracle feature: its sum over each quarter's chunks
+    steps = np.zeros(QUARTERS)
+    for k, name in enumerate(names):
+        keys = ("oracle/", "oracle_score", "vector")
         block = reader.read_chunk(run_dir, name, keys=keys, views=(view,) if model is not None else ())
         if "oracle/agent_x" in block.values:
             cells.update(zip(block.values["oracle/agent_x"].tolist(), block.values["oracle/agent_y"].tolist()))
+        quarter = k * QUARTERS // len(names)
+        features = {key: v for key, v in block.values.items() if key.startswith("oracle") and key not in POSITION_KEYS}
+        for key, values in features.items():
+            sums.setdefault(key, np.zeros(QUARTERS))[quarter] += float(np.sum(values))
+        if features:
+            steps[quarter] += len(next(iter(features.values())))
         if model is None:
             continue
         kept = block.kept(view)
@@ -121,7 +136,10 @@ def _visited(run_dir: Path, motif_dir: str | os.PathLike | None) -> dict[str, An
             vec = None if vector is None else vector[start:start + SCORE_BATCH]
             scores = model.score(part, vec, normalize=False).astype(np.float64)
             total, total_sq, count = total + scores.sum(), total_sq + (scores ** 2).sum(), count + len(scores)
-    out: dict[str, Any] = {"coverage": len(cells) if cells else None}
+    out: dict[str, Any] = {"coverage": len(cells) if cells else None, "oracle": {
+        key: {"mean": float(total_q.sum() / steps.sum()),
+              "quarters": [float(v / n) if n else None for v, n in zip(total_q, steps)]}
+        for key, total_q in sorted(sums.items())} if steps.sum() else {}}
     if model is not None:
         mean = total / count if count else float("nan")
         std = float(np.sqrt(max(total_sq / count - mean ** 2, 0.0))) if count else float("nan")
