@@ -248,3 +248,23 @@ def test_ensemble_learns_next_sample_from_state_and_the_action_taken_there():
     assert torch.equal(pairs["target"], stoch[:, 1:].flatten(0, 1))
     # (0, 1) -> (0, 2) crosses into a new episode: masked out.
     assert pairs["valid"].tolist() == [True, False, True, True, True, True]
+
+
+def test_behavior_entropy_weights_the_exploration_actor_only():
+    def actor_loss(agent, ac):
+        gen = torch.Generator().manual_seed(0)
+        feat = torch.randn(4, 3, agent.world_model.feat_dim, generator=gen)
+        action = torch.nn.functional.one_hot(torch.randint(A, (3, 3), generator=gen), A).float()
+        zeros = torch.zeros(3, 3)
+        loss, entropy = ac.actor_loss({"feat": feat, "action": action}, zeros, torch.ones(3, 3))
+        return float(loss.detach()), float(entropy.detach().mean())
+
+    default, weighted = make_agent("p2e", None, "behavior.task_policy=true"), make_agent(
+        "p2e", None, "behavior.task_policy=true", "behavior.entropy=0.5")
+    (loss_d, ent_d), (loss_w, ent_w) = actor_loss(default, default.expl_ac), actor_loss(weighted, weighted.expl_ac)
+    assert ent_d == pytest.approx(ent_w) and ent_d > 0  # the same actor (same seed), zero advantages
+    assert loss_d == pytest.approx(-3e-4 * ent_d, rel=1e-4) and loss_w == pytest.approx(-0.5 * ent_w, rel=1e-4)
+    # The task policy beside it, and dreamer's policy (the task policy itself), keep agent.entropy.
+    assert actor_loss(weighted, weighted.task_ac)[0] == pytest.approx(-3e-4 * actor_loss(weighted, weighted.task_ac)[1])
+    dreamer = make_agent("dreamer", None, "behavior.entropy=0.5")
+    assert actor_loss(dreamer, dreamer.expl_ac)[0] == pytest.approx(-3e-4 * actor_loss(dreamer, dreamer.expl_ac)[1])

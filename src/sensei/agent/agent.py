@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import dataclasses
 import os
 from collections.abc import Iterator
 
@@ -126,8 +127,11 @@ class Agent:
                                   agent_cfg.classes, agent_cfg.ensemble_units, agent_cfg.ensemble_layers,
                                   behavior_cfg.r_dis) if "r_dis" in sources else None)
         self.exploration_reward = ExplorationReward(behavior_cfg)
-        self.expl_ac = ActorCritic(feat_dim, self.action_dim, self.discrete, sources, agent_cfg) if sources else None
-        # A policy whose only source is the task reward already is the task policy.
+        # A policy whose only source is the task reward already is the task policy (agent.entropy); an
+        # exploration policy takes behavior.entropy where it is set.
+        expl_cfg = (dataclasses.replace(agent_cfg, entropy=behavior_cfg.entropy)
+                    if behavior_cfg.entropy is not None and sources != ("reward",) else agent_cfg)
+        self.expl_ac = ActorCritic(feat_dim, self.action_dim, self.discrete, sources, expl_cfg) if sources else None
         wants_task = behavior_cfg.task_policy and sources != ("reward",)
         self.task_ac = (ActorCritic(feat_dim, self.action_dim, self.discrete, ("reward",), agent_cfg)
                         if wants_task else None)

@@ -173,6 +173,11 @@ class BehaviorConfig:
     min_spread: float = setting(
         0.0, "explore-only until the r_sem head's std across states >= this x R_psi's std on D_init", bounds=NONNEG)
     normalize_weights: bool = setting(True, "weights / sum(explore weights), in both variants")
+    # The exploration policy's own entropy bonus (a CPU-scale lever, issue 31's gate c): a policy trained on
+    # r_sem / r_dis alone can settle on the nearest optimum of R_psi in a few hundred updates; task policies
+    # (dreamer, finetuning, task_policy) keep agent.entropy either way.
+    entropy: float | None = setting(None, "entropy bonus of the exploration policy; null: agent.entropy",
+                                    bounds=NONNEG)
 
 
 @dataclass
