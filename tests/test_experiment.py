@@ -342,6 +342,35 @@ def test_per_seed_table_puts_the_switches_side_by_side_with_an_interval(tmp_path
     assert per_seed_table({"random": runs["random"]}, "entropy") == []
 
 
+def test_a_step_finished_by_an_older_sensei_stays_done_when_only_new_keys_at_their_defaults_differ(tmp_path):
+    from sensei.experiment.runner import step_done
+    from sensei.experiment.tasks import as_recorded, marker_path
+    from sensei.utils import atomic_write_text
+
+    text = "envs: [minigrid:Empty-5x5]\nmethods: [p2e]\nsteps: 10\nvariants: {base: [], v: [behavior.beta=2]}\n"
+    spec = load_spec(_write(tmp_path / "s.yaml", text))
+    tasks = build_tasks(spec, tmp_path / "out")
+    for task in tasks:  # finished by an "older sensei": its configs lack behavior.entropy (added since)
+        step = task.steps[0]
+        old = json.loads(json.dumps(step.data()))
+        del old["kwargs"]["cfg"]["behavior"]["entropy"]
+        atomic_write_text(marker_path(step.folder, step.name), json.dumps({"step": old, "after": step.after}))
+    again = build_tasks(spec, tmp_path / "out")
+    assert all(step_done(t.steps[0]) for t in again)
+    assert "entropy" not in again[0].steps[0].kwargs["cfg"]["behavior"]  # it runs (resumes) as recorded
+    # The new key at another value, or a recorded value that differs, is another call.
+    cfg = json.loads(json.dumps(tasks[0].steps[0].kwargs["cfg"]))
+    recorded = json.loads(json.dumps(cfg))
+    del recorded["behavior"]["entropy"]
+    assert as_recorded(cfg, recorded) == recorded
+    assert as_recorded({**cfg, "behavior": {**cfg["behavior"], "entropy": 0.003}}, recorded) is None
+    assert as_recorded({**cfg, "behavior": {**cfg["behavior"], "beta": 3.0}}, recorded) is None
+    assert as_recorded({**cfg, "behavior": {k: v for k, v in cfg["behavior"].items() if k != "beta"}},
+                       recorded) is None  # a key removed since
+    changed = load_spec(_write(tmp_path / "t.yaml", text.replace("beta=2", "beta=3")))
+    assert [step_done(t.steps[0]) for t in build_tasks(changed, tmp_path / "out")] == [True, False]
+
+
 def test_a_changed_upstream_call_reruns_everything_that_consumed_it(tmp_path):
     from sensei.experiment.runner import step_done, task_done
     from sensei.utils import atomic_write_text

@@ -31,7 +31,7 @@ from sensei import guard, paths
 from sensei.errors import SenseiError
 from sensei.experiment.report import trial_warnings
 from sensei.experiment.spec import ExperimentSpec
-from sensei.experiment.tasks import Step, Task, build_tasks, waves
+from sensei.experiment.tasks import Step, Task, build_tasks, marker_path, waves
 from sensei.utils import atomic_write_text, read_jsonl
 
 SUMMARY = "summary.json"
@@ -39,7 +39,7 @@ _POLL_S = 2.0
 
 
 def _marker(step: Step) -> Path:
-    return step.folder / f"experiment-{step.name}.json"
+    return marker_path(step.folder, step.name)
 
 
 def _plain(data: dict[str, Any]) -> dict[str, Any]:

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any, Optional
 
 from sensei import paths
-from sensei.config import load_config, to_dict
+from sensei.config import Config, load_config, to_dict
 from sensei.errors import ConfigError
 from sensei.experiment.spec import MODEL_FREE_METHODS, SEMANTIC_METHODS, ExperimentSpec, method_behavior, stage_settings
 
@@ -96,9 +96,62 @@ def env_slug(env_id: str) -> str:
     return env_id.replace(":", "_").replace("/", "_")
 
 
+def marker_path(folder: Path, name: str) -> Path:
+    """The marker a finished step ``name`` leaves in its folder (the call it finished, and its upstream)."""
+    return Path(folder) / f"experiment-{name}.json"
+
+
+def _plain(data: Any) -> Any:
+    """``data`` as it reads back from JSON (tuples as lists)."""
+    return json.loads(json.dumps(data))
+
+
+def as_recorded(cfg: dict[str, Any], recorded: dict[str, Any]) -> dict[str, Any] | None:
+    """``recorded`` (a finished step's config, from an older sensei) when ``cfg`` is that config with only the
+    keys added to the schema since, each at its default (a new key's default keeps the old behaviour); else
+    None (a value changed, or a key was removed)."""
+    cfg, defaults = _plain(cfg), _plain(to_dict(Config()))
+    if set(recorded) - set(cfg):
+        return None
+    for section, values in cfg.items():
+        old, default = recorded.get(section), defaults.get(section)
+        if old is None:
+            if values != default:
+                return None
+            continue
+        if not isinstance(values, dict) or not isinstance(old, dict):
+            if values != old:
+                return None
+            continue
+        if set(old) - set(values):
+            return None
+        for key, value in values.items():
+            if (old[key] if key in old else (default or {}).get(key, _MISSING)) != value:
+                return None
+    return recorded
+
+
+_MISSING = object()
+
+
+def _recorded_config(folder: Path, name: str, cfg: dict[str, Any]) -> dict[str, Any]:
+    """The config a finished step recorded, when ``cfg`` is the same config grown by keys added since at their
+    defaults (so that a newer sensei resumes an experiment instead of redoing it); else ``cfg``."""
+    marker = marker_path(folder, name)
+    if not marker.exists():
+        return cfg
+    try:
+        recorded = json.loads(marker.read_text())["step"]["kwargs"]["cfg"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return cfg
+    same = as_recorded(cfg, recorded) if isinstance(recorded, dict) else None
+    return cfg if same is None else same
+
+
 def _train_step(name: str, phase: str, spec: ExperimentSpec, env: str, seed: int, extra: list[str],
                 folder: Path, steps: int, **kwargs: Any) -> Step:
-    """A training-type step whose config is resolved now from the spec (the CLI's order: flags, then ``--set``)."""
+    """A training-type step whose config is resolved now from the spec (the CLI's order: flags, then ``--set``);
+    a finished step's recorded config stands in for it where the two differ only by keys added since."""
     overrides = [f"env.id={env}", f"run.seed={seed}", f"env.seed={seed}", *spec.overrides, *extra,
                  "run.progress=false", f"agent.threads={spec.cpus_per_trial}"]
     kwargs = {"run_dir": str(folder), "steps": steps, **kwargs}
@@ -106,7 +159,7 @@ def _train_step(name: str, phase: str, spec: ExperimentSpec, env: str, seed: int
         cfg = to_dict(load_config(spec.presets, overrides))
     except ConfigError as err:
         return Step(name, phase, kwargs, folder, steps, error=str(err))
-    return Step(name, phase, {"cfg": cfg, **kwargs}, folder, steps)
+    return Step(name, phase, {"cfg": _recorded_config(folder, name, cfg), **kwargs}, folder, steps)
 
 
 def _section(section: str, settings: dict[str, Any]) -> dict[str, Any]:
