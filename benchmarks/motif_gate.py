@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--min-updates", type=int, default=4000)
     parser.add_argument("--interaction", default="key_picked_up", help="the interaction counted per episode")
     args = parser.parse_args(argv)
-    from sensei.experiment.report import interval
+    from sensei.experiment.stats import interval
 
     runs = {m: load(args.summaries, args.env, args.variant, m) for m in ("motif", "random")}
     short = [f"{m}-s{s['seed']} ({s['counters'].get('updates')} updates)" for m, rows in runs.items() for s in rows

@@ -286,7 +286,7 @@ def test_report_of_a_running_experiment_counts_finished_trials_only(tmp_path):
 
 
 def test_balance_table_averages_the_second_half_of_each_run_then_the_seeds(tmp_path):
-    from sensei.experiment.report import balance_table
+    from sensei.experiment.tables import balance_table
 
     runs = {}
     for method, shares in (("sensei", [(0.5, 0.5), (0.1, 0.9)]), ("p2e", [(1.0, 1.0), (1.0, 1.0)])):
@@ -318,7 +318,7 @@ def test_balance_table_averages_the_second_half_of_each_run_then_the_seeds(tmp_p
 
 
 def test_per_seed_table_puts_the_switches_side_by_side_with_an_interval(tmp_path):
-    from sensei.experiment.report import per_seed_table
+    from sensei.experiment.tables import per_seed_table
 
     runs = {}
     for method, shares in (("sensei", (0.1, 0.2, 0.3)), ("sensei@authors", (0.0, 0.6, 0.9)), ("random", None)):

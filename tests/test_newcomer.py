@@ -345,9 +345,9 @@ def test_one_seed_shows_a_value_not_a_zero_spread(tmp_path):
     text = write_report({"p2e": [run]}, tmp_path / "report", title="t").read_text()
     assert "| p2e | 1 | 1 | 3.0 |" in text and "± 0.0" not in text
     pytest.importorskip("rliable")
-    from sensei.experiment.report import _fmt, interval
+    from sensei.experiment.stats import fmt, interval
 
-    assert _fmt(*interval([5.0])) == "5.0" and _fmt(*interval([4.0, 6.0])) == "5.0 ± 1.0"
+    assert fmt(*interval([5.0])) == "5.0" and fmt(*interval([4.0, 6.0])) == "5.0 ± 1.0"
 
 
 def test_the_openloop_animation_labels_its_rows():

@@ -18,7 +18,6 @@ Everything lands in ``OUT/report/``: ``report.md`` and one PNG per figure.
 
 from __future__ import annotations
 
-import json
 import warnings
 from pathlib import Path
 from typing import Any
@@ -26,12 +25,11 @@ from typing import Any
 import numpy as np
 
 from sensei import paths
-from sensei.experiment.summary import SUMMARY_FILE, second_half_means
+from sensei.experiment.stats import MIN_SEEDS_FOR_CI, fmt, interval, probability_of_improvement
+from sensei.experiment.tables import SEED_COLUMNS, balance_table, oracle_table, per_seed_table, semantic_table
 from sensei.report.plots import binned, interaction_totals, pyplot, save_figure
 from sensei.utils import atomic_write_text, read_jsonl
 
-BOOTSTRAP_REPS = 2000
-MIN_SEEDS_FOR_CI = 3
 SMOOTH = 3  # the paper smooths finetuning curves with a window of 3
 
 
@@ -71,39 +69,6 @@ def _grid(runs: dict[str, list[Path]], bins: int = 20) -> np.ndarray:
     last = max((r["env_steps"] for dirs in runs.values() for d in dirs
                 for r in read_jsonl(Path(d) / paths.EPISODES_FILE)), default=1)
     return np.linspace(last / bins, last, bins)
-
-
-def _bootstrap(score_dict: dict, func, seed: int):
-    """``rliable``'s percentile-bootstrap interval estimates (95%), reproducible by ``seed``."""
-    from rliable import library as rly
-
-    with warnings.catch_warnings():  # arch deprecates the RandomState that rliable hands it
-        warnings.simplefilter("ignore", FutureWarning)
-        return rly.get_interval_estimates(score_dict, func, reps=BOOTSTRAP_REPS,
-                                          random_state=np.random.RandomState(seed))
-
-
-def interval(values: np.ndarray, seed: int = 0) -> tuple[float, float, float, str]:
-    """(mean, low, high, kind) over seeds: 95% bootstrap CI with >= 3 seeds, else ± one s.e.; kind
-    ``one`` for a single seed (no spread at all)."""
-    values = np.asarray(values, float)
-    mean = float(values.mean())
-    if len(values) < 2:
-        return mean, mean, mean, "one"
-    if len(values) >= MIN_SEEDS_FOR_CI:
-        _, cis = _bootstrap({"m": values[:, None]}, lambda x: np.array([np.mean(x)]), seed)
-        return mean, float(cis["m"][0, 0]), float(cis["m"][1, 0]), "ci95"
-    se = float(_se(values[:, None], axis=0)[0]) if len(values) > 1 else 0.0
-    return mean, mean - se, mean + se, "se"
-
-
-def probability_of_improvement(x: np.ndarray, y: np.ndarray, seed: int = 0) -> tuple[float, float, float]:
-    """P(X > Y) over seed pairs (ties count half) with a 95% bootstrap interval (``rliable``)."""
-    from rliable import metrics
-
-    x, y = np.asarray(x, float)[:, None], np.asarray(y, float)[:, None]
-    point, cis = _bootstrap({"p": [x, y]}, lambda a, b: np.array([metrics.probability_of_improvement(a, b)]), seed)
-    return float(point["p"][0]), float(cis["p"][0, 0]), float(cis["p"][1, 0])
 
 
 def _band(ax, grid, curves: np.ndarray, label: str, style: str) -> None:
@@ -174,16 +139,6 @@ def plot_return_curves(runs: dict[str, list[Path]], out: Path, title: str, smoot
     return save_figure(fig, out)
 
 
-def _fmt(mean: float, low: float, high: float, kind: str, spec: str = ".1f") -> str:
-    """``mean [low, high]`` (ci95), ``mean ± half-width`` or, for one seed, the value, each number as ``spec``
-    (".3g" for rates and standardised rewards, which are small numbers)."""
-    if kind == "one":  # one seed: a value, not an interval ("± 0.0" would claim a spread of zero)
-        return f"{mean:{spec}}"
-    if kind == "ci95":
-        return f"{mean:{spec}} [{low:{spec}}, {high:{spec}}]"
-    return f"{mean:{spec}} ± {mean - low:{spec}}"
-
-
 WARNING_PREFIX = "sensei: warning: "
 
 
@@ -205,93 +160,6 @@ def warning_lines(summary: dict[str, Any]) -> list[str]:
     if not rows:
         return []
     return ["## Warnings from the trials", "", *(f"- `{trial}`: {text}" for trial, text in rows), ""]
-
-
-BALANCE_PREFIX = "train/expl/"
-BALANCE_KEYS = ("adv_share/", "return_scale/", "reward/", "sensei/explore_fraction")
-
-
-def balance(run_dir: Path) -> dict[str, float]:
-    """A run's reward balance over the second half of exploration (by env steps, as in its summary): the
-    mean of each logged ``train/expl/`` source metric that says whether a term acts (issue 10's "visible
-    balance")."""
-    late = second_half_means(read_jsonl(run_dir / paths.METRICS_FILE))
-    return {k[len(BALANCE_PREFIX):]: v for k, v in late.items()
-            if k.startswith(BALANCE_PREFIX) and k[len(BALANCE_PREFIX):].startswith(BALANCE_KEYS)}
-
-
-def balance_table(runs: dict[str, list[Path]]) -> list[str]:
-    """Markdown lines: per method, the mean over seeds of :func:`balance`; empty when nothing was logged."""
-    per_method = {m: [balance(d) for d in dirs if (d / paths.METRICS_FILE).exists()] for m, dirs in runs.items()}
-    per_method = {m: rows for m, rows in per_method.items() if any(rows)}  # random logs no sources
-    keys = sorted({k for rows in per_method.values() for row in rows for k in row})
-    if not keys:
-        return []
-    lines = ["Reward balance over the second half of exploration (mean over seeds of each run's mean): "
-             "`adv_share/<src>` is a source's share of |weight x normalised advantage|, `return_scale/<src>` "
-             "its S (1 = clamped), `reward/<src>` its raw imagined reward, `sensei/explore_fraction` the share "
-             "of imagined steps in explore mode.", "",
-             "| method | " + " | ".join(f"`{k}`" for k in keys) + " |", "|---|" + "---|" * len(keys)]
-    for method, rows in per_method.items():
-        cells = [f"{np.mean(vals):.3g}" if (vals := [r[k] for r in rows if k in r]) else "–" for k in keys]
-        lines.append(f"| {method} | " + " | ".join(cells) + " |")
-    return lines + [""]
-
-
-SEED_COLUMNS = {"sensei/explore_fraction": "share of imagined steps in explore mode",
-                "entropy": "policy entropy (nats)"}
-
-
-def _seed(run_dir: Path) -> str:
-    """The seed in a trial folder's name (``<method>-s<seed>``)."""
-    return Path(run_dir).name.rsplit("-s", 1)[-1]
-
-
-def per_seed_table(runs: dict[str, list[Path]], key: str) -> list[str]:
-    """Markdown lines: one row per seed, one column per method that logged ``train/expl/<key>``, each cell the
-    mean over the run's second half; a last row with the mean [interval] over seeds. Empty when no method
-    logged it (the per-seed explore shares of the switches side by side, and the policies' entropies)."""
-    cells: dict[str, dict[str, float]] = {}
-    for method, dirs in runs.items():
-        for d in dirs:
-            late = second_half_means(read_jsonl(Path(d) / paths.METRICS_FILE))
-            if BALANCE_PREFIX + key in late:
-                cells.setdefault(method, {})[_seed(d)] = late[BALANCE_PREFIX + key]
-    if not cells:
-        return []
-    seeds = sorted({s for column in cells.values() for s in column}, key=lambda s: (len(s), s))
-    lines = [f"Per seed, over the second half of exploration: `{key}`, the {SEED_COLUMNS.get(key, key)}.", "",
-             "| seed | " + " | ".join(cells) + " |", "|---|" + "---|" * len(cells)]
-    for seed in seeds:
-        row = [f"{cells[m][seed]:.3g}" if seed in cells[m] else "–" for m in cells]
-        lines.append(f"| {seed} | " + " | ".join(row) + " |")
-    means = [_fmt(*interval(np.array(list(cells[m].values()))), spec=".3g") for m in cells]
-    lines.append("| mean | " + " | ".join(means) + " |")
-    return lines + [""]
-
-
-def semantic_table(runs: dict[str, list[Path]]) -> list[str]:
-    """Markdown lines from the runs' summary.json (when they have one): mean R_psi per step of the visited frames
-    (standardised by each seed's R_psi), coverage and episodes with each interaction per 1000 steps, as mean
-    [interval] over seeds; empty when no run has a summary."""
-    loaded = {m: [json.loads((d / SUMMARY_FILE).read_text()) for d in dirs if (d / SUMMARY_FILE).exists()]
-              for m, dirs in runs.items()}
-    loaded = {m: rows for m, rows in loaded.items() if rows}
-    if not loaded:
-        return []
-    names = sorted({n for rows in loaded.values() for r in rows for n in r.get("rates", {})})
-    header = ["R_psi per step (std units)", "cells visited", *(f"episodes with {n} /1k steps" for n in names)]
-    lines = ["Per trial summaries (`sensei experiment SPEC --summaries`): R_psi of the frames each run visited, scored "
-             "with its seed's R_psi in units of that R_psi's training-set std about its mean; distinct cells the "
-             "agent stood on; episodes with each interaction per 1000 env steps. Mean [interval] over seeds.", "",
-             "| method | seeds | " + " | ".join(header) + " |", "|---|---|" + "---|" * len(header)]
-    for method, rows in loaded.items():
-        columns = [[r["r_psi"]["mean_standardized"] for r in rows if r.get("r_psi")],
-                   [r["coverage"] for r in rows if r.get("coverage") is not None],
-                   *([r["rates"].get(n, {}).get("episodes_per_1k", 0.0) for r in rows] for n in names)]
-        cells = [_fmt(*interval(np.array(c, float)), spec=".3g") if c else "–" for c in columns]
-        lines.append(f"| {method} | {len(rows)} | " + " | ".join(cells) + " |")
-    return lines + [""]
 
 
 LAST_EPISODES = 5  # the finetuning table's "end of the run": its last 5 episodes, as the paper's final numbers
@@ -317,34 +185,9 @@ def finetune_section(ft: dict[str, list[Path]], report_dir: Path, env: str, vari
         won = interval(np.array([np.mean([bool(r.get("terminated")) for r in rs][-LAST_EPISODES:] or [False])
                                  for rs in runs]))
         total = sum(bool(r.get("terminated")) for rs in runs for r in rs)
-        lines.append(f"| {method} | {len(runs)} | {_fmt(*ret)} | {_fmt(*won, spec='.2f')} | "
+        lines.append(f"| {method} | {len(runs)} | {fmt(*ret)} | {fmt(*won, spec='.2f')} | "
                      f"{total} of {sum(len(rs) for rs in runs)} |")
     return lines + ["", f"![finetuning]({ft_png.name})", "", f"![finetuning success]({success_png.name})", ""]
-
-
-def oracle_table(runs: dict[str, list[Path]]) -> list[str]:
-    """Markdown lines from the runs' summary.json: where each method spent its time, as each privileged oracle
-    feature's mean over the visited steps (whole run, and its last quarter), mean [interval] over seeds; one
-    row per feature, one column per method. Empty without summaries that hold oracle features."""
-    loaded = {m: [json.loads((d / SUMMARY_FILE).read_text()) for d in dirs if (d / SUMMARY_FILE).exists()]
-              for m, dirs in runs.items()}
-    loaded = {m: [r["oracle"] for r in rows if r.get("oracle")] for m, rows in loaded.items()}
-    loaded = {m: rows for m, rows in loaded.items() if rows}
-    if not loaded:
-        return []
-    features = sorted({f for rows in loaded.values() for r in rows for f in r})
-    lines = ["Where the runs spent their time (summaries): each oracle feature's mean over the steps a run visited, "
-             "over the whole run / its last quarter; mean [interval] over seeds.", "",
-             "| feature | " + " | ".join(loaded) + " |", "|---|" + "---|" * len(loaded)]
-    for feature in features:
-        cells = []
-        for rows in loaded.values():
-            whole = [r[feature]["mean"] for r in rows if feature in r]
-            last = [r[feature]["quarters"][-1] for r in rows if feature in r and r[feature]["quarters"][-1] is not None]
-            parts = (_fmt(*interval(np.array(v, float)), spec=".3g") if v else "–" for v in (whole, last))
-            cells.append(" / ".join(parts))
-        lines.append(f"| `{feature}` | " + " | ".join(cells) + " |")
-    return lines + [""]
 
 
 def _groups(summary: dict[str, Any], kind: str) -> dict[tuple[str, str], dict[str, list[Path]]]:
@@ -388,8 +231,8 @@ def write_experiment_report(summary: dict[str, Any], out: Path) -> Path:
                   "else mean ± standard error.", ""]
         lines += ["| method | seeds | " + " | ".join(names) + " | return |", "|---|---|" + "---|" * (len(names) + 1)]
         for method in runs:
-            cells = [_fmt(*finals[method][n]) for n in names]
-            lines.append(f"| {method} | {seeds[method]} | " + " | ".join(cells) + f" | {_fmt(*returns[method])} |")
+            cells = [fmt(*finals[method][n]) for n in names]
+            lines.append(f"| {method} | {seeds[method]} | " + " | ".join(cells) + f" | {fmt(*returns[method])} |")
         lines.append("")
         first = next(iter(runs))
         others = [m for m in runs if m != first and min(seeds[m], seeds[first]) >= MIN_SEEDS_FOR_CI]
