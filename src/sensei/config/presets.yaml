@@ -119,6 +119,9 @@ cpu-task:
 # precision auto: bf16 where the CPU multiplies it natively, else fp32.
 # run.eval_actions sample: evaluations sample the task policy, as DreamerV3's eval does (the mode of a policy
 # still close to uniform walks in circles: DoorKey's eval was 0 while 55% of its sampled episodes succeeded).
+# Gate c (pure Motif above random acting on KeyChest, 4000 updates) does not hold here: Motif settles by the
+# chest without the key (seed 0: 0.155 key episodes per 1000 steps, random 0.85). behavior.entropy 3e-3 raised
+# it to 0.57 (seed 1: 0.39), still below random; not part of the preset until a lever passes the gate.
 cpu-evidence:
   include: [tiny]
   env.obs: symbolic
