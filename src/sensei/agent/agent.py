@@ -129,10 +129,11 @@ class Agent:
         self.exploration_reward = ExplorationReward(behavior_cfg)
         # A policy whose only source is the task reward already is the task policy (agent.entropy); an
         # exploration policy takes behavior.entropy where it is set.
+        explores = sources != ("reward",)
         expl_cfg = (dataclasses.replace(agent_cfg, entropy=behavior_cfg.entropy)
-                    if behavior_cfg.entropy is not None and sources != ("reward",) else agent_cfg)
+                    if behavior_cfg.entropy is not None and explores else agent_cfg)
         self.expl_ac = ActorCritic(feat_dim, self.action_dim, self.discrete, sources, expl_cfg) if sources else None
-        wants_task = behavior_cfg.task_policy and sources != ("reward",)
+        wants_task = behavior_cfg.task_policy and explores
         self.task_ac = (ActorCritic(feat_dim, self.action_dim, self.discrete, ("reward",), agent_cfg)
                         if wants_task else None)
         self.nets = nn.ModuleDict({"world_model": self.world_model, "exploration_reward": self.exploration_reward})

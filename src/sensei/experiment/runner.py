@@ -31,7 +31,7 @@ from sensei import guard, paths
 from sensei.errors import SenseiError
 from sensei.experiment.report import trial_warnings
 from sensei.experiment.spec import ExperimentSpec
-from sensei.experiment.tasks import Step, Task, build_tasks, marker_path, waves
+from sensei.experiment.tasks import Step, Task, build_tasks, marker_path, plain, waves
 from sensei.utils import atomic_write_text, read_jsonl
 
 SUMMARY = "summary.json"
@@ -42,11 +42,6 @@ def _marker(step: Step) -> Path:
     return marker_path(step.folder, step.name)
 
 
-def _plain(data: dict[str, Any]) -> dict[str, Any]:
-    """``data`` as it reads back from JSON (tuples as lists), so a marker compares equal to its step."""
-    return json.loads(json.dumps(data))
-
-
 def _marker_state(step: Step) -> str:
     """``missing``, ``changed`` (another call), ``stale`` (this call, on upstream output that has
     changed since) or ``done``. A marker from before upstream fingerprints existed counts as matching."""
@@ -54,7 +49,7 @@ def _marker_state(step: Step) -> str:
     if not path.exists():
         return "missing"
     marker = json.loads(path.read_text())
-    if marker.get("step") != _plain(step.data()):
+    if marker.get("step") != plain(step.data()):
         return "changed"
     return "done" if marker.get("after", step.after) == step.after else "stale"
 

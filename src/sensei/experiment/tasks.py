@@ -101,16 +101,19 @@ def marker_path(folder: Path, name: str) -> Path:
     return Path(folder) / f"experiment-{name}.json"
 
 
-def _plain(data: Any) -> Any:
-    """``data`` as it reads back from JSON (tuples as lists)."""
+def plain(data: Any) -> Any:
+    """``data`` as it reads back from JSON (tuples as lists), so a marker compares equal to its step."""
     return json.loads(json.dumps(data))
+
+
+_MISSING = object()
 
 
 def as_recorded(cfg: dict[str, Any], recorded: dict[str, Any]) -> dict[str, Any] | None:
     """``recorded`` (a finished step's config, from an older sensei) when ``cfg`` is that config with only the
     keys added to the schema since, each at its default (a new key's default keeps the old behaviour); else
     None (a value changed, or a key was removed)."""
-    cfg, defaults = _plain(cfg), _plain(to_dict(Config()))
+    cfg, defaults = plain(cfg), plain(to_dict(Config()))
     if set(recorded) - set(cfg):
         return None
     for section, values in cfg.items():
@@ -129,9 +132,6 @@ def as_recorded(cfg: dict[str, Any], recorded: dict[str, Any]) -> dict[str, Any]
             if (old[key] if key in old else (default or {}).get(key, _MISSING)) != value:
                 return None
     return recorded
-
-
-_MISSING = object()
 
 
 def _recorded_config(folder: Path, name: str, cfg: dict[str, Any]) -> dict[str, Any]:
