@@ -406,3 +406,44 @@ def test_a_changed_upstream_call_reruns_everything_that_consumed_it(tmp_path):
     step = again["explore/p2e"].steps[0]
     atomic_write_text(step.folder / "experiment-explore.json", json.dumps({"step": step.data()}))
     assert step_done(step)
+
+
+def test_an_interrupted_wave_leaves_its_unfinished_trials_pending_and_runs_no_later_wave(tmp_path, monkeypatch):
+    import ray
+
+    from sensei.experiment import runner
+    from sensei.utils import atomic_write_text
+
+    spec = load_spec(_write(tmp_path / "s.yaml", "envs: [minigrid:DoorKey-5x5]\nmethods: [p2e, random]\n"
+                                                 "seeds: [0]\nsteps: 200\nfinetune_steps: 32\n"))
+    out = tmp_path / "s"
+    calls = []
+
+    def interrupted_fit(wave, k, spec, out, status_dir):  # Tune after a Ctrl-C: one trial done, one stopped
+        calls.append([t.id for t in wave])
+        for step in wave[0].steps:
+            atomic_write_text(step.folder / f"experiment-{step.name}.json", json.dumps({"step": step.data()}))
+        return {t.id: None for t in wave[:2]}  # the stopped trial ends without an error; the rest never started
+
+    monkeypatch.setattr(ray, "init", lambda **kwargs: None)
+    monkeypatch.setattr(ray, "shutdown", lambda: None)
+    monkeypatch.setattr(runner, "_fit", interrupted_fit)
+    with pytest.raises(KeyboardInterrupt, match="unfinished"):
+        runner.run_experiment(spec, out)
+    assert len(calls) == 1  # the finetune wave, which needs the explored runs, did not start
+    summary = json.loads((out / runner.SUMMARY).read_text())
+    status = {row["id"]: row["status"] for row in summary["tasks"]}
+    assert status[calls[0][0]] == "done"
+    assert all(status[task_id] == "pending" for task_id in calls[0][1:])  # not "done": it was cut off
+    assert summary["counts"]["failed"] == 0 and summary["counts"]["pending"] == len(status) - 1
+
+
+def test_trial_errors_skip_trials_an_interrupt_kept_from_starting():
+    from types import SimpleNamespace
+
+    from sensei.experiment.runner import trial_errors
+
+    boom = RuntimeError("Traceback ...\nsensei.errors.SenseiError: explore failed (exit 2): boom")
+    results = [SimpleNamespace(config=None, error=None), SimpleNamespace(config={"task": "a"}, error=None),
+               SimpleNamespace(config={"task": "b"}, error=boom)]
+    assert trial_errors(results) == {"a": None, "b": "explore failed (exit 2): boom"}

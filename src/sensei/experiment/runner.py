@@ -155,9 +155,17 @@ def _fit(wave: list[Task], k: int, spec: ExperimentSpec, out: Path, status_dir: 
         run_config=tune.RunConfig(
             name=f"wave{k}-{time.strftime('%Y%m%d-%H%M%S')}", storage_path=str(out / "ray"), verbose=1,
             failure_config=tune.FailureConfig(max_failures=spec.retries)))
-    results = tuner.fit()
+    return trial_errors(tuner.fit())
+
+
+def trial_errors(results: Any) -> dict[str, str | None]:
+    """Each trial's error (None: it ended without one) from a Tune result grid. A trial an interrupt kept from
+    starting has no config and is left out; one it stopped mid-run ends without an error but unfinished, which
+    the caller tells from its markers (:func:`task_done`)."""
     errors: dict[str, str | None] = {}
     for result in results:
+        if getattr(result, "config", None) is None:
+            continue
         errors[result.config["task"]] = _error_text(result.error) if result.error else None
     return errors
 
@@ -186,6 +194,7 @@ def _run_experiment(spec: ExperimentSpec, out: Path, address: str | None, num_cp
     status_dir = out / "status"
     tasks = build_tasks(spec, out)
     outcome: dict[str, tuple[str, str | None]] = {}
+    unfinished: list[str] = []
     try:
         ray.init(address=address, num_cpus=None if address else num_cpus, include_dashboard=False,
                  log_to_driver=False, ignore_reinit_error=True)
@@ -209,20 +218,28 @@ def _run_experiment(spec: ExperimentSpec, out: Path, address: str | None, num_cp
             print(f"[experiment] wave {k + 1}: {len(todo)} trial(s) to run, "
                   f"{len(wave) - len(todo)} finished or blocked", flush=True)
             if todo:
-                for task_id, error in _fit(todo, k, spec, out, status_dir).items():
-                    outcome[task_id] = ("failed", error) if error else ("done", None)
+                errors = _fit(todo, k, spec, out, status_dir)
+                for task in todo:  # done only where its markers say so: an interrupted trial ends without error
+                    error = errors.get(task.id)
+                    outcome[task.id] = (("failed", error) if error else ("done", None) if task_done(task)
+                                        else ("pending", None))
+                unfinished = [t.id for t in todo if outcome[t.id][0] == "pending"]
+                if unfinished:
+                    break
     finally:
         if address is None:
             ray.shutdown()
     summary = _summary(tasks, outcome, status_dir)
     atomic_write_text(out / SUMMARY, json.dumps(summary, indent=1))
+    if unfinished:  # Tune caught the Ctrl-C / SIGTERM and returned early: the rest resumes on the next call
+        raise KeyboardInterrupt(f"{len(unfinished)} trial(s) unfinished, e.g. {unfinished[0]}")
     return summary
 
 
 def _summary(tasks: list[Task], outcome: dict[str, tuple[str, str | None]], status_dir: Path) -> dict[str, Any]:
     rows = []
     for task in tasks:
-        status, error = outcome[task.id]
+        status, error = outcome.get(task.id, ("pending", None))  # a wave an interrupt kept from starting
         attempts = _attempts_path(status_dir, task)
         rows.append({"id": task.id, "kind": task.kind, "env": task.env, "variant": task.variant,
                      "method": task.method, "seed": task.seed, "status": status,
