@@ -12,6 +12,7 @@ gate holds when motif's interval lies above random's, without overlap, on both. 
 prints motif minus random per seed: the two runs of a seed share its D_init and R_psi.
 
     python benchmarks/motif_gate.py reports/cpu-reproduction/keychest-evidence [--env minihack_KeyChest]
+    python benchmarks/motif_gate.py SUMMARIES --variant LEVER --random-variant base   # a lever's motif runs only
 """
 
 from __future__ import annotations
@@ -47,12 +48,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("summaries", type=Path)
     parser.add_argument("--env", default="minihack_KeyChest")
     parser.add_argument("--variant", default="base")
+    parser.add_argument("--random-variant", default=None,
+                        help="the variant whose random runs to compare with (default: --variant). Random acting "
+                             "does not read the agent's settings, so a lever of the model or the policy can reuse "
+                             "the base variant's random runs instead of repeating them")
     parser.add_argument("--min-updates", type=int, default=4000)
     parser.add_argument("--interaction", default="key_picked_up", help="the interaction counted per episode")
     args = parser.parse_args(argv)
     from sensei.experiment.stats import interval
 
-    runs = {m: load(args.summaries, args.env, args.variant, m) for m in ("motif", "random")}
+    runs = {"motif": load(args.summaries, args.env, args.variant, "motif"),
+            "random": load(args.summaries, args.env, args.random_variant or args.variant, "random")}
     short = [f"{m}-s{s['seed']} ({s['counters'].get('updates')} updates)" for m, rows in runs.items() for s in rows
              if m == "motif" and (s["counters"].get("updates") or 0) < args.min_updates]
     print(f"seeds: motif {[s['seed'] for s in runs['motif']]}, random {[s['seed'] for s in runs['random']]}")

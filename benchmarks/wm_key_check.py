@@ -1,0 +1,152 @@
+"""Does the world model's prior predict picking up the key? Open-loop checks at a run's key pickups.
+
+A policy trained in imagination can only go for the key if the imagined states get it: the prior, rolled
+forward with the actions the agent really took, must turn the "holding the key" flag on where the real episode
+did, and keep it on. For every key pickup (the observation vector's first flag turning on) in the last
+``--held`` stored episodes of RUN this filters the episode through the world model up to ``--ctx`` steps before
+the pickup, then rolls the prior forward ``--samples`` times with the real actions until ``--after`` steps past
+it, and prints:
+
+* ``vec_at``: the share of samples whose vector decoder says "holding" (p > 0.5) at the pickup step;
+* ``vec_keep``: the share of (sample, step) pairs after the pickup that still say so;
+* ``rsem_keep``: the share of those whose predicted r_sem is above half the real jump (stored r_sem);
+* ``post_err_key`` / ``post_err_other``: the r_sem head's mean absolute error on the posterior, on steps with
+  and without the key (is the head itself right where the observation is known?).
+
+Two uses::
+
+    python benchmarks/wm_key_check.py RUN                      # the run's own trained world model
+    python benchmarks/wm_key_check.py RUN --train 3000 [--set agent.stoch=32 ...] [--eval-every 1000]
+
+The second trains a fresh world model of RUN's config (plus the overrides) on RUN's stored episodes but the
+held-out ones, world-model loss only (no ensemble, no policy: a cheap screen of world-model levers on fixed
+data), and checks it every ``--eval-every`` updates. Needs a run with ``vector`` and ``r_sem`` stored (a
+``motif`` or ``sensei`` exploration run of a MiniHack key env).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+KEYS = ("action", "reward", "is_first", "is_terminal", "r_sem", "vector")
+
+
+def check(wm: Any, held: list[Any], obs_key: str, ctx: int, after: int, samples: int) -> dict[str, float]:
+    """The open-loop numbers of the module docstring over ``held`` episodes."""
+    import torch
+
+    at, keep, rkeep, err_key, err_other = [], [], [], [], []
+    with torch.no_grad():
+        for episode in held:
+            v = episode.values
+            flag = v["vector"].reshape(len(v["vector"]), -1)[:, 0] > 0.5
+            data = {k: torch.as_tensor(v[k]).unsqueeze(0) for k in (obs_key, *KEYS)}
+            deter, stoch, _ = wm.rssm.observe(wm.embed(data), data["action"].float(), data["is_first"].bool())
+            error = np.abs(wm.predict("r_sem", wm.feat(deter[0], stoch[0])).float().numpy() - v["r_sem"])
+            err_key += error[flag].tolist()
+            err_other += error[~flag].tolist()
+            for t in (np.flatnonzero(flag[1:] & ~flag[:-1]) + 1).tolist():
+                start = t - ctx
+                if start < 4 or t + after > len(flag):
+                    continue
+                before = float(v["r_sem"][start - 3:start + 1].mean())
+                jump = float(v["r_sem"][t:t + after].mean()) - before
+                d, z = deter[:, start].repeat(samples, 1), stoch[:, start].repeat(samples, 1)
+                flags, rsem = [], []
+                for u in range(start + 1, t + after):
+                    d = wm.rssm.dynamics(d, z, data["action"][:, u].float().repeat(samples, 1))
+                    z = wm.rssm.sample(wm.rssm.prior(d))
+                    feat = wm.feat(d, z)
+                    flags.append(torch.sigmoid(wm.vector_decoder(feat).float())[:, 0].numpy())
+                    rsem.append(wm.predict("r_sem", feat).float().numpy())
+                flags_a, rsem_a = np.stack(flags), np.stack(rsem)  # (steps, samples); row ctx - 1 is the pickup
+                at.append(float((flags_a[ctx - 1] > 0.5).mean()))
+                keep.append(float((flags_a[ctx:] > 0.5).mean()))
+                rkeep.append(float((rsem_a[ctx - 1:] > before + jump / 2).mean()))
+    return {"pickups": float(len(at)), "vec_at": float(np.mean(at)) if at else float("nan"),
+            "vec_keep": float(np.mean(keep)) if keep else float("nan"),
+            "rsem_keep": float(np.mean(rkeep)) if rkeep else float("nan"),
+            "post_err_key": float(np.mean(err_key)) if err_key else float("nan"),
+            "post_err_other": float(np.mean(err_other)) if err_other else float("nan")}
+
+
+def _line(label: str, result: dict[str, float]) -> str:
+    return f"{label}: " + " ".join(f"{k} {v:.0f}" if k == "pickups" else f"{k} {v:.3f}" for k, v in result.items())
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run", type=Path, help="an exploration run folder with vector and r_sem in its replay")
+    parser.add_argument("--held", type=int, default=30, help="check on the last N stored episodes")
+    parser.add_argument("--ctx", type=int, default=1, help="steps before each pickup where the prior takes over")
+    parser.add_argument("--after", type=int, default=10, help="steps after the pickup to roll on")
+    parser.add_argument("--samples", type=int, default=8, help="prior rollouts per pickup")
+    parser.add_argument("--train", type=int, default=0, help="train a fresh world model this many updates first")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config overrides (--train)")
+    parser.add_argument("--eval-every", type=int, default=0, help="with --train: check every N updates too")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    if args.ctx < 1:
+        parser.error("--ctx must be >= 1")
+
+    import torch
+    import yaml
+
+    from sensei.agent import Agent
+    from sensei.config import read_config
+    from sensei.config.loader import apply_changes
+    from sensei.data import reader
+    from sensei.envs.base import make_env
+    from sensei.trained import agent_from
+
+    torch.manual_seed(args.seed)
+    torch.set_num_threads(args.threads)
+    if not args.train:
+        agent = agent_from(args.run, device="cpu").agent
+        obs_key = agent.world_model.obs_key
+        held = list(reader.iter_episodes(args.run, (obs_key, *KEYS)))[-args.held:]
+        print(_line(f"{args.run.name} (its own world model)", check(agent.world_model, held, obs_key, args.ctx,
+                                                                    args.after, args.samples)), flush=True)
+        return 0
+
+    cfg = read_config(args.run / "config.yaml")
+    cfg = apply_changes(cfg, {k: yaml.safe_load(v) for k, v in (s.split("=", 1) for s in args.set)})
+    cfg.agent.threads = args.threads
+    env = make_env(cfg.env.id, max_steps=cfg.env.max_steps, obs=cfg.env.obs, **cfg.env.kwargs)
+    agent = Agent(env.observation_space, env.action_space, cfg)  # type: ignore[arg-type]
+    env.close()  # type: ignore[no-untyped-call]
+    wm, obs_key = agent.world_model, agent.world_model.obs_key
+    episodes = list(reader.iter_episodes(args.run, (obs_key, *KEYS)))
+    train, held = episodes[:-args.held], episodes[-args.held:]
+    arrays = {k: np.concatenate([e.values[k] for e in train]) for k in (obs_key, *KEYS)}
+    steps, batch, length = len(arrays["is_first"]), cfg.agent.batch_size, cfg.agent.batch_length
+    holding = float((arrays["vector"].reshape(steps, -1)[:, 0] > 0.5).mean())
+    print(f"{args.run.name}: {steps} training steps ({holding:.1%} holding the key), {len(held)} held-out episodes, "
+          f"B{batch} x T{length}, overrides {args.set or 'none'}", flush=True)
+    rng = np.random.default_rng(args.seed)
+    started = time.time()
+    for update in range(1, args.train + 1):
+        rows = rng.integers(0, steps - length, batch)[:, None] + np.arange(length)
+        data = {k: torch.as_tensor(arrays[k][rows]) for k in (obs_key, *KEYS)}
+        data.update(action=data["action"].float(), is_first=data["is_first"].bool().clone(),
+                    is_terminal=data["is_terminal"].bool())
+        data["is_first"][:, 0] = True
+        with agent._autocast():
+            loss, parts, _ = agent.steps.world_model_loss(data)
+        agent.optimizers["world_model"].step(loss)
+        if update == args.train or (args.eval_every and update % args.eval_every == 0):
+            losses = " ".join(f"{k} {float(v.detach()):.3f}" for k, v in parts.items())
+            print(f"update {update} ({time.time() - started:.0f} s): {losses}", flush=True)
+            print(_line(f"update {update}", check(wm, held, obs_key, args.ctx, args.after, args.samples)), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
