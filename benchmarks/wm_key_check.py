@@ -10,6 +10,9 @@ it, and prints:
 * ``vec_at``: the share of samples whose vector decoder says "holding" (p > 0.5) at the pickup step;
 * ``vec_keep``: the share of (sample, step) pairs after the pickup that still say so;
 * ``rsem_keep``: the share of those whose predicted r_sem is above half the real jump (stored r_sem);
+* ``held_keep``: from every 40th step where the key is held (and stays held 15 more steps), the share of
+  samples whose prior, rolled on 15 steps with the real actions, still says "holding" (does imagination keep
+  the key once it has it?);
 * ``post_err_key`` / ``post_err_other``: the r_sem head's mean absolute error on the posterior, on steps with
   and without the key (is the head itself right where the observation is known?).
 
@@ -41,7 +44,7 @@ def check(wm: Any, held: list[Any], obs_key: str, ctx: int, after: int, samples:
     """The open-loop numbers of the module docstring over ``held`` episodes."""
     import torch
 
-    at, keep, rkeep, err_key, err_other = [], [], [], [], []
+    at, keep, rkeep, held_keep, err_key, err_other = [], [], [], [], [], []
     with torch.no_grad():
         for episode in held:
             v = episode.values
@@ -51,6 +54,14 @@ def check(wm: Any, held: list[Any], obs_key: str, ctx: int, after: int, samples:
             error = np.abs(wm.predict("r_sem", wm.feat(deter[0], stoch[0])).float().numpy() - v["r_sem"])
             err_key += error[flag].tolist()
             err_other += error[~flag].tolist()
+            held_starts = [s for s in np.flatnonzero(flag).tolist() if s + 16 <= len(flag) and flag[s:s + 16].all()]
+            for start in held_starts[::40]:
+                d, z = deter[:, start].repeat(samples, 1), stoch[:, start].repeat(samples, 1)
+                for u in range(start + 1, start + 16):
+                    d = wm.rssm.dynamics(d, z, data["action"][:, u].float().repeat(samples, 1))
+                    z = wm.rssm.sample(wm.rssm.prior(d))
+                held_keep.append(float((torch.sigmoid(wm.vector_decoder(wm.feat(d, z)).float())[:, 0] > 0.5)
+                                       .float().mean()))
             for t in (np.flatnonzero(flag[1:] & ~flag[:-1]) + 1).tolist():
                 start = t - ctx
                 if start < 4 or t + after > len(flag):
@@ -69,11 +80,11 @@ def check(wm: Any, held: list[Any], obs_key: str, ctx: int, after: int, samples:
                 at.append(float((flags_a[ctx - 1] > 0.5).mean()))
                 keep.append(float((flags_a[ctx:] > 0.5).mean()))
                 rkeep.append(float((rsem_a[ctx - 1:] > before + jump / 2).mean()))
-    return {"pickups": float(len(at)), "vec_at": float(np.mean(at)) if at else float("nan"),
-            "vec_keep": float(np.mean(keep)) if keep else float("nan"),
-            "rsem_keep": float(np.mean(rkeep)) if rkeep else float("nan"),
-            "post_err_key": float(np.mean(err_key)) if err_key else float("nan"),
-            "post_err_other": float(np.mean(err_other)) if err_other else float("nan")}
+    def mean(values: list[float]) -> float:
+        return float(np.mean(values)) if values else float("nan")
+
+    return {"pickups": float(len(at)), "vec_at": mean(at), "vec_keep": mean(keep), "rsem_keep": mean(rkeep),
+            "held_keep": mean(held_keep), "post_err_key": mean(err_key), "post_err_other": mean(err_other)}
 
 
 def _line(label: str, result: dict[str, float]) -> str:
