@@ -122,6 +122,9 @@ cpu-task:
 # Gate c (pure Motif above random acting on KeyChest, 4000 updates) does not hold here: Motif settles by the
 # chest without the key (seed 0: 0.155 key episodes per 1000 steps, random 0.85). behavior.entropy 3e-3 raised
 # it to 0.57 (seed 1: 0.39), still below random; not part of the preset until a lever passes the gate.
+# Why (session 12): after 4000 updates the world model's prior, given the move onto an adjacent key, predicts
+# the pickup in ~10% of samples (the rule held 37 of 37 times in the replay), so imagination never fetches
+# it; free nats 0.1, 32x32 latents and model lr 3e-4 did not change that (benchmarks/wm_key_check.py).
 cpu-evidence:
   include: [tiny]
   env.obs: symbolic
