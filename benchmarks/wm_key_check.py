@@ -40,6 +40,18 @@ import numpy as np
 KEYS = ("action", "reward", "is_first", "is_terminal", "r_sem", "vector")
 
 
+def _prior_rollout(wm: Any, deter: Any, stoch: Any, actions: Any, samples: int) -> list[Any]:
+    """The features of ``samples`` prior rollouts from the posterior state (1, deter) / (1, stoch), one per action
+    of ``actions`` (T, A): ``actions[i]`` is the action before state i + 1, as :meth:`RSSM.observe` reads them."""
+    d, z = deter.repeat(samples, 1), stoch.repeat(samples, 1)
+    feats = []
+    for action in actions.float():
+        d = wm.rssm.dynamics(d, z, action.expand(samples, -1))
+        z = wm.rssm.sample(wm.rssm.prior(d))
+        feats.append(wm.feat(d, z))
+    return feats
+
+
 def check(wm: Any, held: list[Any], obs_key: str, ctx: int, after: int, samples: int) -> dict[str, float]:
     """The open-loop numbers of the module docstring over ``held`` episodes."""
     import torch
@@ -56,27 +68,20 @@ def check(wm: Any, held: list[Any], obs_key: str, ctx: int, after: int, samples:
             err_other += error[~flag].tolist()
             held_starts = [s for s in np.flatnonzero(flag).tolist() if s + 16 <= len(flag) and flag[s:s + 16].all()]
             for start in held_starts[::40]:
-                d, z = deter[:, start].repeat(samples, 1), stoch[:, start].repeat(samples, 1)
-                for u in range(start + 1, start + 16):
-                    d = wm.rssm.dynamics(d, z, data["action"][:, u].float().repeat(samples, 1))
-                    z = wm.rssm.sample(wm.rssm.prior(d))
-                held_keep.append(float((torch.sigmoid(wm.vector_decoder(wm.feat(d, z)).float())[:, 0] > 0.5)
-                                       .float().mean()))
+                last = _prior_rollout(wm, deter[:, start], stoch[:, start], data["action"][0, start + 1:start + 16],
+                                      samples)[-1]
+                held_keep.append(float((torch.sigmoid(wm.vector_decoder(last).float())[:, 0] > 0.5).float().mean()))
             for t in (np.flatnonzero(flag[1:] & ~flag[:-1]) + 1).tolist():
                 start = t - ctx
                 if start < 4 or t + after > len(flag):
                     continue
                 before = float(v["r_sem"][start - 3:start + 1].mean())
                 jump = float(v["r_sem"][t:t + after].mean()) - before
-                d, z = deter[:, start].repeat(samples, 1), stoch[:, start].repeat(samples, 1)
-                flags, rsem = [], []
-                for u in range(start + 1, t + after):
-                    d = wm.rssm.dynamics(d, z, data["action"][:, u].float().repeat(samples, 1))
-                    z = wm.rssm.sample(wm.rssm.prior(d))
-                    feat = wm.feat(d, z)
-                    flags.append(torch.sigmoid(wm.vector_decoder(feat).float())[:, 0].numpy())
-                    rsem.append(wm.predict("r_sem", feat).float().numpy())
-                flags_a, rsem_a = np.stack(flags), np.stack(rsem)  # (steps, samples); row ctx - 1 is the pickup
+                feats = _prior_rollout(wm, deter[:, start], stoch[:, start], data["action"][0, start + 1:t + after],
+                                       samples)
+                # (steps, samples); row ctx - 1 is the pickup
+                flags_a = np.stack([torch.sigmoid(wm.vector_decoder(f).float())[:, 0].numpy() for f in feats])
+                rsem_a = np.stack([wm.predict("r_sem", f).float().numpy() for f in feats])
                 at.append(float((flags_a[ctx - 1] > 0.5).mean()))
                 keep.append(float((flags_a[ctx:] > 0.5).mean()))
                 rkeep.append(float((rsem_a[ctx - 1:] > before + jump / 2).mean()))
@@ -108,7 +113,6 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--ctx must be >= 1")
 
     import torch
-    import yaml
 
     from sensei.agent import Agent
     from sensei.config import read_config
@@ -128,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
     cfg = read_config(args.run / "config.yaml")
-    cfg = apply_changes(cfg, {k: yaml.safe_load(v) for k, v in (s.split("=", 1) for s in args.set)})
+    cfg = apply_changes(cfg, args.set)
     cfg.agent.threads = args.threads
     env = make_env(cfg.env.id, max_steps=cfg.env.max_steps, obs=cfg.env.obs, **cfg.env.kwargs)
     agent = Agent(env.observation_space, env.action_space, cfg)  # type: ignore[arg-type]
@@ -145,10 +149,9 @@ def main(argv: list[str] | None = None) -> int:
     started = time.time()
     for update in range(1, args.train + 1):
         rows = rng.integers(0, steps - length, batch)[:, None] + np.arange(length)
-        data = {k: torch.as_tensor(arrays[k][rows]) for k in (obs_key, *KEYS)}
-        data.update(action=data["action"].float(), is_first=data["is_first"].bool().clone(),
-                    is_terminal=data["is_terminal"].bool())
-        data["is_first"][:, 0] = True
+        sampled = {k: arrays[k][rows] for k in (obs_key, *KEYS)}  # copies: the replay's own arrays stay as they are
+        sampled["is_first"][:, 0] = True  # a sequence starts fresh, as Replay.sample does
+        data = agent._prepare({k: torch.as_tensor(v) for k, v in sampled.items()})  # the train step's dtypes
         with agent._autocast():
             loss, parts, _ = agent.steps.world_model_loss(data)
         agent.optimizers["world_model"].step(loss)
