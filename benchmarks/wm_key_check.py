@@ -7,6 +7,11 @@ did, and keep it on. For every key pickup (the observation vector's first flag t
 the pickup, then rolls the prior forward ``--samples`` times with the real actions until ``--after`` steps past
 it, and prints:
 
+* ``post_moved`` / ``prior_moved``: (symbolic runs) of the crop's cells that change from one step to the next,
+  the share the posterior decodes right, and the share the one-step prior (from the last posterior state and
+  the real action) gets right: copying the last crop scores 0, so this is how much of the moves it has learnt;
+* ``key_cell``: (symbolic runs) the share of pickups where the posterior's decoded crop, one step before,
+  shows the right id in the cell the agent then moves into (does the model see the key it is about to take?);
 * ``vec_at``: the share of samples whose vector decoder says "holding" (p > 0.5) at the pickup step;
 * ``vec_keep``: the share of (sample, step) pairs after the pickup that still say so;
 * ``rsem_keep``: the share of those whose predicted r_sem is above half the real jump (stored r_sem);
@@ -19,12 +24,15 @@ it, and prints:
 Two uses::
 
     python benchmarks/wm_key_check.py RUN                      # the run's own trained world model
-    python benchmarks/wm_key_check.py RUN --train 3000 [--set agent.stoch=32 ...] [--eval-every 1000]
+    python benchmarks/wm_key_check.py RUN --train 3000 [--set agent.stoch=32 ...] [--eval-every 1000] [--save W]
+    python benchmarks/wm_key_check.py RUN --load W [--set ...]  # check saved weights again
 
 The second trains a fresh world model of RUN's config (plus the overrides) on RUN's stored episodes but the
 held-out ones, world-model loss only (no ensemble, no policy: a cheap screen of world-model levers on fixed
-data), and checks it every ``--eval-every`` updates. Needs a run with ``vector`` and ``r_sem`` stored (a
-``motif`` or ``sensei`` exploration run of a MiniHack key env).
+data), and checks it every ``--eval-every`` updates; ``--pickup-frac F`` makes a share F of each batch's
+sequences hold a key pickup (is the pickup unlearnt because it is rare?). Needs a run of a MiniHack key env
+with ``vector`` stored; the r_sem numbers need ``r_sem`` too (a ``motif`` or ``sensei`` run), else they read
+nan.
 """
 
 from __future__ import annotations
@@ -37,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-KEYS = ("action", "reward", "is_first", "is_terminal", "r_sem", "vector")
+KEYS = ("action", "reward", "is_first", "is_terminal", "vector")  # plus r_sem where the run stores it
 
 
 def _prior_rollout(wm: Any, deter: Any, stoch: Any, actions: Any, samples: int) -> list[Any]:
@@ -56,40 +64,82 @@ def check(wm: Any, held: list[Any], obs_key: str, ctx: int, after: int, samples:
     """The open-loop numbers of the module docstring over ``held`` episodes."""
     import torch
 
-    at, keep, rkeep, held_keep, err_key, err_other = [], [], [], [], [], []
+    at, keep, rkeep, held_keep, err_key, err_other, key_cell = [], [], [], [], [], [], []
+    prior_moved: list[bool] = []
+    post_moved: list[bool] = []
     with torch.no_grad():
         for episode in held:
             v = episode.values
             flag = v["vector"].reshape(len(v["vector"]), -1)[:, 0] > 0.5
             data = {k: torch.as_tensor(v[k]).unsqueeze(0) for k in (obs_key, *KEYS)}
             deter, stoch, _ = wm.rssm.observe(wm.embed(data), data["action"].float(), data["is_first"].bool())
-            error = np.abs(wm.predict("r_sem", wm.feat(deter[0], stoch[0])).float().numpy() - v["r_sem"])
-            err_key += error[flag].tolist()
-            err_other += error[~flag].tolist()
+            rsem = "r_sem" in v and "r_sem" in wm.heads  # a run without R_psi (random data) has no r_sem
+            if rsem:
+                error = np.abs(wm.predict("r_sem", wm.feat(deter[0], stoch[0])).float().numpy() - v["r_sem"])
+                err_key += error[flag].tolist()
+                err_other += error[~flag].tolist()
             held_starts = [s for s in np.flatnonzero(flag).tolist() if s + 16 <= len(flag) and flag[s:s + 16].all()]
             for start in held_starts[::40]:
                 last = _prior_rollout(wm, deter[:, start], stoch[:, start], data["action"][0, start + 1:start + 16],
                                       samples)[-1]
                 held_keep.append(float((torch.sigmoid(wm.vector_decoder(last).float())[:, 0] > 0.5).float().mean()))
+            decoded = wm.decode(wm.feat(deter[0], stoch[0])).numpy() if obs_key == "cells" else None
+            if decoded is not None:  # the one-step prior on the cells that changed (the copy of the last crop: 0)
+                guess = wm.decode(wm.feat(deter[0], wm.rssm.sample(wm.rssm.prior(deter[0])))).numpy()
+                cells = v["cells"].reshape(len(flag), -1)
+                changed = (cells[1:] != cells[:-1]) & ~v["is_first"][1:, None].astype(bool)
+                prior_moved += (guess[1:] == cells[1:])[changed].tolist()
+                post_moved += (decoded[1:] == cells[1:])[changed].tolist()
             for t in (np.flatnonzero(flag[1:] & ~flag[:-1]) + 1).tolist():
+                cell = _cell_moved_into(v, t) if decoded is not None else None
+                if cell is not None:  # the key's cell, one step before the move onto it
+                    key_cell.append(float(decoded[t - 1][cell] == v["cells"][t - 1].reshape(-1)[cell]))
                 start = t - ctx
                 if start < 4 or t + after > len(flag):
                     continue
-                before = float(v["r_sem"][start - 3:start + 1].mean())
-                jump = float(v["r_sem"][t:t + after].mean()) - before
                 feats = _prior_rollout(wm, deter[:, start], stoch[:, start], data["action"][0, start + 1:t + after],
                                        samples)
                 # (steps, samples); row ctx - 1 is the pickup
                 flags_a = np.stack([torch.sigmoid(wm.vector_decoder(f).float())[:, 0].numpy() for f in feats])
-                rsem_a = np.stack([wm.predict("r_sem", f).float().numpy() for f in feats])
                 at.append(float((flags_a[ctx - 1] > 0.5).mean()))
                 keep.append(float((flags_a[ctx:] > 0.5).mean()))
-                rkeep.append(float((rsem_a[ctx - 1:] > before + jump / 2).mean()))
+                if rsem:
+                    before = float(v["r_sem"][start - 3:start + 1].mean())
+                    jump = float(v["r_sem"][t:t + after].mean()) - before
+                    rsem_a = np.stack([wm.predict("r_sem", f).float().numpy() for f in feats])
+                    rkeep.append(float((rsem_a[ctx - 1:] > before + jump / 2).mean()))
     def mean(values: list[float]) -> float:
         return float(np.mean(values)) if values else float("nan")
 
-    return {"pickups": float(len(at)), "vec_at": mean(at), "vec_keep": mean(keep), "rsem_keep": mean(rkeep),
-            "held_keep": mean(held_keep), "post_err_key": mean(err_key), "post_err_other": mean(err_other)}
+    return {"pickups": float(len(at)), "post_moved": mean(post_moved), "prior_moved": mean(prior_moved),
+            "key_cell": mean(key_cell), "vec_at": mean(at), "vec_keep": mean(keep),
+            "rsem_keep": mean(rkeep), "held_keep": mean(held_keep), "post_err_key": mean(err_key),
+            "post_err_other": mean(err_other)}
+
+
+#: MiniHack's moves as (row, col) steps: up, right, down, left (actions 0..3).
+MOVES = ((-1, 0), (0, 1), (1, 0), (0, -1))
+
+
+def _cell_moved_into(values: dict[str, np.ndarray], t: int) -> int | None:
+    """The flat index in the crop of step ``t - 1`` of the cell the agent moved into at step ``t`` (the key's
+    cell before a pickup), or None when the action at ``t`` is no move."""
+    action = int(np.argmax(values["action"][t]))
+    rows, cols = values["cells"].shape[-2:]
+    if action >= len(MOVES):
+        return None
+    row, col = rows // 2 + MOVES[action][0], cols // 2 + MOVES[action][1]
+    return row * cols + col
+
+
+def _pickup_starts(arrays: dict[str, np.ndarray], length: int) -> np.ndarray:
+    """Start steps of every length-``length`` window that holds a key pickup (the flag turning on within an
+    episode) at any place after its first step, so the model sees the step before it too."""
+    flag = arrays["vector"].reshape(len(arrays["vector"]), -1)[:, 0] > 0.5
+    first = arrays["is_first"].astype(bool)
+    pickup = np.flatnonzero(flag[1:] & ~flag[:-1] & ~first[1:]) + 1
+    starts = (pickup[:, None] - np.arange(1, length)).reshape(-1)
+    return starts[(starts >= 0) & (starts <= len(flag) - length)]
 
 
 def _line(label: str, result: dict[str, float]) -> str:
@@ -106,6 +156,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--train", type=int, default=0, help="train a fresh world model this many updates first")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config overrides (--train)")
     parser.add_argument("--eval-every", type=int, default=0, help="with --train: check every N updates too")
+    parser.add_argument("--pickup-frac", type=float, default=0.0,
+                        help="with --train: this share of each batch's sequences contain a key pickup (a rarity test)")
+    parser.add_argument("--save", type=Path, help="with --train: write the trained world model's weights here")
+    parser.add_argument("--load", type=Path, help="check world-model weights --save wrote (with the same --set)")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
@@ -123,10 +177,10 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
-    if not args.train:
+    if not args.train and not args.load:
         agent = agent_from(args.run, device="cpu").agent
         obs_key = agent.world_model.obs_key
-        held = list(reader.iter_episodes(args.run, (obs_key, *KEYS)))[-args.held:]
+        held = list(reader.iter_episodes(args.run, (obs_key, *KEYS, "r_sem")))[-args.held:]
         print(_line(f"{args.run.name} (its own world model)", check(agent.world_model, held, obs_key, args.ctx,
                                                                     args.after, args.samples)), flush=True)
         return 0
@@ -138,18 +192,30 @@ def main(argv: list[str] | None = None) -> int:
     agent = Agent(env.observation_space, env.action_space, cfg)  # type: ignore[arg-type]
     env.close()  # type: ignore[no-untyped-call]
     wm, obs_key = agent.world_model, agent.world_model.obs_key
-    episodes = list(reader.iter_episodes(args.run, (obs_key, *KEYS)))
+    episodes = list(reader.iter_episodes(args.run, (obs_key, *KEYS, "r_sem")))
     train, held = episodes[:-args.held], episodes[-args.held:]
-    arrays = {k: np.concatenate([e.values[k] for e in train]) for k in (obs_key, *KEYS)}
+    if args.load:
+        wm.load_state_dict(torch.load(args.load))
+        print(_line(f"{args.load}", check(wm, held, obs_key, args.ctx, args.after, args.samples)), flush=True)
+        return 0
+    keys = [k for k in (obs_key, *KEYS, "r_sem") if k in train[0].values]
+    arrays = {k: np.concatenate([e.values[k] for e in train]) for k in keys}
     steps, batch, length = len(arrays["is_first"]), cfg.agent.batch_size, cfg.agent.batch_length
     holding = float((arrays["vector"].reshape(steps, -1)[:, 0] > 0.5).mean())
     print(f"{args.run.name}: {steps} training steps ({holding:.1%} holding the key), {len(held)} held-out episodes, "
           f"B{batch} x T{length}, overrides {args.set or 'none'}", flush=True)
     rng = np.random.default_rng(args.seed)
+    pickups = _pickup_starts(arrays, length)
+    hot = int(round(args.pickup_frac * batch)) if len(pickups) else 0
+    print(f"{len(pickups)} windows of the training steps hold a pickup; {hot} of {batch} sequences per batch are such "
+          "windows", flush=True)
     started = time.time()
     for update in range(1, args.train + 1):
-        rows = rng.integers(0, steps - length, batch)[:, None] + np.arange(length)
-        sampled = {k: arrays[k][rows] for k in (obs_key, *KEYS)}  # copies: the replay's own arrays stay as they are
+        starts = rng.integers(0, steps - length, batch)
+        if hot:  # a pickup at a uniformly drawn place in the sequence
+            starts[:hot] = rng.choice(pickups, hot)
+        rows = starts[:, None] + np.arange(length)
+        sampled = {k: arrays[k][rows] for k in keys}  # copies: the replay's own arrays stay as they are
         sampled["is_first"][:, 0] = True  # a sequence starts fresh, as Replay.sample does
         data = agent._prepare({k: torch.as_tensor(v) for k, v in sampled.items()})  # the train step's dtypes
         with agent._autocast():
@@ -159,6 +225,8 @@ def main(argv: list[str] | None = None) -> int:
             losses = " ".join(f"{k} {float(v.detach()):.3f}" for k, v in parts.items())
             print(f"update {update} ({time.time() - started:.0f} s): {losses}", flush=True)
             print(_line(f"update {update}", check(wm, held, obs_key, args.ctx, args.after, args.samples)), flush=True)
+    if args.save:
+        torch.save(wm.state_dict(), args.save)
     return 0
 
 

@@ -21,6 +21,8 @@ class _CountingModel:
     """A world model whose state counts the "pick up" actions (action 0) taken: its prior says "holding the
     key" from the step whose action is the pickup on, exactly when the check indexes actions as observe does."""
 
+    heads = {"r_sem": None}
+
     def __init__(self):
         self.rssm = SimpleNamespace(
             observe=lambda embed, action, is_first: (embed, embed, None),
@@ -38,6 +40,9 @@ class _CountingModel:
 
     def predict(self, name, feat):
         return feat[..., 0] * 10.0
+
+    def decode(self, feat):  # every cell decoded as id 0, what the episodes' crops hold
+        return torch.zeros(len(feat), 25, dtype=torch.long)
 
 
 def _episode(length, pickup):
@@ -60,6 +65,7 @@ def test_the_open_loop_check_counts_a_pickup_the_prior_predicts_with_the_real_ac
             assert result["pickups"] == 2
             assert result["vec_at"] == 1.0 and result["vec_keep"] == 1.0 and result["rsem_keep"] == 1.0
             assert result["held_keep"] == 1.0 and result["post_err_key"] == 0.0
+            assert result["key_cell"] == 1.0
 
     class Blind(_CountingModel):  # a prior that never turns the flag on, though the posterior reads it
         def vector_decoder(self, feat):
@@ -67,3 +73,35 @@ def test_the_open_loop_check_counts_a_pickup_the_prior_predicts_with_the_real_ac
 
     blind = check(Blind(), held, "cells", ctx=1, after=10, samples=4)
     assert blind["vec_at"] == 0.0 and blind["vec_keep"] == 0.0 and blind["held_keep"] == 0.0
+
+
+def test_the_key_check_names_the_cell_moved_into_and_runs_without_r_sem():
+    module = _load("wm_key_check")
+    action = np.eye(5, dtype=np.float32)[[0, 1, 2, 3, 4]]
+    values = {"action": action, "cells": np.zeros((5, 5, 5), np.uint8)}
+    # up, right, down, left from the centre (2, 2) of a 5 x 5 crop; OPEN (4) moves nowhere
+    assert [module._cell_moved_into(values, t) for t in range(5)] == [7, 13, 17, 11, None]
+
+    class NoReward(_CountingModel):  # random data: no R_psi, so neither r_sem stored nor an r_sem head
+        heads = {}
+
+        def decode(self, feat):  # a model that does not see the key's cell
+            return torch.ones(len(feat), 25, dtype=torch.long)
+
+    held = [_episode(60, 25)]
+    for episode in held:
+        del episode.values["r_sem"]
+    result = module.check(NoReward(), held, "cells", ctx=1, after=10, samples=4)
+    assert result["vec_at"] == 1.0 and result["key_cell"] == 0.0
+    assert np.isnan(result["rsem_keep"]) and np.isnan(result["post_err_key"])
+
+
+def test_pickup_windows_hold_the_pickup_after_their_first_step():
+    module = _load("wm_key_check")
+    flag = np.zeros(20, np.float32)
+    flag[8:] = 1.0
+    is_first = np.zeros(20, bool)
+    is_first[[0, 12]] = True
+    flag[12:14] = 0.0  # a new episode at 12 starts without the key: its first held step (14) is a pickup too
+    starts = module._pickup_starts({"vector": flag[:, None], "is_first": is_first}, length=4)
+    assert sorted(starts.tolist()) == [5, 6, 7, 11, 12, 13]
