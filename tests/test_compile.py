@@ -17,7 +17,7 @@ from sensei.config import load_config
 OBS = gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)})
 
 
-def _batch(b=2, t=8, actions=3):
+def _batch(b=2, t=3, actions=3):
     rng = np.random.default_rng(0)
     batch = {"image": torch.from_numpy(rng.integers(0, 256, (b, t, 64, 64, 3), dtype=np.uint8)),
              "action": torch.nn.functional.one_hot(torch.from_numpy(rng.integers(0, actions, (b, t))), actions).float(),
@@ -29,7 +29,8 @@ def _batch(b=2, t=8, actions=3):
 
 def _agent(compile_: bool, tmp_path) -> Agent:
     torch.manual_seed(0)
-    cfg = load_config("debug", ["behavior.name=p2e", "agent.device=cpu", "agent.batch_size=2", "agent.batch_length=8",
+    # Three steps: dynamo unrolls the RSSM's loop, so a short sequence keeps the compile short.
+    cfg = load_config("debug", ["behavior.name=p2e", "agent.device=cpu", "agent.batch_size=2", "agent.batch_length=3",
                                 f"agent.compile={str(compile_).lower()}", f"agent.compile_cache={tmp_path / 'cache'}"])
     return Agent(OBS, gym.spaces.Discrete(3), cfg)
 
@@ -46,7 +47,7 @@ def test_without_a_compiler_the_agent_warns_once_and_runs_eagerly(monkeypatch, t
 @pytest.mark.skipif(not compiled_mod.compiler_available(), reason="no C++ compiler for inductor")
 def test_compiled_world_model_loss_and_gradients_match_eager(tmp_path):
     """Debug size, one update's world-model loss and gradients: compiled vs eager within 1e-4 relative
-    (inductor reorders float sums; measured differences here ~1e-6). Compiling takes ~1-2 min on 2 cores."""
+    (inductor reorders float sums; measured differences here ~1e-6)."""
     import torch._inductor.config as inductor_config
 
     # The RSSM samples its latents: make compiled random ops draw from eager's generator, as eager does.
@@ -88,11 +89,11 @@ def test_compiled_actor_critic_losses_and_gradients_match_eager(tmp_path):
 
     torch.manual_seed(0)
     cfg = load_config("debug", ["behavior.name=p2e", "agent.device=cpu", "agent.batch_size=2", "agent.batch_length=8",
-                                "agent.compile=true", "agent.compile_pieces=[actor_critic]",
+                                "agent.horizon=3", "agent.compile=true", "agent.compile_pieces=[actor_critic]",
                                 f"agent.compile_cache={tmp_path / 'cache'}"])
     comp = Agent(OBS, gym.spaces.Discrete(3), cfg)
     eager = Agent(OBS, gym.spaces.Discrete(3), load_config("debug", [
-        "behavior.name=p2e", "agent.device=cpu", "agent.batch_size=2", "agent.batch_length=8"]))
+        "behavior.name=p2e", "agent.device=cpu", "agent.batch_size=2", "agent.batch_length=8", "agent.horizon=3"]))
     assert comp.compiled == ("actor_critic",)
     eager.nets.load_state_dict(comp.nets.state_dict())
     with torch.no_grad():  # one imagined trajectory, shared by both

@@ -231,11 +231,12 @@ def test_debug_experiment_killed_mid_run_resumes_to_the_same_summary(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_failing_trial_is_retried_once_then_reported_and_blocks_its_dependents(tmp_path):
+@pytest.mark.parametrize("where", [[], ["--ray"]], ids=["here", "ray"])
+def test_a_failing_trial_is_retried_once_then_reported_and_blocks_its_dependents(tmp_path, where):
     spec = _write(tmp_path / "bad.yaml", (
         "envs: [minigrid:Empty-5x5]\nmethods: [p2e]\nseeds: [0]\nsteps: 64\nfinetune_steps: 32\n"
         "presets: [debug]\nmethod_overrides: {p2e: [agent.batch_length=1]}\n"))
-    result = _experiment(spec)
+    result = _experiment(spec, *where)
     assert result.returncode == 1
     summary = json.loads((tmp_path / "bad" / "summary.json").read_text())
     rows = {r["id"]: r for r in summary["tasks"]}
@@ -408,33 +409,62 @@ def test_a_changed_upstream_call_reruns_everything_that_consumed_it(tmp_path):
     assert step_done(step)
 
 
-def test_an_interrupted_wave_leaves_its_unfinished_trials_pending_and_runs_no_later_wave(tmp_path, monkeypatch):
+def _finish(task):
+    from sensei.utils import atomic_write_text
+
+    for step in task.steps:  # the markers a finished step leaves
+        atomic_write_text(step.folder / f"experiment-{step.name}.json", json.dumps({"step": step.data()}))
+
+
+@pytest.mark.parametrize("on_ray", [False, True], ids=["here", "ray"])
+def test_an_interrupted_wave_leaves_its_unfinished_trials_pending_and_runs_no_later_wave(tmp_path, monkeypatch,
+                                                                                         on_ray):
+    import _thread
+    import threading
+
     import ray
 
     from sensei.experiment import runner
-    from sensei.utils import atomic_write_text
 
     spec = load_spec(_write(tmp_path / "s.yaml", "envs: [minigrid:DoorKey-5x5]\nmethods: [p2e, random]\n"
-                                                 "seeds: [0]\nsteps: 200\nfinetune_steps: 32\n"))
+                                                 "seeds: [0]\nsteps: 200\nfinetune_steps: 32\ncpus_per_trial: 1\n"))
     out = tmp_path / "s"
     calls = []
 
     def interrupted_fit(wave, k, spec, out, status_dir):  # Tune after a Ctrl-C: one trial done, one stopped
         calls.append([t.id for t in wave])
-        for step in wave[0].steps:
-            atomic_write_text(step.folder / f"experiment-{step.name}.json", json.dumps({"step": step.data()}))
+        _finish(wave[0])
         return {t.id: None for t in wave[:2]}  # the stopped trial ends without an error; the rest never started
+
+    tries: list[str] = []
+    finished = threading.Event()
+
+    def local_trial(task, status_dir, threads, retries, stop):  # here: the first finishes, the second gets Ctrl-C
+        tries.append(task.id)
+        if len(tries) == 1:
+            calls.append([task.id])
+            _finish(task)
+            finished.set()
+            return None
+        finished.wait(10)
+        _thread.interrupt_main()  # the KeyboardInterrupt of a Ctrl-C, in the main thread
+        assert stop.wait(10)  # the pool tells the trials to stop (no retry after the interrupt)
+        return None
 
     monkeypatch.setattr(ray, "init", lambda **kwargs: None)
     monkeypatch.setattr(ray, "shutdown", lambda: None)
     monkeypatch.setattr(runner, "_fit", interrupted_fit)
+    monkeypatch.setattr(runner, "_local_trial", local_trial)
     with pytest.raises(KeyboardInterrupt, match="unfinished"):
-        runner.run_experiment(spec, out)
+        runner.run_experiment(spec, out, num_cpus=2, ray=on_ray)
     assert len(calls) == 1  # the finetune wave, which needs the explored runs, did not start
+    if not on_ray:
+        assert len(tries) == 2  # the two explore trials ran side by side, neither again
     summary = json.loads((out / runner.SUMMARY).read_text())
     status = {row["id"]: row["status"] for row in summary["tasks"]}
     assert status[calls[0][0]] == "done"
-    assert all(status[task_id] == "pending" for task_id in calls[0][1:])  # not "done": it was cut off
+    cut = calls[0][1:] if on_ray else tries[1:]
+    assert cut and all(status[task_id] == "pending" for task_id in cut)  # not "done": it was cut off
     assert summary["counts"]["failed"] == 0 and summary["counts"]["pending"] == len(status) - 1
 
 

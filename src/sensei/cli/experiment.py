@@ -1,4 +1,4 @@
-"""``sensei experiment SPEC.yaml [--address ADDR] [--report]`` (``--example`` prints a spec)."""
+"""``sensei experiment SPEC.yaml [--address ADDR | --ray] [--report]`` (``--example`` prints a spec)."""
 
 from __future__ import annotations
 
@@ -33,19 +33,21 @@ def register(sub) -> None:
     import textwrap
 
     words, _ = spec_docs()
-    intro = textwrap.fill("Run every trial of an experiment spec (methods x seeds x envs x variants) on Ray Tune, "
-                          "resumably, then aggregate them into OUT/report/report.md (needs "
+    intro = textwrap.fill("Run every trial of an experiment spec (methods x seeds x envs x variants), resumably, "
+                          "on this machine (as many trials at a time as cpus_per_trial fits in its cores) or on a "
+                          "Ray cluster (--address), then aggregate them into OUT/report/report.md (needs "
                           "pip install 'sensei[experiment]').", 88)
     p = sub.add_parser(
-        "experiment", help="methods x seeds x envs as Ray Tune trials (resumable), then the report",
+        "experiment", help="methods x seeds x envs as trials on this machine or Ray (resumable), then the report",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description=f"{intro}\n\n{words}\n\n`sensei experiment --example > my.yaml` writes this example to "
                     "start from.")
     p.add_argument("spec", nargs="?", help="experiment spec YAML (format above; --example prints one)")
     p.add_argument("--example", action="store_true", help="print an example spec (every key, commented) and exit")
-    p.add_argument("--address", help="an existing Ray cluster (e.g. HOST:6379); default: a local Ray. "
-                                     "The experiment folder must be on storage every node sees")
-    p.add_argument("--num-cpus", type=int, help="CPUs of the local Ray (default: all cores)")
+    p.add_argument("--address", help="run the trials on an existing Ray cluster (e.g. HOST:6379); default: on "
+                                     "this machine. The experiment folder must be on storage every node sees")
+    p.add_argument("--ray", action="store_true", help="run the trials as Ray Tune trials on a local Ray")
+    p.add_argument("--num-cpus", type=int, help="cores the trials may use on this machine (default: all)")
     p.add_argument("--report", action="store_true", help="only aggregate the finished trials into the report")
     p.add_argument("--from-summaries", type=Path, metavar="DIR", dest="from_summaries",
                    help="with --report: build the report from the summary folders in DIR alone (into DIR/report), "
@@ -68,7 +70,7 @@ def _experiment(args) -> int:
         from sensei.experiment.report import write_experiment_report  # lazy for start-up time (numpy)
         from sensei.experiment.runner import current_summary, print_summary, run_experiment
     except ImportError as err:
-        raise SenseiError(f"sensei experiment needs Ray Tune and rliable ({err.name} is missing): "
+        raise SenseiError(f"sensei experiment needs rliable for its report ({err.name} is missing): "
                           "pip install 'sensei[experiment]'") from err
     from sensei.experiment.spec import load_spec, output_dir  # lazy for start-up time (torch)
 
@@ -94,7 +96,7 @@ def _experiment(args) -> int:
             raise SenseiError(f"{out} does not exist yet; run `sensei experiment {args.spec}` first")
         summary = current_summary(spec, out)
     else:
-        summary = run_experiment(spec, out, address=args.address, num_cpus=args.num_cpus)
+        summary = run_experiment(spec, out, address=args.address, num_cpus=args.num_cpus, ray=args.ray)
         print_summary(summary)
     report = write_experiment_report(summary, out)
     print(f"report: {report}")

@@ -1,19 +1,21 @@
-"""Runs an experiment's trials on Ray Tune, resumably, and writes the summary.
+"""Runs an experiment's trials, resumably, on this machine or on Ray Tune, and writes the summary.
 
 Each trial runs its steps (phase calls, see :mod:`sensei.experiment.tasks`) in a
-:mod:`sensei.experiment.worker` subprocess with ``cpus_per_trial`` torch/OpenMP threads and as
-many Ray CPUs, so Ray never starts more trials than the cores hold; a step's call is
+:mod:`sensei.experiment.worker` subprocess with ``cpus_per_trial`` torch/OpenMP threads. On one
+machine (the default) a pool of ``cores // cpus_per_trial`` threads starts them, so no more trials
+run than the cores hold; on Ray (``ray=True``, or an ``address`` of a cluster: work that leaves the
+machine) each trial is a Tune trial holding as many Ray CPUs. A step's call is
 ``experiment-<step>.step.json`` and its output ``experiment-<step>.log`` in the step's folder.
 A finished step leaves ``experiment-<step>.json`` there; re-running the experiment skips those
 and resumes the others from their run folders' checkpoints. A step whose call changed (a spec
 edit) runs again; a finished step that consumed its old output (a later step of its task, or a
 trial depending on it: the marker records an upstream fingerprint) is no longer done, and since
 its phase would only resume the old folder, it stops with an error naming the folder to move
-aside (or the marker to delete, keeping the old result). Tune retries a failed trial
-``retries`` times; a trial that still fails is reported in ``summary.json`` with its error (its
-dependents as ``blocked``), never dropped.
+aside (or the marker to delete, keeping the old result). A failed trial is retried ``retries``
+times; a trial that still fails is reported in ``summary.json`` with its error (its dependents as
+``blocked``), never dropped.
 Trials run in waves (shared stages and independent runs, then the runs needing R_psi, then
-finetuning), one Tune run per wave, so a trial never holds a CPU while waiting for another.
+finetuning), one pool (or Tune run) per wave, so a trial never holds a CPU while waiting for another.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -133,13 +136,60 @@ def _trial(config: dict, tasks: dict[str, Task], status_dir: str, threads: int) 
     from ray import tune
 
     task = tasks[config["task"]]
-    path = _attempts_path(Path(status_dir), task)
-    attempts = json.loads(path.read_text())["attempts"] + 1 if path.exists() else 1
-    atomic_write_text(path, json.dumps({"attempts": attempts}))
+    _count_attempt(Path(status_dir), task)
     for step in task.steps:
         if not step_done(step):
             run_step(step, threads, report=tune.report)
     tune.report({"step": "done", "env_steps": last_env_steps(task.run_dir) or 0})
+
+
+def _count_attempt(status_dir: Path, task: Task) -> None:
+    path = _attempts_path(status_dir, task)
+    attempts = json.loads(path.read_text())["attempts"] + 1 if path.exists() else 1
+    atomic_write_text(path, json.dumps({"attempts": attempts}))
+
+
+def _local_trial(task: Task, status_dir: Path, threads: int, retries: int, stop: threading.Event) -> str | None:
+    """Run ``task``'s unfinished steps, trying again ``retries`` times; its last error (None: it finished or
+    ``stop`` was set: an interrupt, whose cut-off steps are no failure)."""
+    error: str | None = None
+    for _ in range(1 + retries):
+        if stop.is_set():
+            return None
+        _count_attempt(status_dir, task)
+        try:
+            for step in task.steps:
+                if not step_done(step) and not stop.is_set():
+                    run_step(step, threads)
+            return None
+        except Exception as err:  # noqa: BLE001 - any failure of one trial is reported, not raised
+            error = str(err) or type(err).__name__
+    return error
+
+
+def _fit_local(wave: list[Task], spec: ExperimentSpec, status_dir: Path, num_cpus: int | None) -> dict[str, str | None]:
+    """One wave on this machine: ``cores // cpus_per_trial`` trials at a time; each task's error (None: finished).
+    An interrupt (Ctrl-C) ends the wait at once: the trials it cut off are left out (pending)."""
+    from concurrent.futures import ThreadPoolExecutor, as_completed
+
+    cores = num_cpus or os.cpu_count() or 1
+    stop = threading.Event()
+    pool = ThreadPoolExecutor(max_workers=max(1, min(len(wave), cores // spec.cpus_per_trial)))
+    futures = {pool.submit(_local_trial, task, status_dir, spec.cpus_per_trial, spec.retries, stop): task
+               for task in wave}
+    errors: dict[str, str | None] = {}
+    try:
+        for future in as_completed(futures):
+            task_id = futures[future].id
+            errors[task_id] = future.result()
+            print(f"[experiment] {task_id}: {'failed: ' + str(errors[task_id]) if errors[task_id] else 'finished'}",
+                  flush=True)
+    except KeyboardInterrupt:  # the workers got the same SIGINT and checkpoint; their threads end with them
+        stop.set()
+        pool.shutdown(wait=False, cancel_futures=True)
+    else:
+        pool.shutdown()
+    return errors
 
 
 def _fit(wave: list[Task], k: int, spec: ExperimentSpec, out: Path, status_dir: Path) -> dict[str, str | None]:
@@ -179,28 +229,38 @@ def _error_text(error: BaseException) -> str:
 
 
 def run_experiment(spec: ExperimentSpec, out: Path, address: str | None = None,
-                   num_cpus: int | None = None) -> dict[str, Any]:
-    """Run every unfinished trial of ``spec`` into ``out`` on Ray (local unless ``address``); returns the summary.
-    The experiment folder is locked for the run: a second ``sensei experiment`` on it is refused."""
+                   num_cpus: int | None = None, ray: bool = False) -> dict[str, Any]:
+    """Run every unfinished trial of ``spec`` into ``out``; returns the summary. On this machine (``num_cpus``
+    cores, default all) unless ``ray`` (a local Ray Tune) or ``address`` (a Ray cluster). The experiment folder
+    is locked for the run: a second ``sensei experiment`` on it is refused."""
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     with guard.hold(out, "experiment folder"):  # each trial's worker locks the run folder it drives
-        return _run_experiment(spec, out, address, num_cpus)
+        return _run_experiment(spec, out, address, num_cpus, ray or address is not None)
 
 
-def _run_experiment(spec: ExperimentSpec, out: Path, address: str | None, num_cpus: int | None) -> dict[str, Any]:
-    import ray
-
-    status_dir = out / "status"
-    tasks = build_tasks(spec, out)
-    outcome: dict[str, tuple[str, str | None]] = {}
-    unfinished: list[str] = []
+def _start_ray(address: str | None, num_cpus: int | None) -> None:
+    try:
+        import ray
+    except ImportError as err:
+        raise SenseiError("sensei experiment on Ray needs Ray Tune: pip install 'sensei[experiment]' "
+                          "(or leave out --ray / --address to run the trials on this machine)") from err
     try:
         ray.init(address=address, num_cpus=None if address else num_cpus, include_dashboard=False,
                  log_to_driver=False, ignore_reinit_error=True)
     except Exception as err:  # noqa: BLE001 - Ray raises several types for a bad address
         raise SenseiError(f"could not start or reach Ray ({err}); check --address "
-                          "(e.g. ray://HOST:10001 or HOST:6379) or leave it out for a local Ray") from err
+                          "(e.g. ray://HOST:10001 or HOST:6379) or leave it out to run on this machine") from err
+
+
+def _run_experiment(spec: ExperimentSpec, out: Path, address: str | None, num_cpus: int | None,
+                    on_ray: bool) -> dict[str, Any]:
+    status_dir = out / "status"
+    tasks = build_tasks(spec, out)
+    outcome: dict[str, tuple[str, str | None]] = {}
+    unfinished: list[str] = []
+    if on_ray:
+        _start_ray(address, num_cpus)
     try:
         for task in tasks:  # attempts count this invocation's tries
             _attempts_path(status_dir, task).unlink(missing_ok=True)
@@ -218,7 +278,8 @@ def _run_experiment(spec: ExperimentSpec, out: Path, address: str | None, num_cp
             print(f"[experiment] wave {k + 1}: {len(todo)} trial(s) to run, "
                   f"{len(wave) - len(todo)} finished or blocked", flush=True)
             if todo:
-                errors = _fit(todo, k, spec, out, status_dir)
+                errors = (_fit(todo, k, spec, out, status_dir) if on_ray
+                          else _fit_local(todo, spec, status_dir, num_cpus))
                 for task in todo:  # done only where its markers say so: an interrupted trial ends without error
                     error = errors.get(task.id)
                     outcome[task.id] = (("failed", error) if error else ("done", None) if task_done(task)
@@ -227,11 +288,13 @@ def _run_experiment(spec: ExperimentSpec, out: Path, address: str | None, num_cp
                 if unfinished:
                     break
     finally:
-        if address is None:
+        if on_ray and address is None:
+            import ray
+
             ray.shutdown()
     summary = _summary(tasks, outcome, status_dir)
     atomic_write_text(out / SUMMARY, json.dumps(summary, indent=1))
-    if unfinished:  # Tune caught the Ctrl-C / SIGTERM and returned early: the rest resumes on the next call
+    if unfinished:  # a Ctrl-C (or SIGTERM, which Tune catches) ended the wave early: the rest resumes next call
         raise KeyboardInterrupt(f"{len(unfinished)} trial(s) unfinished, e.g. {unfinished[0]}")
     return summary
 

@@ -18,7 +18,7 @@ Example (every key but ``envs``, ``methods`` and ``steps`` has a default)::
     distill: {batch_size: 64}        # further distill.* config keys
     finetune_steps: 20000            # 0: no downstream finetuning
     task: reward
-    cpus_per_trial: 1                # torch threads and Ray CPUs of each trial
+    cpus_per_trial: 1                # torch threads of each trial (and its Ray CPUs on Ray)
     retries: 1                       # a failed trial is retried this often, then reported
     out: results/doorkey             # relative to the spec file (or ~/...); default: next to it, named as it
 
@@ -148,7 +148,7 @@ def _check(spec: ExperimentSpec) -> ExperimentSpec:
 
 
 def _check_overrides(spec: ExperimentSpec) -> None:
-    """The presets and ``overrides`` every trial shares, resolved now: a bad value fails here, before any Ray work
+    """The presets and ``overrides`` every trial shares, resolved now: a bad value fails here, before any trial starts
     (a method's or variant's own overrides fail that trial only, reported in the summary)."""
     if not all(isinstance(x, str) for x in [*spec.presets, *spec.overrides]):
         raise ConfigError(f"spec: presets and overrides are lists of names and KEY=VALUE strings, got "

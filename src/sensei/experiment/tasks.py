@@ -57,7 +57,7 @@ class Step:
 
 @dataclass(frozen=True)
 class Task:
-    """One Ray Tune trial: its steps run in order; it starts once every task in ``deps`` is done."""
+    """One trial: its steps run in order; it starts once every task in ``deps`` is done."""
 
     id: str
     kind: str  # shared | explore | finetune
