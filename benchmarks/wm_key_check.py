@@ -12,6 +12,9 @@ it, and prints:
   the real action) gets right: copying the last crop scores 0, so this is how much of the moves it has learnt;
 * ``key_cell``: (symbolic runs) the share of pickups where the posterior's decoded crop, one step before,
   shows the right id in the cell the agent then moves into (does the model see the key it is about to take?);
+* ``key_seen`` / ``chest_seen``: (symbolic runs) of all held-out cells that show the key (the chest), the share
+  the posterior decodes as the key (the chest); a line after the numbers lists the ids the posterior decodes
+  worst, with how often each occurs (is an object missing from the model altogether?);
 * ``vec_at``: the share of samples whose vector decoder says "holding" (p > 0.5) at the pickup step;
 * ``vec_keep``: the share of (sample, step) pairs after the pickup that still say so;
 * ``rsem_keep``: the share of those whose predicted r_sem is above half the real jump (stored r_sem);
@@ -60,11 +63,14 @@ def _prior_rollout(wm: Any, deter: Any, stoch: Any, actions: Any, samples: int) 
     return feats
 
 
-def check(wm: Any, held: list[Any], obs_key: str, ctx: int, after: int, samples: int) -> dict[str, float]:
-    """The open-loop numbers of the module docstring over ``held`` episodes."""
+def check(wm: Any, held: list[Any], obs_key: str, ctx: int, after: int, samples: int,
+          recall_by_id: dict[int, tuple[int, float]] | None = None) -> dict[str, float]:
+    """The open-loop numbers of the module docstring over ``held`` episodes; ``recall_by_id`` (symbolic runs), if
+    given, is filled with every cell id's (occurrences, share the posterior decodes right)."""
     import torch
 
     at, keep, rkeep, held_keep, err_key, err_other, key_cell = [], [], [], [], [], [], []
+    seen: dict[int, list[int]] = {}  # cell id -> [occurrences, decoded right] over the held-out steps
     prior_moved: list[bool] = []
     post_moved: list[bool] = []
     with torch.no_grad():
@@ -90,6 +96,10 @@ def check(wm: Any, held: list[Any], obs_key: str, ctx: int, after: int, samples:
                 changed = (cells[1:] != cells[:-1]) & ~v["is_first"][1:, None].astype(bool)
                 prior_moved += (guess[1:] == cells[1:])[changed].tolist()
                 post_moved += (decoded[1:] == cells[1:])[changed].tolist()
+                for cell_id, count, right in zip(*_id_counts(cells, decoded)):
+                    tally = seen.setdefault(cell_id, [0, 0])
+                    tally[0] += count
+                    tally[1] += right
             for t in (np.flatnonzero(flag[1:] & ~flag[:-1]) + 1).tolist():
                 cell = _cell_moved_into(v, t) if decoded is not None else None
                 if cell is not None:  # the key's cell, one step before the move onto it
@@ -111,10 +121,32 @@ def check(wm: Any, held: list[Any], obs_key: str, ctx: int, after: int, samples:
     def mean(values: list[float]) -> float:
         return float(np.mean(values)) if values else float("nan")
 
+    def recall(cell_id: int) -> float:
+        count, right = seen.get(cell_id, (0, 0))
+        return right / count if count else float("nan")
+
+    from sensei.envs.minihack.nethack import CHEST_GLYPH, GLYPH_TO_CELL, KEY_GLYPH
+
+    if recall_by_id is not None:
+        recall_by_id.update({cell_id: (count, right / count) for cell_id, (count, right) in seen.items()})
     return {"pickups": float(len(at)), "post_moved": mean(post_moved), "prior_moved": mean(prior_moved),
-            "key_cell": mean(key_cell), "vec_at": mean(at), "vec_keep": mean(keep),
+            "key_cell": mean(key_cell), "key_seen": recall(int(GLYPH_TO_CELL[KEY_GLYPH])),
+            "chest_seen": recall(int(GLYPH_TO_CELL[CHEST_GLYPH])), "vec_at": mean(at), "vec_keep": mean(keep),
             "rsem_keep": mean(rkeep), "held_keep": mean(held_keep), "post_err_key": mean(err_key),
             "post_err_other": mean(err_other)}
+
+
+def _id_counts(cells: np.ndarray, decoded: np.ndarray) -> tuple[list[int], list[int], list[int]]:
+    """For every id in ``cells`` (T, cells): the id, how often it occurs, how often ``decoded`` has it there."""
+    ids, counts = np.unique(cells, return_counts=True)
+    right = [int(((cells == i) & (decoded == i)).sum()) for i in ids]
+    return ids.tolist(), counts.tolist(), right
+
+
+def _worst_ids(recall_by_id: dict[int, tuple[int, float]], count: int = 6) -> str:
+    """The ``count`` ids the posterior decodes worst, as ``id: recall (occurrences)``."""
+    worst = sorted(recall_by_id.items(), key=lambda item: item[1][1])[:count]
+    return "worst ids: " + ", ".join(f"{i}: {r:.2f} ({n})" for i, (n, r) in worst)
 
 
 #: MiniHack's moves as (row, col) steps: up, right, down, left (actions 0..3).
@@ -142,8 +174,12 @@ def _pickup_starts(arrays: dict[str, np.ndarray], length: int) -> np.ndarray:
     return starts[(starts >= 0) & (starts <= len(flag) - length)]
 
 
-def _line(label: str, result: dict[str, float]) -> str:
-    return f"{label}: " + " ".join(f"{k} {v:.0f}" if k == "pickups" else f"{k} {v:.3f}" for k, v in result.items())
+def _report(label: str, wm: Any, held: list[Any], obs_key: str, args: argparse.Namespace) -> str:
+    """:func:`check`'s numbers as one line, and for a symbolic model a second one with the worst-decoded ids."""
+    recall_by_id: dict[int, tuple[int, float]] = {}
+    result = check(wm, held, obs_key, args.ctx, args.after, args.samples, recall_by_id)
+    line = f"{label}: " + " ".join(f"{k} {v:.0f}" if k == "pickups" else f"{k} {v:.3f}" for k, v in result.items())
+    return f"{line}\n  {_worst_ids(recall_by_id)}" if recall_by_id else line
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -181,8 +217,7 @@ def main(argv: list[str] | None = None) -> int:
         agent = agent_from(args.run, device="cpu").agent
         obs_key = agent.world_model.obs_key
         held = list(reader.iter_episodes(args.run, (obs_key, *KEYS, "r_sem")))[-args.held:]
-        print(_line(f"{args.run.name} (its own world model)", check(agent.world_model, held, obs_key, args.ctx,
-                                                                    args.after, args.samples)), flush=True)
+        print(_report(f"{args.run.name} (its own world model)", agent.world_model, held, obs_key, args), flush=True)
         return 0
 
     cfg = read_config(args.run / "config.yaml")
@@ -196,7 +231,7 @@ def main(argv: list[str] | None = None) -> int:
     train, held = episodes[:-args.held], episodes[-args.held:]
     if args.load:
         wm.load_state_dict(torch.load(args.load))
-        print(_line(f"{args.load}", check(wm, held, obs_key, args.ctx, args.after, args.samples)), flush=True)
+        print(_report(f"{args.load}", wm, held, obs_key, args), flush=True)
         return 0
     keys = [k for k in (obs_key, *KEYS, "r_sem") if k in train[0].values]
     arrays = {k: np.concatenate([e.values[k] for e in train]) for k in keys}
@@ -224,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
         if update == args.train or (args.eval_every and update % args.eval_every == 0):
             losses = " ".join(f"{k} {float(v.detach()):.3f}" for k, v in parts.items())
             print(f"update {update} ({time.time() - started:.0f} s): {losses}", flush=True)
-            print(_line(f"update {update}", check(wm, held, obs_key, args.ctx, args.after, args.samples)), flush=True)
+            print(_report(f"update {update}", wm, held, obs_key, args), flush=True)
     if args.save:
         torch.save(wm.state_dict(), args.save)
     return 0

@@ -105,3 +105,17 @@ def test_pickup_windows_hold_the_pickup_after_their_first_step():
     flag[12:14] = 0.0  # a new episode at 12 starts without the key: its first held step (14) is a pickup too
     starts = module._pickup_starts({"vector": flag[:, None], "is_first": is_first}, length=4)
     assert sorted(starts.tolist()) == [5, 6, 7, 11, 12, 13]
+
+
+def test_the_key_check_tells_which_ids_the_posterior_decodes_and_which_it_misses():
+    module = _load("wm_key_check")
+    from sensei.envs.minihack.nethack import GLYPH_TO_CELL, KEY_GLYPH
+
+    key = int(GLYPH_TO_CELL[KEY_GLYPH])
+    held = [_episode(60, 25)]
+    held[0].values["cells"][10:20, 0, 1] = key  # the key in view for 10 steps; the model decodes id 0 everywhere
+    recall: dict[int, tuple[int, float]] = {}
+    result = module.check(_CountingModel(), held, "cells", ctx=1, after=10, samples=4, recall_by_id=recall)
+    assert result["key_seen"] == 0.0 and np.isnan(result["chest_seen"])  # no chest in these crops
+    assert recall == {0: (60 * 25 - 10, 1.0), key: (10, 0.0)}  # every held-out cell: (occurrences, recall)
+    assert module._worst_ids(recall).startswith(f"worst ids: {key}: 0.00 (10), 0: 1.00")
