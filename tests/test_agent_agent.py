@@ -104,6 +104,19 @@ def test_world_model_loss_decreases_on_a_fixed_batch():
     assert losses[-1] < 0.9 * losses[0]
 
 
+def test_a_head_fit_is_zero_for_a_constant_head_even_up_to_rounding():
+    from sensei.agent.world_model import _correlation
+
+    target = torch.linspace(-1.0, 2.0, 96)
+    assert float(_correlation(2.0 * target + 1.0, target)) == pytest.approx(1.0)
+    assert float(_correlation(-target, target)) == pytest.approx(-1.0)
+    assert float(_correlation(torch.zeros(96), target)) == 0.0
+    # a zero-initialised head decodes to 0 up to float error: its "fit" is no fit, not the noise's correlation
+    rounding = torch.zeros(96) + 1e-8 * target
+    assert float(_correlation(rounding, target)) == 0.0
+    assert float(_correlation(target, torch.full((96,), 3.0))) == 0.0
+
+
 def test_act_returns_one_hot_and_resets_state_on_first():
     agent = make_agent("sensei")
     state = agent.initial_state(5)

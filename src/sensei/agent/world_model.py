@@ -107,10 +107,13 @@ class RSSM(nn.Module):
 
 
 def _correlation(pred: Tensor, target: Tensor) -> Tensor:
-    """Pearson correlation of two flat tensors; 0 where either is constant."""
+    """Pearson correlation of two flat tensors; 0 where either is constant, up to rounding: a spread below
+    1e-5 (a zero-initialised head's decoded twohot, equal up to float error) tells nothing apart, and its
+    correlation would be that of the rounding noise (eager and compiled code round differently)."""
     pred, target = pred.float() - pred.float().mean(), target.float() - target.float().mean()
-    denom = (pred.pow(2).sum() * target.pow(2).sum()).sqrt()
-    return torch.where(denom > 0, (pred * target).sum() / denom.clamp_min(1e-12), torch.zeros(()))
+    pred_ss, target_ss = pred.pow(2).sum(), target.pow(2).sum()
+    spread = (pred_ss > 1e-10 * len(pred)) & (target_ss > 1e-10 * len(target))
+    return torch.where(spread, (pred * target).sum() / (pred_ss * target_ss).sqrt().clamp_min(1e-12), torch.zeros(()))
 
 
 class WorldModel(nn.Module):
