@@ -19,7 +19,14 @@ pytest.importorskip("minigrid")
 import sensei  # noqa: E402
 from sensei.agent import Agent  # noqa: E402
 from sensei.agent.agent import imagination_starts  # noqa: E402
-from sensei.agent.nets import CellDecoder, CellEncoder  # noqa: E402
+from sensei.agent.nets import (  # noqa: E402
+    CellConvDecoder,
+    CellConvEncoder,
+    CellDecoder,
+    CellEncoder,
+    ConvDecoder,
+    ConvEncoder,
+)
 from sensei.cli import main  # noqa: E402
 from sensei.config import load_config  # noqa: E402
 from sensei.envs.base import check_contract, draw_cells, make_env  # noqa: E402
@@ -109,6 +116,34 @@ def test_cell_decoder_gives_a_categorical_per_cell_whose_loss_falls_when_trained
     assert losses[-1] < 0.5 * losses[0]
 
 
+def test_the_conv_cell_net_shares_its_filters_across_cells_and_learns_the_crop():
+    # agent.cell_net = conv: the crop as one-hot channels through 3x3 convolutions, in and out.
+    torch.manual_seed(0)
+    encoder = CellConvEncoder(rows=5, cols=5, vocab=31, depth=8)
+    decoder = CellConvDecoder(inp=encoder.out_dim, rows=5, cols=5, vocab=31, depth=8)
+    assert encoder.out_dim == 8 * 25 and encoder.net[0].weight.shape == (8, 31, 3, 3)  # one filter bank
+    cells = torch.randint(0, 30, (6, 5, 5))
+    cells[0, 0, 0] = cells[1, 4, 4] = 30  # id 30 in two crops, in opposite corners
+    assert decoder(encoder(cells)).shape == (6, 25, 31)
+    encoder(cells).sum().backward()  # both places train id 30's one input channel of the shared filters
+    assert encoder.net[0].weight.grad[:, 30].abs().sum() > 0
+    grads = []
+    for crop in (cells[:1], cells[1:2]):  # each of the two crops alone reaches that same channel
+        encoder.zero_grad()
+        encoder(crop).sum().backward()
+        grads.append(encoder.net[0].weight.grad[:, 30].abs().sum().item())
+    assert min(grads) > 0
+    opt = torch.optim.Adam([*encoder.parameters(), *decoder.parameters()], lr=1e-2)
+    losses = []
+    for _ in range(60):
+        loss = torch.nn.functional.cross_entropy(decoder(encoder(cells)).flatten(0, 1), cells.flatten())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[0] == pytest.approx(np.log(31), rel=0.15) and losses[-1] < 0.5 * losses[0]
+
+
 def _symbolic_agent(overrides=()):
     env = make_env(MINIGRID, obs="symbolic")
     cfg = load_config("debug", [f"env.id={MINIGRID}", "env.obs=symbolic", "behavior.name=p2e",
@@ -128,10 +163,13 @@ def _batch(env, B=3, T=8, seed=0):
             "is_terminal": torch.zeros(B, T, dtype=torch.bool)}
 
 
-def test_a_symbolic_world_model_reads_and_reconstructs_cells_not_pixels():
-    agent, env = _symbolic_agent()
+@pytest.mark.parametrize("cell_net", ["mlp", "conv"])
+def test_a_symbolic_world_model_reads_and_reconstructs_cells_not_pixels(cell_net):
+    agent, env = _symbolic_agent([f"agent.cell_net={cell_net}"])
     wm = agent.world_model
-    assert wm.obs_key == "cells" and not any("conv" in type(m).__name__.lower() for m in wm.modules())
+    assert wm.obs_key == "cells" and not any(isinstance(m, (ConvEncoder, ConvDecoder)) for m in wm.modules())
+    assert isinstance(wm.encoder, CellConvEncoder if cell_net == "conv" else CellEncoder)
+    assert isinstance(wm.decoder, CellConvDecoder if cell_net == "conv" else CellDecoder)
     batch = _batch(env)
     _, parts, _ = wm.loss(agent._prepare(batch))
     assert "cells" in parts and "image" not in parts

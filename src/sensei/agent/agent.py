@@ -112,8 +112,8 @@ class Agent:
         vector_dim = int(np.prod(vector_space.shape)) if vector_space is not None else 0
         vector_binary = bool(vector_space is not None and np.all(vector_space.low >= 0)
                              and np.all(vector_space.high <= 1))
-        cell_space = obs_space.spaces.get("cells")  # symbolic observations: (cells, vocabulary size)
-        cells = (int(np.prod(cell_space.shape)), int(np.max(cell_space.high)) + 1) if cell_space is not None else None
+        cell_space = obs_space.spaces.get("cells")  # symbolic observations: (rows, cols, vocabulary size)
+        cells = (*cell_space.shape, int(np.max(cell_space.high)) + 1) if cell_space is not None else None
         spec, sources = behavior_spec(behavior_cfg.name), reward_sources(behavior_cfg)
         heads = {"reward": reward_head_gradient(behavior_cfg)}
         if spec.needs_motif:

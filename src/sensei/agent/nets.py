@@ -251,6 +251,43 @@ class CellDecoder(nn.Module):
         return self.mlp(feat).unflatten(-1, (self.cells, self.vocab))
 
 
+class CellConvEncoder(nn.Module):
+    """Symbolic cells ``(N, rows, cols)`` -> flat features: the crop as ``vocab`` one-hot channels, then two
+    3x3 convolutions (``depth`` channels, padding 1, ChannelNorm, SiLU), flattened.
+
+    Unlike :class:`CellEncoder`'s weight rows per (cell, id), a filter is shared by every cell: an object
+    learnt where it stood in one crop is read wherever it stands in a new one (measured on KeyChest:
+    benchmarks/README.md "Does the world model see the key at all?").
+    """
+
+    def __init__(self, rows: int, cols: int, vocab: int, depth: int):
+        super().__init__()
+        self.shape, self.vocab = (rows, cols), vocab
+        self.net = nn.Sequential(nn.Conv2d(vocab, depth, 3, 1, 1, bias=False), ChannelNorm(depth), nn.SiLU(),
+                                 nn.Conv2d(depth, depth, 3, 1, 1, bias=False), ChannelNorm(depth), nn.SiLU())
+        self.out_dim = depth * rows * cols
+
+    def forward(self, cells: Tensor) -> Tensor:
+        onehot = F.one_hot(cells.reshape(-1, *self.shape).long(), self.vocab).permute(0, 3, 1, 2)
+        return self.net(onehot.to(compute_dtype(self.net[0].weight))).flatten(1)
+
+
+class CellConvDecoder(nn.Module):
+    """Features -> logits ``(N, cells, vocab)``: a linear layer to ``depth`` channels per cell, a 3x3
+    convolution (ChannelNorm, SiLU) and a 1x1 convolution to the ``vocab`` logits, shared by every cell."""
+
+    def __init__(self, inp: int, rows: int, cols: int, vocab: int, depth: int):
+        super().__init__()
+        self.shape, self.vocab, self.depth = (rows, cols), vocab, depth
+        self.linear = nn.Linear(inp, depth * rows * cols)
+        self.net = nn.Sequential(ChannelNorm(depth), nn.SiLU(), nn.Conv2d(depth, depth, 3, 1, 1, bias=False),
+                                 ChannelNorm(depth), nn.SiLU(), nn.Conv2d(depth, vocab, 1))
+
+    def forward(self, feat: Tensor) -> Tensor:
+        x = self.net(self.linear(feat).view(-1, self.depth, *self.shape))  # (N, vocab, rows, cols)
+        return x.flatten(2).transpose(1, 2)  # (N, rows * cols, vocab)
+
+
 def lerp_params_(target: nn.Module, source: nn.Module, fraction: float) -> None:
     """target <- (1 - fraction) * target + fraction * source, for the slow critic (EMA)."""
     with torch.no_grad():

@@ -18,7 +18,17 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from sensei.agent.distributions import TwoHot, categorical_kl, sample_index, sample_onehot, symlog, unimix_probs
-from sensei.agent.nets import MLP, CellDecoder, CellEncoder, ConvDecoder, ConvEncoder, LatentFeat, LayerNormGRUCell
+from sensei.agent.nets import (
+    MLP,
+    CellConvDecoder,
+    CellConvEncoder,
+    CellDecoder,
+    CellEncoder,
+    ConvDecoder,
+    ConvEncoder,
+    LatentFeat,
+    LayerNormGRUCell,
+)
 from sensei.config import AgentConfig
 
 
@@ -119,31 +129,40 @@ def _correlation(pred: Tensor, target: Tensor) -> Tensor:
 class WorldModel(nn.Module):
     """Encoder, RSSM, image (or cells) and vector decoders, continue head and named twohot scalar heads.
 
-    ``cells`` = (number of cells, vocabulary size) makes the model symbolic: it reads ``cells`` instead
-    of ``image``. ``heads`` maps a head name to whether its gradient reaches the representation
-    (False: it is trained on stop-gradient features, as the paper does for rewards and
-    r_sem during task-free exploration).
+    ``cells`` = (rows, cols, vocabulary size) makes the model symbolic: it reads ``cells`` instead of
+    ``image``, through ``cfg.cell_net``'s encoder and decoder. ``heads`` maps a head name to whether its
+    gradient reaches the representation (False: it is trained on stop-gradient features, as the paper does
+    for rewards and r_sem during task-free exploration).
     """
 
     def __init__(self, action_dim: int, cfg: AgentConfig, heads: dict[str, bool], vector_dim: int = 0,
-                 vector_binary: bool = True, cells: tuple[int, int] | None = None):
+                 vector_binary: bool = True, cells: tuple[int, int, int] | None = None):
         super().__init__()
         self.cfg = cfg
         self.head_grads = dict(heads)
         self.vector_dim, self.vector_binary = vector_dim, vector_binary
         #: What the model reads and reconstructs: "image" (pixels) or "cells" (symbolic).
         self.obs_key = "cells" if cells is not None else "image"
-        self.encoder: nn.Module = (CellEncoder(cells[0], cells[1], cfg.units, cfg.layers) if cells is not None
-                                   else ConvEncoder(cfg.cnn_depth, cfg.channels_last))
+        self.encoder: nn.Module
+        if cells is None:
+            self.encoder = ConvEncoder(cfg.cnn_depth, cfg.channels_last)
+        elif cfg.cell_net == "conv":
+            self.encoder = CellConvEncoder(*cells, cfg.cnn_depth)
+        else:
+            self.encoder = CellEncoder(cells[0] * cells[1], cells[2], cfg.units, cfg.layers)
         embed_dim = self.encoder.out_dim
         if vector_dim:
             self.vector_encoder = MLP(vector_dim, cfg.units, cfg.layers)
             embed_dim += cfg.units
         self.rssm = RSSM(embed_dim, action_dim, cfg)
         self.feat_dim = cfg.deter + cfg.stoch * cfg.classes
-        self.decoder: nn.Module = (
-            CellDecoder(self.feat_dim, cells[0], cells[1], cfg.units, cfg.layers) if cells is not None
-            else ConvDecoder(self.feat_dim, cfg.cnn_depth, cfg.channels_last))
+        self.decoder: nn.Module
+        if cells is None:
+            self.decoder = ConvDecoder(self.feat_dim, cfg.cnn_depth, cfg.channels_last)
+        elif cfg.cell_net == "conv":
+            self.decoder = CellConvDecoder(self.feat_dim, *cells, cfg.cnn_depth)
+        else:
+            self.decoder = CellDecoder(self.feat_dim, cells[0] * cells[1], cells[2], cfg.units, cfg.layers)
         if vector_dim:
             self.vector_decoder = MLP(self.feat_dim, cfg.units, cfg.layers, vector_dim)
         self.cont_head = MLP(self.feat_dim, cfg.units, cfg.layers, 1)

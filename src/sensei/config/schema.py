@@ -64,6 +64,10 @@ class AgentConfig:
         None, "channels of the first conv layer, doubled per layer (null: from agent.size)", bounds=COUNT)
     stoch: int = setting(32, "categorical latents of the RSSM's stochastic state", bounds=COUNT)
     classes: int = setting(32, "classes per categorical latent", bounds=COUNT)
+    cell_net: Literal["mlp", "conv"] = setting(
+        "mlp", "symbolic observations: mlp = each cell one-hot into an MLP, a categorical per cell out (DreamerV3's "
+        "discrete inputs); conv = the crop as one-hot channels through 3x3 convolutions of agent.cnn_depth "
+        "channels, in and out (filters shared by every cell)")
     unimix: float = setting(0.01, "share of uniform mixed into every categorical (DreamerV3: 1%)", bounds="[0, 1)")
     bins: int = setting(255, "bins of the twohot reward and value heads", bounds=">= 2")
     free_nats: float = setting(1.0, "KL below this many nats is not penalised", bounds=NONNEG)
