@@ -33,7 +33,9 @@ Two uses::
 The second trains a fresh world model of RUN's config (plus the overrides) on RUN's stored episodes but the
 held-out ones, world-model loss only (no ensemble, no policy: a cheap screen of world-model levers on fixed
 data), and checks it every ``--eval-every`` updates; ``--pickup-frac F`` makes a share F of each batch's
-sequences hold a key pickup (is the pickup unlearnt because it is rare?). Needs a run of a MiniHack key env
+sequences hold a key pickup (is the pickup unlearnt because it is rare?); ``--on-train N`` checks the first N
+training episodes as well (a model that has memorised its episodes scores far higher there than on the held-out
+ones). Needs a run of a MiniHack key env
 with ``vector`` stored; the r_sem numbers need ``r_sem`` too (a ``motif`` or ``sensei`` run), else they read
 nan.
 """
@@ -196,6 +198,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="with --train: this share of each batch's sequences contain a key pickup (a rarity test)")
     parser.add_argument("--save", type=Path, help="with --train: write the trained world model's weights here")
     parser.add_argument("--load", type=Path, help="check world-model weights --save wrote (with the same --set)")
+    parser.add_argument("--on-train", type=int, default=0, metavar="N",
+                        help="with --train / --load: check on the first N training episodes too (memorised or read?)")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
@@ -232,6 +236,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.load:
         wm.load_state_dict(torch.load(args.load))
         print(_report(f"{args.load}", wm, held, obs_key, args), flush=True)
+        if args.on_train:
+            print(_report(f"{args.load} on {args.on_train} training episodes", wm, train[:args.on_train], obs_key,
+                          args), flush=True)
         return 0
     keys = [k for k in (obs_key, *KEYS, "r_sem") if k in train[0].values]
     arrays = {k: np.concatenate([e.values[k] for e in train]) for k in keys}
@@ -260,6 +267,9 @@ def main(argv: list[str] | None = None) -> int:
             losses = " ".join(f"{k} {float(v.detach()):.3f}" for k, v in parts.items())
             print(f"update {update} ({time.time() - started:.0f} s): {losses}", flush=True)
             print(_report(f"update {update}", wm, held, obs_key, args), flush=True)
+            if args.on_train:
+                print(_report(f"update {update}, {args.on_train} training episodes", wm, train[:args.on_train],
+                              obs_key, args), flush=True)
     if args.save:
         torch.save(wm.state_dict(), args.save)
     return 0

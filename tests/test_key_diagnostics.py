@@ -119,3 +119,4 @@ def test_the_key_check_tells_which_ids_the_posterior_decodes_and_which_it_misses
     assert result["key_seen"] == 0.0 and np.isnan(result["chest_seen"])  # no chest in these crops
     assert recall == {0: (60 * 25 - 10, 1.0), key: (10, 0.0)}  # every held-out cell: (occurrences, recall)
     assert module._worst_ids(recall).startswith(f"worst ids: {key}: 0.00 (10), 0: 1.00")
+
