@@ -1,0 +1,24 @@
+# Gate c's world-model lever on one seed (issue 31), session 15: the conv cell net and the world model's learning
+# rate at 1e-3 together, the best pair of the offline screens (benchmarks/README.md "Does the world model see the
+# key at all?": held-out key recall 0.32 at 3000 updates against 0 at the preset). Only the exploration trial
+# takes the lever (a variant): the shared stages are the preset's, as in keychest-evidence-gate.yaml, so seed 0's
+# R_psi follows the oracle's order as it did there. `random` acting reads no agent setting, so its numbers come
+# from `benchmarks/random_reach.py --motif` on this seed's R_psi (no world model to train), not from a trial.
+# A lever screen, not the gate: the gate needs 3 seeds.
+#   sensei experiment reports/cpu-reproduction/keychest-evidence-lever-conv.yaml     # resumes; skips finished trials
+envs: [minihack:KeyChest]
+methods: [motif]
+seeds: [0]
+steps: 64500
+presets: [keychest, cpu-evidence]
+overrides: []
+variants: {conv-lr1e-3: [agent.cell_net=conv, agent.model_lr=0.001]}
+collect_steps: 5000
+annotator: oracle
+pairs: 2000
+distill_epochs: 10
+finetune_steps: 0
+task: reward
+cpus_per_trial: 1            # one core: the other is the test suite's and the checks'
+retries: 1
+out: ~/sensei-runs/evidence/lever-conv   # outside the checkout
