@@ -6,7 +6,13 @@ interactions are those of this loop, at a fraction of the cost (no model, no rep
 ``make_env(seed=...)`` run for ``--steps`` env steps, episodes counted as they end (as in a run's
 ``episodes.jsonl``).
 
+With ``--motif DIR`` (one R_psi folder per seed) it also scores every frame it visits, reset frames included,
+with that seed's R_psi and prints their mean per step standardised by the R_psi's training-set statistics: the
+``r_psi.mean_standardized`` of a ``random`` trial's summary, the number gate c compares (issue 31), without the
+trial's world model. The env and action seeds are not a trial's, so it is the same acting, not the same steps.
+
     python benchmarks/random_reach.py minihack:KeyRoom-S15 --steps 64500 --seeds 0 1 2
+    python benchmarks/random_reach.py minihack:KeyChest --seeds 0 --motif SHARED-s0/motif
 """
 
 from __future__ import annotations
@@ -15,18 +21,58 @@ import argparse
 import sys
 import time
 
+import numpy as np
 
-def random_run(env_id: str, seed: int, steps: int, obs: str) -> dict:
-    """One seed: uniform random actions for ``steps`` env steps; episodes with each interaction."""
+
+class Scorer:
+    """R_psi's running mean over the frames it is given, scored in batches (as a run's summary scores them)."""
+
+    def __init__(self, motif_dir: str, batch: int = 1024) -> None:
+        from sensei.motif.model import load_reward_model
+
+        self.model = load_reward_model(motif_dir, device="cpu")
+        self.view = self.model.metadata.get("train_view", "main")
+        self.batch, self.frames, self.vectors = batch, [], []
+        self.total, self.count = 0.0, 0
+
+    def add(self, obs: dict, info: dict) -> None:
+        self.frames.append(info["frames"][self.view])
+        self.vectors.append(obs.get("vector"))
+        if len(self.frames) >= self.batch:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self.frames:
+            return
+        vector = None if self.vectors[0] is None else np.stack(self.vectors)
+        scores = self.model.score(np.stack(self.frames), vector, normalize=False).astype(np.float64)
+        self.total, self.count = self.total + float(scores.sum()), self.count + len(scores)
+        self.frames, self.vectors = [], []
+
+    def result(self) -> dict:
+        self.flush()
+        mean = self.total / max(self.count, 1)
+        scale = max(float(self.model.stats.std), 1e-8)
+        return {"mean": mean, "frames": self.count, "mean_standardized": (mean - float(self.model.stats.mean)) / scale}
+
+
+def random_run(env_id: str, seed: int, steps: int, obs: str, motif_dir: str | None = None) -> dict:
+    """One seed: uniform random actions for ``steps`` env steps; episodes with each interaction (and, with
+    ``motif_dir``, R_psi's mean over the frames visited)."""
     from sensei.envs.base import make_env
 
     env = make_env(env_id, seed=seed, obs=obs)
     env.action_space.seed(seed)
-    env.reset(seed=seed)
+    scorer = Scorer(motif_dir) if motif_dir else None
+    first, info = env.reset(seed=seed)
+    if scorer:
+        scorer.add(first, info)
     episodes, with_event, events = 0, {}, {}
     seen: set[str] = set()
     for _ in range(steps):
-        _, _, terminated, truncated, info = env.step(env.action_space.sample())
+        next_obs, _, terminated, truncated, info = env.step(env.action_space.sample())
+        if scorer:
+            scorer.add(next_obs, info)
         for name, happened in info.get("interactions", {}).items():
             with_event.setdefault(name, 0)
             events.setdefault(name, 0)
@@ -38,9 +84,14 @@ def random_run(env_id: str, seed: int, steps: int, obs: str) -> dict:
             for name in seen:
                 with_event[name] += 1
             seen = set()
-            env.reset()
+            first, info = env.reset()
+            if scorer:
+                scorer.add(first, info)
     env.close()
-    return {"episodes": episodes, "with_event": with_event, "events": events}
+    out = {"episodes": episodes, "with_event": with_event, "events": events}
+    if scorer:
+        out["r_psi"] = scorer.result()
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -49,15 +100,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=64500, help="env steps per seed (the evidence runs: 64500)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--obs", default="pixels")
+    parser.add_argument("--motif", nargs="+", default=None, metavar="DIR",
+                        help="one R_psi folder per seed (in --seeds' order): also R_psi's mean over the frames")
     args = parser.parse_args(argv)
+    if args.motif and len(args.motif) != len(args.seeds):
+        parser.error(f"--motif needs one R_psi folder per seed: {len(args.seeds)} seeds, {len(args.motif)} folders")
     per = 1000.0 / args.steps
-    for seed in args.seeds:
+    for k, seed in enumerate(args.seeds):
         start = time.perf_counter()
-        run = random_run(args.env, seed, args.steps, args.obs)
+        run = random_run(args.env, seed, args.steps, args.obs, args.motif[k] if args.motif else None)
         cells = ", ".join(f"{name} {count} ({count * per:.3f}/1k steps; {run['events'][name]} events)"
                           for name, count in sorted(run["with_event"].items()))
         print(f"{args.env} seed {seed}: {run['episodes']} episodes in {args.steps} steps "
               f"({time.perf_counter() - start:.0f} s); episodes with {cells}", flush=True)
+        if "r_psi" in run:
+            r = run["r_psi"]
+            print(f"  R_psi over {r['frames']} frames: mean {r['mean']:.3f}, "
+                  f"standardised {r['mean_standardized']:+.3f}", flush=True)
     return 0
 
 

@@ -120,3 +120,44 @@ def test_the_key_check_tells_which_ids_the_posterior_decodes_and_which_it_misses
     assert recall == {0: (60 * 25 - 10, 1.0), key: (10, 0.0)}  # every held-out cell: (occurrences, recall)
     assert module._worst_ids(recall).startswith(f"worst ids: {key}: 0.00 (10), 0: 1.00")
 
+
+
+class _MeanPixelModel:
+    """An R_psi stand-in: a frame's score is its mean pixel value; training-set mean 10, std 2."""
+
+    metadata = {"train_view": "main"}
+    stats = SimpleNamespace(mean=10.0, std=2.0)
+
+    def __init__(self):
+        self.calls = []
+
+    def score(self, frames, vector, normalize=True):
+        assert not normalize and vector is not None and len(vector) == len(frames)
+        self.calls.append(len(frames))
+        return frames.reshape(len(frames), -1).mean(axis=1).astype(np.float32)
+
+
+def test_random_reach_scores_every_visited_frame_with_the_seeds_r_psi(monkeypatch):
+    reach = _load("random_reach")
+    model = _MeanPixelModel()
+    seen, real = [], reach.Scorer
+
+    def scorer(motif_dir):
+        made = real.__new__(real)
+        made.model, made.view, made.batch, made.frames, made.vectors = model, "main", 7, [], []
+        made.total, made.count = 0.0, 0
+        original = made.add
+
+        def add(obs, info):
+            seen.append(float(info["frames"]["main"].mean()))
+            original(obs, info)
+        made.add = add
+        return made
+
+    monkeypatch.setattr(reach, "Scorer", scorer)
+    run = reach.random_run("minigrid:Empty-5x5", seed=0, steps=30, obs="pixels", motif_dir="R_PSI")
+    assert run["r_psi"]["frames"] == len(seen) == 30 + 1 + run["episodes"]  # every step, every reset frame
+    assert sum(model.calls) == len(seen) and max(model.calls) == 7  # batched, the rest flushed at the end
+    mean = float(np.mean(seen))
+    assert np.isclose(run["r_psi"]["mean"], mean) and np.isclose(run["r_psi"]["mean_standardized"], (mean - 10) / 2)
+    assert "r_psi" not in reach.random_run("minigrid:Empty-5x5", seed=0, steps=5, obs="pixels")
