@@ -146,3 +146,44 @@ def test_add_step_key_rewrites_one_chunk(tmp_path):
     assert reader.read_chunk(tmp_path, name, keys=("r_sem",)).values["r_sem"].tolist() == [0, 1, 2, 3, 4]
     with pytest.raises(ValueError, match="3 values for the 5 steps"):
         reader.add_step_key(tmp_path, name, "r_sem", np.zeros(3))
+
+
+def _vector_changes(batch):
+    """Per sequence: does the vector change between two of its steps (a step that is not the sequence's first)?"""
+    vec = batch["vector"][..., 0]
+    return np.any(vec[:, 1:] != vec[:, :-1], axis=1)
+
+
+def test_event_frac_puts_that_share_of_sequences_around_a_vector_change_and_zero_keeps_uniform(tmp_path):
+    def fill(replay):
+        for episode in range(4):  # _step's vector turns on at t = 6: one change per 40-step episode
+            for t in range(40):
+                replay.add("s0", _step(t, episode, first=t == 0, last=t == 39))
+        return replay
+
+    uniform = fill(Replay(tmp_path / "u", ReplayConfig(chunk=1000), seed=5))
+    default = fill(Replay(tmp_path / "d", ReplayConfig(chunk=1000, event_frac=0.0), seed=5))
+    a, b = uniform.sample(64, 8), default.sample(64, 8)
+    assert all(np.array_equal(a[k], b[k]) for k in a)  # 0 is the uniform sampler, draw for draw
+    assert uniform.sample(256, 8)["vector"].size and _vector_changes(uniform.sample(256, 8)).mean() < 0.35
+    assert [int(e) for e in uniform._streams["s0"].events()] == [6, 46, 86, 126]  # not the episode starts (t=0)
+
+    hot = fill(Replay(tmp_path / "h", ReplayConfig(chunk=1000, event_frac=0.5), seed=5))
+    batch = hot.sample(64, 8)
+    changes = _vector_changes(batch)
+    assert changes[:32].all()  # the first half: around an event, never at the fresh first step
+    assert batch["is_first"][:, 0].all()
+    steps = batch["image"][:, :, 0, 0, 0].astype(int)
+    # still consecutive replay steps (across an episode's end as uniform sequences may be)
+    assert ((np.diff(steps, axis=1) == 1) | ((steps[:, 1:] == 0) & batch["is_first"][:, 1:])).all()
+    assert _vector_changes({"vector": batch["vector"][32:]}).mean() < 0.6  # the rest stays uniform
+
+
+def test_event_frac_without_events_samples_uniformly(tmp_path):
+    replay = Replay(tmp_path, ReplayConfig(chunk=1000, event_frac=1.0), seed=1)
+    for t in range(30):
+        step = _step(t, 1, first=t == 0)
+        step["vector"] = np.zeros(1, np.float32)
+        replay.add("s0", step)
+    assert len(replay._streams["s0"].events()) == 0
+    assert replay.sample(4, 10)["image"].shape == (4, 10, 64, 64, 3)

@@ -191,6 +191,11 @@ class ReplayConfig:
     capacity: int | None = setting(None, "steps kept for sampling; None keeps everything", bounds=COUNT)
     chunk: int = setting(256, "steps per file written to disk", bounds=COUNT)
     frame_every: int = setting(1, "keep the high-resolution annotation frames of every k-th step", bounds=COUNT)
+    # Off in DreamerV3 and the paper (uniform sequences). A lever for rare events at small budgets: KeyChest's
+    # pickup is ~0.1% of the steps, and a world model trained on uniform batches does not learn it in 4000 updates.
+    event_frac: float = setting(
+        0.0, "share of each batch's sequences holding a step where the vector observation changed (0: uniform)",
+        bounds="[0, 1]")
 
 
 @dataclass

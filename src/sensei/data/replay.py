@@ -35,6 +35,27 @@ class _Stream:
         self.arrays: dict[str, np.ndarray] = {}
         self.start = 0  # steps before ``start`` were evicted (capacity)
         self.size = 0
+        self._events: list[np.ndarray] = []  # indices of steps whose ``vector`` differs from the step before
+
+    def events(self) -> np.ndarray:
+        """Indices (into ``arrays``) of the kept steps where the ``vector`` observation changed within an episode
+        (e.g. a key picked up): what ``replay.event_frac`` samples around."""
+        if not self._events:
+            return np.zeros(0, np.int64)
+        if len(self._events) > 1:
+            self._events = [np.concatenate(self._events)]
+        found = self._events[0]
+        return found[found >= self.start]
+
+    def _find_events(self, begin: int, n: int) -> None:
+        if "vector" not in self.arrays or begin + n < 2:
+            return
+        lo = max(begin, 1)
+        vector, first = self.arrays["vector"], self.arrays["is_first"]
+        changed = np.any(vector[lo: begin + n] != vector[lo - 1: begin + n - 1], axis=tuple(range(1, vector.ndim)))
+        changed &= ~first[lo: begin + n].astype(bool)
+        if changed.any():
+            self._events.append(lo + np.flatnonzero(changed))
 
     def extend(self, data: dict[str, np.ndarray]) -> None:
         n = len(data["is_first"])
@@ -51,6 +72,7 @@ class _Stream:
                 self.arrays[k] = grown
         for k, v in data.items():
             self.arrays[k][self.size: self.size + n] = v
+        self._find_events(self.size, n)
         self.size += n
 
     def __len__(self) -> int:
@@ -148,7 +170,9 @@ class Replay:
         return any(len(s) >= length for s in self._streams.values())
 
     def sample(self, batch_size: int, length: int) -> dict[str, np.ndarray]:
-        """``batch_size`` sequences of ``length`` consecutive steps, uniformly over start steps."""
+        """``batch_size`` sequences of ``length`` consecutive steps, uniformly over start steps; with
+        ``replay.event_frac`` > 0 that share of them holds a step where ``vector`` changed (an event drawn
+        uniformly, at a uniform place after the sequence's first step), while there are such events."""
         streams = [s for s in self._streams.values() if len(s) >= length]
         if not streams:
             raise ValueError(f"no stream holds {length} steps yet ({len(self)} steps stored)")
@@ -158,15 +182,31 @@ class Replay:
         # SENSEI replay does, and the task behaviour needs none.
         keys = set.intersection(*(set(s.arrays) for s in streams))
         batch = {k: [] for k in keys}
-        for idx in which:
-            stream = streams[idx]
-            start = stream.start + int(self.rng.integers(0, len(stream) - length + 1))
+        starts = [streams[idx].start + int(self.rng.integers(0, len(streams[idx]) - length + 1)) for idx in which]
+        picked = [streams[idx] for idx in which]
+        if self.cfg.event_frac > 0:
+            self._event_starts(streams, picked, starts, length)
+        for stream, start in zip(picked, starts):
             for k in keys:
                 batch[k].append(stream.arrays[k][start: start + length])
         out = {k: np.stack(v) for k, v in batch.items()}
         # A sequence's first step starts fresh: the world model has no state from before it.
         out["is_first"][:, 0] = True
         return out
+
+    def _event_starts(self, streams: list[_Stream], picked: list[_Stream], starts: list[int], length: int) -> None:
+        """Replace the first ``round(event_frac * batch)`` uniform sequences by ones around an event (in place)."""
+        events = [(stream, stream.events()) for stream in streams]
+        counts = np.array([len(e) for _, e in events], dtype=np.float64)
+        hot = min(int(round(self.cfg.event_frac * len(starts))), len(starts))
+        if not counts.sum() or not hot or length < 2:
+            return
+        for i in range(hot):
+            stream, found = events[int(self.rng.choice(len(events), p=counts / counts.sum()))]
+            event = int(found[self.rng.integers(0, len(found))])
+            at = int(self.rng.integers(1, length))  # the event's place in the sequence: never its (fresh) first step
+            picked[i] = stream
+            starts[i] = min(max(event - at, stream.start), stream.size - length)
 
     def state(self) -> dict[str, Any]:
         """Sampling RNG state and the number of chunks each own stream has written, for checkpoints
