@@ -5,6 +5,10 @@
 # R_psi follows the oracle's order as it did there. `random` acting reads no agent setting, so its numbers come
 # from `benchmarks/random_reach.py --motif` on this seed's R_psi (no world model to train), not from a trial.
 # A lever screen, not the gate: the gate needs 3 seeds.
+# Variants added in session 15 after the first one finished (run from a worktree at the commit that adds these lines, whose only difference under
+# the first variant is the new key, off there): a quarter of each batch's sequences around a change of the
+# vector observation (`replay.event_frac`: the key pickup, ~0.1% of the steps; offline, with the conv net at lr
+# 1e-3, it let the prior predict held-out pickups), alone and with the exploration policy's entropy bonus x10.
 #   sensei experiment reports/cpu-reproduction/keychest-evidence-lever-conv.yaml     # resumes; skips finished trials
 envs: [minihack:KeyChest]
 methods: [motif]
@@ -12,13 +16,16 @@ seeds: [0]
 steps: 64500
 presets: [keychest, cpu-evidence]
 overrides: []
-variants: {conv-lr1e-3: [agent.cell_net=conv, agent.model_lr=0.001]}
+variants:
+  conv-lr1e-3: [agent.cell_net=conv, agent.model_lr=0.001]
+  conv-lr1e-3-ev25: [agent.cell_net=conv, agent.model_lr=0.001, replay.event_frac=0.25]
+  conv-lr1e-3-ev25-ent3e-3: [agent.cell_net=conv, agent.model_lr=0.001, replay.event_frac=0.25, behavior.entropy=0.003]
 collect_steps: 5000
 annotator: oracle
 pairs: 2000
 distill_epochs: 10
 finetune_steps: 0
 task: reward
-cpus_per_trial: 1            # one core: the other is the test suite's and the checks'
+cpus_per_trial: 1            # one core each: the first variant beside the suite, the other two side by side
 retries: 1
 out: ~/sensei-runs/evidence/lever-conv   # outside the checkout
