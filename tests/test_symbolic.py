@@ -214,6 +214,7 @@ def test_the_evidence_preset_is_symbolic_with_fewer_starts_and_smaller_latents()
     assert (cfg.agent.stoch, cfg.agent.classes) == (16, 16) and cfg.agent.precision == "auto"
     assert (cfg.agent.batch_size, cfg.agent.batch_length, cfg.agent.train_ratio) == (64, 32, 128)
     assert (cfg.agent.actor_lr, cfg.agent.critic_lr, cfg.run.eval_actions) == (1e-4, 1e-4, "sample")
+    assert cfg.agent.model_lr == 1e-3 and load_config("cpu-task").agent.model_lr == 1e-4  # DreamerV3 elsewhere
     assert load_config("default").env.obs == "pixels" and load_config("keychest").env.obs == "pixels"
 
 

@@ -12,7 +12,7 @@ methods: [motif, random]
 seeds: [0, 1, 2]
 steps: 64500
 presets: [keychest, cpu-evidence]  # the paper's KeyChest weights, then the evidence preset's model and batch
-overrides: []
+overrides: [agent.model_lr=0.0001]   # the preset's model lr until session 15 (now 1e-3), pinned
 variants: {ent3e-3: [behavior.entropy=0.003]}
 collect_steps: 5000
 annotator: oracle

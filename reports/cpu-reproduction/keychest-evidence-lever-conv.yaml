@@ -15,7 +15,7 @@ methods: [motif]
 seeds: [0]
 steps: 64500
 presets: [keychest, cpu-evidence]
-overrides: []
+overrides: [agent.model_lr=0.0001]   # the preset's model lr until session 15 (now 1e-3), pinned
 variants:
   conv-lr1e-3: [agent.cell_net=conv, agent.model_lr=0.001]
   conv-lr1e-3-ev25: [agent.cell_net=conv, agent.model_lr=0.001, replay.event_frac=0.25]

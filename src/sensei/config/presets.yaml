@@ -115,6 +115,12 @@ cpu-task:
 #   success); batch 64 x 32 at ratio 128 (still 16 env steps per update) with lr 1e-4 solved both seeds, at 2343
 #   / 2468 updates, and Empty-5x5 at 1343 / 1468 (B64 at lr 3e-5 had not left the uniform policy by 2093). The
 #   batch costs: 0.95 s per update (bf16) against 0.48 at B32 and 0.36 at B16; still 8x faster than cpu-task's.
+# - agent.model_lr 1e-3 instead of DreamerV3's 1e-4 (sessions 14-15): on 128K steps of random KeyChest data the
+#   crop's loss falls 6.6x faster (0.88 against 5.85 nats at 1500 updates), and the chest (51% of its cells against
+#   0) and the doors are decoded where at 1e-4 they are read as floor and wall; DreamerV3 from scratch then solves
+#   DoorKey-5x5 at 718 / 718 updates (seeds 0 / 1; at 1e-4: 2343 / 2468) and Empty-5x5 at 468 / 343 (1343 / 1468).
+#   Its cost per update is the same. The loss fell monotonically in every check; DreamerV3's 1e-4 is for ~30x
+#   this budget.
 # - the rest as cpu-task (tiny sizes, T32, 8 ensemble members, horizon 15).
 # precision auto: bf16 where the CPU multiplies it natively, else fp32.
 # run.eval_actions sample: evaluations sample the task policy, as DreamerV3's eval does (the mode of a policy
@@ -125,6 +131,10 @@ cpu-task:
 # Why (session 12): after 4000 updates the world model's prior, given the move onto an adjacent key, predicts
 # the pickup in ~10% of samples (the rule held 37 of 37 times in the replay), so imagination never fetches
 # it; free nats 0.1, 32x32 latents and model lr 3e-4 did not change that (benchmarks/wm_key_check.py).
+# Sessions 13-15: at model lr 1e-4 the posterior does not decode the key at all; a conv cell net at lr 1e-3 reads
+# it on the run's replay, but in a run (seed 0) Motif's policy still collapsed onto the chest first (0.093 key
+# episodes per 1000 steps; random acting on that R_psi 0.775). agent.cell_net conv and replay.event_frac are
+# levers under test, not part of the preset.
 cpu-evidence:
   include: [tiny]
   env.obs: symbolic
@@ -136,6 +146,7 @@ cpu-evidence:
   agent.classes: 16
   agent.actor_lr: 1.0e-4
   agent.critic_lr: 1.0e-4
+  agent.model_lr: 1.0e-3
   agent.precision: auto
   run.prefill: 500
   run.eval_actions: sample
