@@ -179,6 +179,25 @@ def test_event_frac_puts_that_share_of_sequences_around_a_vector_change_and_zero
     assert _vector_changes({"vector": batch["vector"][32:]}).mean() < 0.6  # the rest stays uniform
 
 
+def test_event_last_puts_the_events_in_the_sequences_last_steps(tmp_path):
+    """With agent.imag_last only a sequence's last steps start imagination: event_last puts events there."""
+    def places(event_last):
+        replay = Replay(tmp_path / str(event_last), ReplayConfig(chunk=1000, event_frac=1.0, event_last=event_last),
+                        seed=3)
+        for episode in range(4):
+            for t in range(40):
+                replay.add("s0", _step(t, episode, first=t == 0, last=t == 39))
+        vec = replay.sample(256, 8)["vector"][..., 0]
+        changed = vec[:, 1:] != vec[:, :-1]
+        assert changed.any(axis=1).all()
+        # the place of each sequence's last change (a sequence may also cross an episode's end: a reset, not an event)
+        return set((changed.shape[1] - np.argmax(changed[:, ::-1], axis=1)).tolist())
+
+    assert places(0) == set(range(1, 8))  # anywhere after the first step
+    assert places(2) == {6, 7}
+    assert places(100) == set(range(1, 8))  # longer than the sequence: anywhere
+
+
 def test_event_frac_without_events_samples_uniformly(tmp_path):
     replay = Replay(tmp_path, ReplayConfig(chunk=1000, event_frac=1.0), seed=1)
     for t in range(30):

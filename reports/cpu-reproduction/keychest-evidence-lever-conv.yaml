@@ -9,6 +9,10 @@
 # the first variant is the new key, off there): a quarter of each batch's sequences around a change of the
 # vector observation (`replay.event_frac`: the key pickup, ~0.1% of the steps; offline, with the conv net at lr
 # 1e-3, it let the prior predict held-out pickups), alone and with the exploration policy's entropy bonus x10.
+# Variants added in session 16 (the same way): the entropy bonus on conv + lr 1e-3 without event_frac (the next lever
+# in session 15's order), and event_frac with its events in each sequence's last 4 steps (`replay.event_last: 4`, the
+# preset's imag_last: imagination starts only there, so a quarter of the batch's starts sit 0-3 steps before or
+# after a pickup, where before they were almost never before one).
 #   sensei experiment reports/cpu-reproduction/keychest-evidence-lever-conv.yaml     # resumes; skips finished trials
 envs: [minihack:KeyChest]
 methods: [motif]
@@ -20,6 +24,8 @@ variants:
   conv-lr1e-3: [agent.cell_net=conv, agent.model_lr=0.001]
   conv-lr1e-3-ev25: [agent.cell_net=conv, agent.model_lr=0.001, replay.event_frac=0.25]
   conv-lr1e-3-ev25-ent3e-3: [agent.cell_net=conv, agent.model_lr=0.001, replay.event_frac=0.25, behavior.entropy=0.003]
+  conv-lr1e-3-ent3e-3: [agent.cell_net=conv, agent.model_lr=0.001, behavior.entropy=0.003]
+  conv-lr1e-3-ev25last4-ent3e-3: [agent.cell_net=conv, agent.model_lr=0.001, replay.event_frac=0.25, replay.event_last=4, behavior.entropy=0.003]
 collect_steps: 5000
 annotator: oracle
 pairs: 2000

@@ -196,6 +196,11 @@ class ReplayConfig:
     event_frac: float = setting(
         0.0, "share of each batch's sequences holding a step where the vector observation changed (0: uniform)",
         bounds="[0, 1]")
+    # With agent.imag_last the imagination starts are a sequence's last steps: events placed there put starts
+    # just before (and after) them, so the actor is trained on rollouts that can go through the event.
+    event_last: int = setting(
+        0, "place each event_frac event in the sequence's last N steps (0: anywhere after its first)",
+        bounds=NONNEG)
 
 
 @dataclass

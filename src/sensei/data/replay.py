@@ -172,7 +172,8 @@ class Replay:
     def sample(self, batch_size: int, length: int) -> dict[str, np.ndarray]:
         """``batch_size`` sequences of ``length`` consecutive steps, uniformly over start steps; with
         ``replay.event_frac`` > 0 that share of them holds a step where ``vector`` changed (an event drawn
-        uniformly, at a uniform place after the sequence's first step), while there are such events."""
+        uniformly, at a uniform place after the sequence's first step, or in its last ``replay.event_last``
+        steps), while there are such events."""
         streams = [s for s in self._streams.values() if len(s) >= length]
         if not streams:
             raise ValueError(f"no stream holds {length} steps yet ({len(self)} steps stored)")
@@ -204,7 +205,8 @@ class Replay:
         for i in range(hot):
             stream, found = events[int(self.rng.choice(len(events), p=counts / counts.sum()))]
             event = int(found[self.rng.integers(0, len(found))])
-            at = int(self.rng.integers(1, length))  # the event's place in the sequence: never its (fresh) first step
+            # the event's place in the sequence: never its (fresh) first step; with event_last, in its last steps
+            at = int(self.rng.integers(max(1, length - self.cfg.event_last) if self.cfg.event_last else 1, length))
             picked[i] = stream
             starts[i] = min(max(event - at, stream.start), stream.size - length)
 
