@@ -52,8 +52,7 @@ class Scorer:
     def result(self) -> dict:
         self.flush()
         mean = self.total / max(self.count, 1)
-        scale = max(float(self.model.stats.std), 1e-8)
-        return {"mean": mean, "frames": self.count, "mean_standardized": (mean - float(self.model.stats.mean)) / scale}
+        return {"mean": mean, "frames": self.count, "mean_standardized": float(self.model.stats.standardize(mean))}
 
 
 def random_run(env_id: str, seed: int, steps: int, obs: str, motif_dir: str | None = None) -> dict:

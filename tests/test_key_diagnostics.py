@@ -7,6 +7,8 @@ from types import SimpleNamespace
 import numpy as np
 import torch
 
+from sensei.motif.model import RewardStats
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -126,7 +128,7 @@ class _MeanPixelModel:
     """An R_psi stand-in: a frame's score is its mean pixel value; training-set mean 10, std 2."""
 
     metadata = {"train_view": "main"}
-    stats = SimpleNamespace(mean=10.0, std=2.0)
+    stats = RewardStats(mean=10.0, std=2.0)
 
     def __init__(self):
         self.calls = []

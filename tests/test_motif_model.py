@@ -77,3 +77,6 @@ def test_weights_that_do_not_match_the_metadata_are_refused(tmp_path):
 def test_reward_stats_hold_mean_std_and_quantiles():
     stats = RewardStats.of(np.arange(101, dtype=np.float32))
     assert stats.mean == 50.0 and stats.quantiles["0.5"] == 50.0 and stats.quantiles["0.9"] == 90.0
+    assert stats.standardize(50.0) == 0.0
+    assert np.allclose(stats.standardize(np.array([50.0 + stats.std, 50.0 - 2 * stats.std])), [1.0, -2.0])
+    assert np.isclose(RewardStats(mean=3.0, std=0.0).standardize(3.0 + 1e-8), 1.0)  # a constant R_psi: no division by 0

@@ -143,9 +143,8 @@ def _visited(run_dir: Path, motif_dir: str | os.PathLike | None) -> dict[str, An
     if model is not None:
         mean = total / count if count else float("nan")
         std = float(np.sqrt(max(total_sq / count - mean ** 2, 0.0))) if count else float("nan")
-        scale = max(float(model.stats.std), 1e-8)
         out["r_psi"] = {"mean": mean, "std": std, "frames": count,
-                        "mean_standardized": (mean - float(model.stats.mean)) / scale}
+                        "mean_standardized": float(model.stats.standardize(mean))}
     return out
 
 

@@ -101,6 +101,10 @@ class RewardStats:
         return cls(mean=float(np.mean(rewards)), std=float(np.std(rewards)),
                    quantiles={f"{q:g}": float(v) for q, v in zip(QUANTILES, qs)})
 
+    def standardize(self, rewards: Any) -> Any:
+        """``rewards`` (a number or an array) in units of the training set's std about its mean."""
+        return (rewards - self.mean) / max(self.std, 1e-8)
+
 
 def prepare_frames(frames: np.ndarray, input_size: tuple[int, int]) -> np.ndarray:
     """Frames (N, H, W, 3) uint8 resized to ``input_size`` when their size differs."""
@@ -172,7 +176,7 @@ class RewardModel:
             vector = None
         rewards = raw_rewards(self.net, frames, vector, batch_size, self.device)
         if normalize:
-            rewards = (rewards - self.stats.mean) / max(self.stats.std, 1e-8)
+            rewards = self.stats.standardize(rewards)
         elif center:
             rewards = rewards - self.stats.mean
         if clip is not None:
