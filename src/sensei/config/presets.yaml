@@ -133,8 +133,10 @@ cpu-task:
 # it; free nats 0.1, 32x32 latents and model lr 3e-4 did not change that (benchmarks/wm_key_check.py).
 # Sessions 13-15: at model lr 1e-4 the posterior does not decode the key at all; a conv cell net at lr 1e-3 reads
 # it on the run's replay, but in a run (seed 0) Motif's policy still collapsed onto the chest first (0.093 key
-# episodes per 1000 steps; random acting on that R_psi 0.775). agent.cell_net conv and replay.event_frac are
-# levers under test, not part of the preset.
+# episodes per 1000 steps; random acting on that R_psi 0.775). Session 16: with the entropy bonus 3e-3 it fetched
+# the key 0.450 per 1000 steps, and 0.527 with replay.event_frac 0.25 placed where imagination starts
+# (replay.event_last 4; R_psi +0.33 std against random's +0.25): still below random on keys. agent.cell_net conv
+# and replay.event_frac / event_last are levers under test, not part of the preset.
 cpu-evidence:
   include: [tiny]
   env.obs: symbolic
