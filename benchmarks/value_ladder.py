@@ -22,8 +22,9 @@ from pathlib import Path
 import numpy as np
 
 
-def run_ladder(run_dir: Path, episodes: int) -> dict[int, dict[str, float]]:
-    """Per oracle rung: steps and the means of the stored r_sem, the head's r_sem and each critic's value."""
+def run_ladder(run_dir: Path, episodes: int, by: str = "oracle_score") -> dict[int, dict[str, float]]:
+    """Per oracle rung (or rounded value of the stored step key ``by``, e.g. ``oracle/dist_to_key``): steps and the
+    means of the stored r_sem, the head's r_sem and each critic's value."""
     import torch
 
     from sensei.data import reader
@@ -33,7 +34,7 @@ def run_ladder(run_dir: Path, episodes: int) -> dict[int, dict[str, float]]:
     trained = agent_from(run_dir, device="cpu")
     agent, wm = trained.agent, trained.agent.world_model
     ac = agent.expl_ac if agent.expl_ac is not None else agent.task_ac
-    keys = (wm.obs_key, "action", "is_first", "oracle_score", "r_sem", *(("vector",) if wm.vector_dim else ()))
+    keys = (wm.obs_key, "action", "is_first", "oracle_score", by, "r_sem", *(("vector",) if wm.vector_dim else ()))
     stored = list(reader.iter_episodes(run_dir, keys))[-episodes:]
     rows: dict[int, dict[str, list[float]]] = {}
     with torch.no_grad():
@@ -53,7 +54,7 @@ def run_ladder(run_dir: Path, episodes: int) -> dict[int, dict[str, float]]:
                     columns[f"V {source}"] = ac.twohot.decode(critic(feat)).float().numpy()
                 _, entropy = ac.actor.log_prob_entropy(feat, torch.zeros(len(feat), agent.action_dim))
                 columns["entropy"] = entropy.float().numpy()
-            for t, rung in enumerate(np.round(values["oracle_score"]).astype(int).tolist()):
+            for t, rung in enumerate(np.round(values[by]).astype(int).tolist()):
                 row = rows.setdefault(rung, {})
                 for name, column in columns.items():
                     row.setdefault(name, []).append(float(column[t]))
@@ -65,12 +66,15 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", type=Path, nargs="+", help="exploration run folder(s) (with checkpoints/)")
     parser.add_argument("--episodes", type=int, default=20, help="the last N stored episodes of each run")
+    parser.add_argument("--by", default="oracle_score",
+                        help="group steps by this stored key's rounded value instead of the oracle's rung "
+                             "(e.g. oracle/dist_to_key: shortest-path steps to the key, 0 once it is held)")
     args = parser.parse_args(argv)
     for run in args.runs:
-        table = run_ladder(run, args.episodes)
+        table = run_ladder(run, args.episodes, args.by)
         names = sorted({name for row in table.values() for name in row if name != "steps"})
         print(f"\n{run}")
-        print("| rung | steps | " + " | ".join(names) + " |")
+        print(f"| {'rung' if args.by == 'oracle_score' else args.by} | steps | " + " | ".join(names) + " |")
         print("|---|---|" + "---|" * len(names))
         for rung, row in table.items():
             print(f"| {rung} | {row['steps']:.0f} | " + " | ".join(f"{row.get(n, float('nan')):.2f}" for n in names)

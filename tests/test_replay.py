@@ -198,6 +198,18 @@ def test_event_last_puts_the_events_in_the_sequences_last_steps(tmp_path):
     assert places(100) == set(range(1, 8))  # longer than the sequence: anywhere
 
 
+def test_event_ahead_also_ends_sequences_up_to_k_steps_before_the_event(tmp_path):
+    replay = Replay(tmp_path, ReplayConfig(chunk=1000, event_frac=1.0, event_last=2, event_ahead=3), seed=4)
+    for t in range(100):  # one episode; the vector turns on at t = 50, the stream's only event
+        step = _step(t, 0, first=t == 0)
+        step["vector"] = np.array([t >= 50], np.float32)
+        replay.add("s0", step)
+    steps = replay.sample(512, 8)["image"][:, :, 0, 0, 0].astype(int)  # each step's t
+    assert (np.diff(steps, axis=1) == 1).all()
+    # the event's place relative to each sequence's last step: in its last 2 steps, or 1-3 steps after it
+    assert set((50 - steps[:, -1]).tolist()) == {-1, 0, 1, 2, 3}
+
+
 def test_event_frac_without_events_samples_uniformly(tmp_path):
     replay = Replay(tmp_path, ReplayConfig(chunk=1000, event_frac=1.0), seed=1)
     for t in range(30):

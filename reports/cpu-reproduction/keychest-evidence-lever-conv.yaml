@@ -13,6 +13,9 @@
 # in session 15's order), and event_frac with its events in each sequence's last 4 steps (`replay.event_last: 4`, the
 # preset's imag_last: imagination starts only there, so a quarter of the batch's starts sit 0-3 steps before or
 # after a pickup, where before they were almost never before one).
+# Then (session 16, after value_ladder.py --by oracle/dist_to_key on event_last's run: its critic's value rose over
+# the last ~3 steps to the key only, flat beyond): events also up to 8 steps past a sequence's end
+# (`replay.event_ahead: 8`), so imagination starts sit up to 11 steps before a pickup.
 #   sensei experiment reports/cpu-reproduction/keychest-evidence-lever-conv.yaml     # resumes; skips finished trials
 envs: [minihack:KeyChest]
 methods: [motif]
@@ -26,6 +29,7 @@ variants:
   conv-lr1e-3-ev25-ent3e-3: [agent.cell_net=conv, agent.model_lr=0.001, replay.event_frac=0.25, behavior.entropy=0.003]
   conv-lr1e-3-ent3e-3: [agent.cell_net=conv, agent.model_lr=0.001, behavior.entropy=0.003]
   conv-lr1e-3-ev25last4-ent3e-3: [agent.cell_net=conv, agent.model_lr=0.001, replay.event_frac=0.25, replay.event_last=4, behavior.entropy=0.003]
+  conv-lr1e-3-ev25last4ahead8-ent3e-3: [agent.cell_net=conv, agent.model_lr=0.001, replay.event_frac=0.25, replay.event_last=4, replay.event_ahead=8, behavior.entropy=0.003]
 collect_steps: 5000
 annotator: oracle
 pairs: 2000

@@ -201,6 +201,10 @@ class ReplayConfig:
     event_last: int = setting(
         0, "place each event_frac event in the sequence's last N steps (0: anywhere after its first)",
         bounds=NONNEG)
+    # The critic's value of approaching the key rose only over the last ~3 steps before it (session 16): events up
+    # to K steps past a sequence's end put imagination starts (its last steps) up to K steps before them.
+    event_ahead: int = setting(
+        0, "let each event_frac event also lie up to K steps after its sequence's last step", bounds=NONNEG)
 
 
 @dataclass

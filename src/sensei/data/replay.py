@@ -173,7 +173,7 @@ class Replay:
         """``batch_size`` sequences of ``length`` consecutive steps, uniformly over start steps; with
         ``replay.event_frac`` > 0 that share of them holds a step where ``vector`` changed (an event drawn
         uniformly, at a uniform place after the sequence's first step, or in its last ``replay.event_last``
-        steps), while there are such events."""
+        steps, or up to ``replay.event_ahead`` steps after its end), while there are such events."""
         streams = [s for s in self._streams.values() if len(s) >= length]
         if not streams:
             raise ValueError(f"no stream holds {length} steps yet ({len(self)} steps stored)")
@@ -205,8 +205,10 @@ class Replay:
         for i in range(hot):
             stream, found = events[int(self.rng.choice(len(events), p=counts / counts.sum()))]
             event = int(found[self.rng.integers(0, len(found))])
-            # the event's place in the sequence: never its (fresh) first step; with event_last, in its last steps
-            at = int(self.rng.integers(max(1, length - self.cfg.event_last) if self.cfg.event_last else 1, length))
+            # the event's place in the sequence: never its (fresh) first step; with event_last, in its last steps;
+            # with event_ahead, up to that many steps after the sequence's end (places length .. length + K - 1)
+            low = max(1, length - self.cfg.event_last) if self.cfg.event_last else 1
+            at = int(self.rng.integers(low, length + self.cfg.event_ahead))
             picked[i] = stream
             starts[i] = min(max(event - at, stream.start), stream.size - length)
 
