@@ -196,13 +196,10 @@ class ReplayConfig:
     event_frac: float = setting(
         0.0, "share of each batch's sequences holding a step where the vector observation changed (0: uniform)",
         bounds="[0, 1]")
-    # With agent.imag_last the imagination starts are a sequence's last steps: events placed there put starts
-    # just before (and after) them, so the actor is trained on rollouts that can go through the event.
+    # With agent.imag_last imagination starts at a sequence's last steps: events there (or ahead) put starts before them.
     event_last: int = setting(
         0, "place each event_frac event in the sequence's last N steps (0: anywhere after its first)",
         bounds=NONNEG)
-    # The critic's value of approaching the key rose only over the last ~3 steps before it (session 16): events up
-    # to K steps past a sequence's end put imagination starts (its last steps) up to K steps before them.
     event_ahead: int = setting(
         0, "let each event_frac event also lie up to K steps after its sequence's last step", bounds=NONNEG)
 
