@@ -196,7 +196,7 @@ class ReplayConfig:
     event_frac: float = setting(
         0.0, "share of each batch's sequences holding a step where the vector observation changed (0: uniform)",
         bounds="[0, 1]")
-    # With agent.imag_last imagination starts at a sequence's last steps: events there (or ahead) put starts before them.
+    # agent.imag_last starts imagination at a sequence's last steps: events there (or ahead) put starts before them.
     event_last: int = setting(
         0, "place each event_frac event in the sequence's last N steps (0: anywhere after its first)",
         bounds=NONNEG)
