@@ -13,7 +13,7 @@ seeds: [0, 1, 2]
 steps: 64500
 presets: [keychest, cpu-evidence]  # the paper's KeyChest weights, then the evidence preset's model and batch
 overrides: []
-collect_steps: 5000
+collect_steps: 20000         # at 5000 two seeds' R_psi could not carry the gate; at 20000 seeds 0 and 1 follow the oracle (session 16)
 annotator: oracle
 pairs: 2000
 distill_epochs: 10
