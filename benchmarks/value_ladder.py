@@ -34,7 +34,7 @@ def run_ladder(run_dir: Path, episodes: int, by: str = "oracle_score") -> dict[i
     trained = agent_from(run_dir, device="cpu")
     agent, wm = trained.agent, trained.agent.world_model
     ac = agent.expl_ac if agent.expl_ac is not None else agent.task_ac
-    keys = (wm.obs_key, "action", "is_first", "oracle_score", by, "r_sem", *(("vector",) if wm.vector_dim else ()))
+    keys = (wm.obs_key, "action", "is_first", by, "r_sem", *(("vector",) if wm.vector_dim else ()))
     stored = list(reader.iter_episodes(run_dir, keys))[-episodes:]
     rows: dict[int, dict[str, list[float]]] = {}
     with torch.no_grad():
