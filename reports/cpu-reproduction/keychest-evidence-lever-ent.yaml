@@ -4,9 +4,9 @@
 # chest in only 7 of them: far from the key the critic's value is flat, so the policy drifts into a corner and stays,
 # where uniform acting would keep searching. A larger entropy bonus pulls the policy toward uniform where the
 # advantages are small (far from the key) and leaves it decisive where they are large (the last steps to the key).
-# The same out folder and shared stages as keychest-evidence-lever-conv.yaml (seed 0, its 5000-step D_init), so the
-# variants compare with that spec's directly; only these variants are listed here, so this spec never runs a trial of
-# the other one. Random acting on the same R_psi: benchmarks/random_reach.py --motif (0.775 key episodes / 1000 steps).
+# The shared stages of keychest-evidence-lever-conv.yaml (seed 0, its 5000-step D_init), so the variants compare with
+# that spec's directly: its folder is locked while it runs, so its finished shared-s0 was copied into this spec's out
+# (`cp -a`, then the old out path replaced by the new one in the copied markers; the runner then counts it finished). Random acting on the same R_psi: benchmarks/random_reach.py --motif (0.775 key episodes / 1000 steps).
 #   sensei experiment reports/cpu-reproduction/keychest-evidence-lever-ent.yaml     # resumes; skips finished trials
 envs: [minihack:KeyChest]
 methods: [motif]
@@ -25,4 +25,4 @@ finetune_steps: 0
 task: reward
 cpus_per_trial: 1
 retries: 1
-out: ~/sensei-runs/evidence/lever-conv   # the lever-conv spec's folder: its shared-s0 is this spec's too
+out: ~/sensei-runs/evidence/lever-ent   # outside the checkout; shared-s0 copied from the lever-conv spec's out
