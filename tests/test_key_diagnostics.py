@@ -163,3 +163,32 @@ def test_random_reach_scores_every_visited_frame_with_the_seeds_r_psi(monkeypatc
     mean = float(np.mean(seen))
     assert np.isclose(run["r_psi"]["mean"], mean) and np.isclose(run["r_psi"]["mean_standardized"], (mean - 10) / 2)
     assert "r_psi" not in reach.random_run("minigrid:Empty-5x5", seed=0, steps=5, obs="pixels")
+
+
+def test_reach_stats_tells_a_settled_failed_episode_from_a_searching_one_and_times_the_pickup():
+    module = _load("reach_stats")
+
+    def episode(xs, ys, key_at=None, in_view=None):
+        n = len(xs)
+        has_key = np.zeros(n, np.float32)
+        if key_at is not None:
+            has_key[key_at:] = 1.0
+        view = np.zeros(n, np.float32) if in_view is None else in_view.astype(np.float32)
+        return {"oracle/has_key": has_key, "oracle/target_in_view": view,
+                "oracle/agent_x": np.asarray(xs, np.float32), "oracle/agent_y": np.asarray(ys, np.float32)}
+
+    walk = np.arange(40)
+    searching = episode(walk % 20, walk // 20)                      # second half: 20 distinct cells
+    corner = episode(np.r_[walk[:20] % 20, [3, 4] * 10], np.zeros(40))  # second half: 2 cells
+    at_chest = episode(np.r_[walk[:20], [7] * 20], np.zeros(40), in_view=np.r_[np.zeros(20), np.ones(20)])
+    fetched = episode(walk, walk, key_at=12)
+    rows = [module.episode_reach(e) for e in (searching, corner, at_chest, fetched)]
+    assert [r["late_cells"] for r in rows] == [20, 2, 1, 20]
+    assert [r["t_key"] for r in rows] == [None, None, None, 12]
+    assert rows[2]["late_target_in_view"] == 1.0 and rows[0]["late_target_in_view"] == 0.0
+
+    summary = module.summarize(rows)
+    assert summary["episodes"] == 4 and summary["key_share"] == 0.25 and summary["failed"] == 3
+    assert summary["t_key_quartiles"] == [12.0, 12.0, 12.0]
+    assert summary["failed_late_cells_median"] == 2.0 and summary["failed_late_cells_range"] == [1, 20]
+    assert summary["failed_settled_at_target"] == 1
