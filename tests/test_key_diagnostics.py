@@ -192,3 +192,45 @@ def test_reach_stats_tells_a_settled_failed_episode_from_a_searching_one_and_tim
     assert summary["t_key_quartiles"] == [12.0, 12.0, 12.0]
     assert summary["failed_late_cells_median"] == 2.0 and summary["failed_late_cells_range"] == [1, 20]
     assert summary["failed_settled_at_target"] == 1
+
+
+def test_value_ladder_groups_each_steps_values_by_the_chosen_key(monkeypatch):
+    import sensei.trained
+    from sensei.data import reader
+
+    module = _load("value_ladder")
+
+    class Critic(torch.nn.Module):  # the value of a step: its feature's first entry x 100
+        def forward(self, feat):
+            return feat[..., :1] * 100.0
+
+    world_model = SimpleNamespace(
+        obs_key="cells", vector_dim=1, heads={"r_sem": None},
+        embed=lambda data: data["vector"].float(),
+        rssm=SimpleNamespace(observe=lambda embed, action, is_first: (embed, embed, None)),
+        feat=lambda deter, stoch: deter, predict=lambda name, feat: feat[..., 0] * 10.0)
+    actor = SimpleNamespace(log_prob_entropy=lambda feat, action: (None, torch.full((len(feat),), 0.5)))
+    ac = SimpleNamespace(critics={"r_sem": Critic()}, twohot=SimpleNamespace(decode=lambda x: x[..., 0]), actor=actor)
+    agent = SimpleNamespace(world_model=world_model, expl_ac=ac, task_ac=None, action_dim=2)
+    monkeypatch.setattr(sensei.trained, "agent_from", lambda run_dir, device: SimpleNamespace(agent=agent))
+
+    flag = np.array([0, 0, 1, 1, 1], np.float32)
+    values = {"cells": np.zeros((5, 5, 5), np.uint8), "action": np.zeros((5, 2), np.float32),
+              "is_first": np.arange(5) == 0, "vector": flag[:, None], "r_sem": flag * 3.0,
+              "oracle_score": np.array([0, 1, 2, 2, 2], np.float32),
+              "oracle/dist_to_key": np.array([2, 1, 0, 0, 0], np.float32)}
+    episodes = [SimpleNamespace(values=values)] * 3
+    asked = []
+
+    def iter_episodes(run_dir, keys):
+        asked.append(tuple(keys))
+        return iter(episodes)
+
+    monkeypatch.setattr(reader, "iter_episodes", iter_episodes)
+    by_rung = module.run_ladder(Path("RUN"), episodes=2, by="oracle_score")
+    assert set(by_rung) == {0, 1, 2} and by_rung[2]["steps"] == 6 and by_rung[0]["steps"] == 2  # last 2 episodes
+    assert by_rung[2]["V r_sem"] == 100.0 and by_rung[0]["V r_sem"] == 0.0
+    assert by_rung[2]["head r_sem"] == 10.0 and by_rung[2]["stored r_sem"] == 3.0 and by_rung[1]["entropy"] == 0.5
+    by_distance = module.run_ladder(Path("RUN"), episodes=2, by="oracle/dist_to_key")
+    assert {k: v["steps"] for k, v in by_distance.items()} == {0: 6, 1: 2, 2: 2}
+    assert "oracle_score" not in asked[-1] and "oracle/dist_to_key" in asked[-1]  # the grouping key read once
