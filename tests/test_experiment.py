@@ -477,3 +477,36 @@ def test_trial_errors_skip_trials_an_interrupt_kept_from_starting():
     results = [SimpleNamespace(config=None, error=None), SimpleNamespace(config={"task": "a"}, error=None),
                SimpleNamespace(config={"task": "b"}, error=boom)]
     assert trial_errors(results) == {"a": None, "b": "explore failed (exit 2): boom"}
+
+
+def test_shared_from_reads_another_experiments_finished_shared_stages_and_never_runs_them(tmp_path, monkeypatch):
+    from sensei.experiment import runner
+
+    head = "envs: [minigrid:Empty-5x5]\nmethods: [motif]\nseeds: [0]\nsteps: 10\ncollect_steps: 20\npairs: 4\n"
+    owner = build_tasks(load_spec(_write(tmp_path / "a.yaml", head)), tmp_path / "a")[0]
+    spec = load_spec(_write(tmp_path / "b.yaml", head + "shared_from: a\nvariants: {ent: [behavior.entropy=0.01]}\n"))
+    assert spec.shared_from == str((tmp_path / "a").resolve())  # relative to the spec file, like out
+    shared, explore = build_tasks(spec, tmp_path / "b")
+    assert shared.external and shared.run_dir == owner.run_dir and not owner.external
+    assert explore.steps[0].kwargs["motif"] == str(owner.run_dir)  # explores with the other experiment's R_psi
+    assert explore.run_dir.is_relative_to((tmp_path / "b").resolve())  # into this experiment's folder
+
+    ran = []
+    monkeypatch.setattr(runner, "_local_trial",
+                        lambda task, status_dir, threads, retries, stop: ran.append(task.id) or _finish(task))
+
+    def statuses(the_spec, out):
+        summary = runner.run_experiment(the_spec, tmp_path / out, num_cpus=1)
+        return {row["id"]: (row["status"], row["error"]) for row in summary["tasks"]}
+
+    status = statuses(spec, "b")  # not finished there: nothing runs, and the error names the fix
+    assert ran == [] and status[shared.id][0] == "blocked" and "are not finished" in status[shared.id][1]
+    assert "leave out shared_from" in status[shared.id][1] and status[explore.id][0] == "blocked"
+    _finish(owner)  # the owner's shared stages finished, with these settings
+    assert statuses(spec, "b") == {shared.id: ("done", None), explore.id: ("done", None)}
+    assert ran == [explore.id]  # only this experiment's own trial ran
+    other = load_spec(_write(tmp_path / "c.yaml", head.replace("pairs: 4", "pairs: 5") + "shared_from: a\n"))
+    status = statuses(other, "c")  # other annotation settings: those stages are not this spec's
+    assert "other settings" in status[build_tasks(other, tmp_path / "c")[0].id][1] and ran == [explore.id]
+    with pytest.raises(ConfigError, match="own folder"):
+        load_spec(_write(tmp_path / "d.yaml", head + "shared_from: d\n"))

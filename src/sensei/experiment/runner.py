@@ -253,6 +253,17 @@ def _start_ray(address: str | None, num_cpus: int | None) -> None:
                           "(e.g. ray://HOST:10001 or HOST:6379) or leave it out to run on this machine") from err
 
 
+def _external_error(task: Task, spec: ExperimentSpec) -> str:
+    """Why a shared task of ``spec.shared_from`` is not usable from here (it is unfinished there, or its settings
+    differ from this spec's), and what to do."""
+    state = next((s for s in map(_marker_state, task.steps) if s != "done"), "missing")
+    why = {"missing": "are not finished", "changed": "were made with other settings than this spec's",
+           "stale": "were redone after their last step finished"}[state]
+    return (f"the shared stages in {task.run_dir.parent} (shared_from) {why}; finish them with the experiment that "
+            f"owns {spec.shared_from} (same envs, seeds, presets, overrides, collect, annotate and distill keys), "
+            "or leave out shared_from to make this experiment's own")
+
+
 def _run_experiment(spec: ExperimentSpec, out: Path, address: str | None, num_cpus: int | None,
                     on_ray: bool) -> dict[str, Any]:
     status_dir = out / "status"
@@ -269,6 +280,9 @@ def _run_experiment(spec: ExperimentSpec, out: Path, address: str | None, num_cp
             for task in wave:
                 if task_done(task):
                     outcome[task.id] = ("done", None)
+                    continue
+                if task.external:  # spec.shared_from's stages: this runner reads them and never runs them
+                    outcome[task.id] = ("blocked", _external_error(task, spec))
                     continue
                 failed = [d for d in task.deps if outcome[d][0] != "done"]
                 if failed:

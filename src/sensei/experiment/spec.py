@@ -21,6 +21,8 @@ Example (every key but ``envs``, ``methods`` and ``steps`` has a default)::
     cpus_per_trial: 1                # torch threads of each trial (and its Ray CPUs on Ray)
     retries: 1                       # a failed trial is retried this often, then reported
     out: results/doorkey             # relative to the spec file (or ~/...); default: next to it, named as it
+    shared_from: results/other       # optional: another experiment's folder whose finished shared stages
+                                     # (same settings) this one reads instead of making its own
 
 A method is a behaviour (``sensei.agent.behaviors.BEHAVIOR_TABLE``) or ``BEHAVIOR@LABEL``, the same
 behaviour as a method of its own (its ``method_overrides`` entry says how it differs), e.g.
@@ -74,6 +76,7 @@ class ExperimentSpec:
     cpus_per_trial: int = 1
     retries: int = 1
     out: Optional[str] = None
+    shared_from: Optional[str] = None  # as load_spec resolves it: an absolute path
 
     def needs_shared(self) -> bool:
         """Whether any method explores with R_psi."""
@@ -195,6 +198,12 @@ def load_spec(path: str | Path) -> ExperimentSpec:
         spec = ExperimentSpec(**data)
     except TypeError as err:
         raise ConfigError(f"{path}: {err}") from err
+    if spec.shared_from is not None:  # like out: relative to the spec file, ~ expanded
+        shared = Path(str(spec.shared_from)).expanduser()
+        shared = (shared if shared.is_absolute() else path.resolve().parent / shared).resolve()
+        if shared == output_dir(spec, path).resolve():
+            raise ConfigError(f"{path}: shared_from is this experiment's own folder; leave it out")
+        spec.shared_from = str(shared)
     return _check(spec)
 
 

@@ -67,6 +67,7 @@ class Task:
     seed: int
     steps: tuple[Step, ...]
     deps: tuple[str, ...] = ()
+    external: bool = False  # another experiment's shared stages (spec.shared_from): read, never run, from here
 
     @property
     def run_dir(self) -> Path:
@@ -168,7 +169,7 @@ def _section(section: str, settings: dict[str, Any]) -> dict[str, Any]:
 
 
 def _shared_task(spec: ExperimentSpec, out: Path, env: str, seed: int) -> Task:
-    root = out / env_slug(env) / paths.method_dir_name("shared", seed)
+    root = Path(spec.shared_from or out) / env_slug(env) / paths.method_dir_name("shared", seed)
     collect, motif = root / paths.COLLECT_DIR, root / paths.MOTIF_DIR
     # The phases take their section's other keys as typed ``overrides`` (the spec's settings, the seed).
     annotate = {"run_dir": str(collect), "annotator": spec.annotator, "pairs": spec.pairs, "progress": False,
@@ -180,7 +181,8 @@ def _shared_task(spec: ExperimentSpec, out: Path, env: str, seed: int) -> Task:
         Step("annotate", "annotate", annotate, collect),
         Step("distill", "distill", distill, motif),
     )
-    return Task(f"{env}/shared-s{seed}", "shared", env, "-", "shared", seed, steps)
+    return Task(f"{env}/shared-s{seed}", "shared", env, "-", "shared", seed, steps,
+                external=spec.shared_from is not None)
 
 
 def build_tasks(spec: ExperimentSpec, out: Path) -> list[Task]:
