@@ -13,6 +13,10 @@ trial's world model. The env and action seeds are not a trial's, so it is the sa
 
     python benchmarks/random_reach.py minihack:KeyRoom-S15 --steps 64500 --seeds 0 1 2
     python benchmarks/random_reach.py minihack:KeyChest --seeds 0 --motif SHARED-s0/motif
+    python benchmarks/random_reach.py minihack:KeyChest --seeds 0 1 --probs .25 .2 .15 .2 .2   # a drift north
+
+With ``--probs`` every step draws its action from those probabilities instead of uniformly (a fixed bias, the
+same in every state): how much a policy that is near uniform by its entropy, but not exactly, loses by drifting.
 """
 
 from __future__ import annotations
@@ -55,13 +59,21 @@ class Scorer:
         return {"mean": mean, "frames": self.count, "mean_standardized": float(self.model.stats.standardize(mean))}
 
 
-def random_run(env_id: str, seed: int, steps: int, obs: str, motif_dir: str | None = None) -> dict:
-    """One seed: uniform random actions for ``steps`` env steps; episodes with each interaction (and, with
-    ``motif_dir``, R_psi's mean over the frames visited)."""
+def random_run(env_id: str, seed: int, steps: int, obs: str, motif_dir: str | None = None,
+               probs: list[float] | None = None) -> dict:
+    """One seed: random actions for ``steps`` env steps, uniform or drawn from ``probs`` (one per action);
+    episodes with each interaction (and, with ``motif_dir``, R_psi's mean over the frames visited)."""
     from sensei.envs.base import make_env
 
     env = make_env(env_id, seed=seed, obs=obs)
     env.action_space.seed(seed)
+    act = env.action_space.sample
+    if probs is not None:
+        n = int(env.action_space.n)
+        if len(probs) != n or min(probs) < 0 or not sum(probs) > 0:
+            raise SystemExit(f"--probs needs {n} non-negative numbers for {env_id}'s {n} actions, got {probs}")
+        weights, rng = np.asarray(probs, float) / sum(probs), np.random.default_rng(seed)
+        act = lambda: int(rng.choice(n, p=weights))  # noqa: E731
     scorer = Scorer(motif_dir) if motif_dir else None
     first, info = env.reset(seed=seed)
     if scorer:
@@ -69,7 +81,7 @@ def random_run(env_id: str, seed: int, steps: int, obs: str, motif_dir: str | No
     episodes, with_event, events = 0, {}, {}
     seen: set[str] = set()
     for _ in range(steps):
-        next_obs, _, terminated, truncated, info = env.step(env.action_space.sample())
+        next_obs, _, terminated, truncated, info = env.step(act())
         if scorer:
             scorer.add(next_obs, info)
         for name, happened in info.get("interactions", {}).items():
@@ -101,13 +113,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--obs", default="pixels")
     parser.add_argument("--motif", nargs="+", default=None, metavar="DIR",
                         help="one R_psi folder per seed (in --seeds' order): also R_psi's mean over the frames")
+    parser.add_argument("--probs", type=float, nargs="+", default=None, metavar="P",
+                        help="draw each action from these probabilities (one per action, normalised) instead of "
+                             "uniformly")
     args = parser.parse_args(argv)
     if args.motif and len(args.motif) != len(args.seeds):
         parser.error(f"--motif needs one R_psi folder per seed: {len(args.seeds)} seeds, {len(args.motif)} folders")
     per = 1000.0 / args.steps
     for k, seed in enumerate(args.seeds):
         start = time.perf_counter()
-        run = random_run(args.env, seed, args.steps, args.obs, args.motif[k] if args.motif else None)
+        run = random_run(args.env, seed, args.steps, args.obs, args.motif[k] if args.motif else None, args.probs)
         cells = ", ".join(f"{name} {count} ({count * per:.3f}/1k steps; {run['events'][name]} events)"
                           for name, count in sorted(run["with_event"].items()))
         print(f"{args.env} seed {seed}: {run['episodes']} episodes in {args.steps} steps "

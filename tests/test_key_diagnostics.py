@@ -234,3 +234,15 @@ def test_value_ladder_groups_each_steps_values_by_the_chosen_key(monkeypatch):
     by_distance = module.run_ladder(Path("RUN"), episodes=2, by="oracle/dist_to_key")
     assert {k: v["steps"] for k, v in by_distance.items()} == {0: 6, 1: 2, 2: 2}
     assert "oracle_score" not in asked[-1] and "oracle/dist_to_key" in asked[-1]  # the grouping key read once
+
+
+def test_random_reach_with_probabilities_acts_only_as_they_allow():
+    reach = _load("random_reach")
+    only_open = reach.random_run("minihack:KeyChest", seed=0, steps=1600, obs="symbolic", probs=[0, 0, 0, 0, 1])
+    assert only_open["episodes"] == 2 and only_open["with_event"]["key_picked_up"] == 0  # OPEN alone never moves
+    moves = reach.random_run("minihack:KeyChest", seed=0, steps=1600, obs="symbolic", probs=[1, 1, 1, 1, 0])
+    assert moves["with_event"]["key_picked_up"] >= 1 and moves["events"]["chest_opened"] == 0  # never OPEN
+    import pytest
+
+    with pytest.raises(SystemExit, match="needs 5 non-negative numbers"):
+        reach.random_run("minihack:KeyChest", seed=0, steps=10, obs="symbolic", probs=[1, 1])
