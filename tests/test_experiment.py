@@ -231,6 +231,33 @@ def test_debug_experiment_killed_mid_run_resumes_to_the_same_summary(tmp_path):
 
 
 @pytest.mark.slow
+def test_an_interrupt_of_the_experiment_alone_reaches_its_workers_which_checkpoint_and_exit(tmp_path):
+    """`kill -INT` of the experiment process (not its group, as a terminal's Ctrl-C would) stops the running
+    trials too: before, the experiment said "interrupted" and waited for them to run to their end."""
+    spec = _write(tmp_path / "long.yaml", DEBUG_SPEC.replace("methods: [p2e, ppo]", "methods: [p2e]")
+                  .replace("seeds: [0, 1]", "seeds: [0]").replace("steps: 256", "steps: 100000"))
+    run = tmp_path / "long" / "minigrid_DoorKey-5x5" / "base" / "explore" / "p2e-s0"
+    proc = subprocess.Popen([sys.executable, "-m", "sensei.cli", "experiment", str(spec), "--num-cpus", "1"],
+                            env=SUBPROCESS_ENV, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+    try:
+        deadline = time.time() + 300
+        while not (run / "checkpoints" / "latest.pt").exists():  # the trial is training
+            assert time.time() < deadline and proc.poll() is None, "the trial never checkpointed"
+            time.sleep(0.5)
+        os.kill(proc.pid, signal.SIGINT)  # the experiment alone
+        output, _ = proc.communicate(timeout=120)  # it would wait for 100000 steps without passing it on
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, output[-2000:]
+    log = (run / "experiment-explore.log").read_text()
+    assert "interrupted" in log and not (run / "experiment-explore.json").exists()  # the worker stopped, unfinished
+    summary = json.loads((tmp_path / "long" / "summary.json").read_text())
+    assert summary["counts"]["pending"] == 1
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("where", [[], ["--ray"]], ids=["here", "ray"])
 def test_a_failing_trial_is_retried_once_then_reported_and_blocks_its_dependents(tmp_path, where):
     spec = _write(tmp_path / "bad.yaml", (

@@ -74,6 +74,19 @@ def last_env_steps(folder: Path) -> int | None:
     return int(steps[-1]) if steps else None
 
 
+_LIVE: set[subprocess.Popen] = set()  # the running workers of this process's local trials
+_LIVE_LOCK = threading.Lock()
+
+
+def _interrupt_workers() -> None:
+    """Pass an interrupt on, once, to every running worker: each checkpoints and exits. Workers run in sessions
+    of their own, so a Ctrl-C in the terminal and a ``kill -INT`` of the experiment alike reach them only here."""
+    with _LIVE_LOCK:
+        for proc in _LIVE:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+
+
 def _die_with_parent() -> None:
     """In the child: get SIGKILL when the trial process dies (a killed experiment leaves no orphans)."""
     if sys.platform.startswith("linux"):
@@ -113,11 +126,18 @@ def run_step(step: Step, threads: int, report=None) -> None:
         log.write(f"\n$ {_describe(step)}\n")
         log.flush()
         proc = subprocess.Popen([sys.executable, "-m", "sensei.experiment.worker", str(step_path)], stdout=log,
-                                stderr=subprocess.STDOUT, env=env, preexec_fn=_die_with_parent)
-        while proc.poll() is None:
-            time.sleep(_POLL_S)
-            if report is not None and step.steps is not None:
-                report({"step": step.name, "env_steps": last_env_steps(step.folder) or 0})
+                                stderr=subprocess.STDOUT, env=env, preexec_fn=_die_with_parent,
+                                start_new_session=True)
+        with _LIVE_LOCK:
+            _LIVE.add(proc)
+        try:
+            while proc.poll() is None:
+                time.sleep(_POLL_S)
+                if report is not None and step.steps is not None:
+                    report({"step": step.name, "env_steps": last_env_steps(step.folder) or 0})
+        finally:
+            with _LIVE_LOCK:
+                _LIVE.discard(proc)
     if proc.returncode != 0:
         tail = [line for line in log_path.read_text().splitlines() if line.strip()][-1:]
         raise SenseiError(f"{step.name} failed (exit {proc.returncode}): {tail[0] if tail else ''} "
@@ -184,8 +204,9 @@ def _fit_local(wave: list[Task], spec: ExperimentSpec, status_dir: Path, num_cpu
             errors[task_id] = future.result()
             print(f"[experiment] {task_id}: {'failed: ' + str(errors[task_id]) if errors[task_id] else 'finished'}",
                   flush=True)
-    except KeyboardInterrupt:  # the workers got the same SIGINT and checkpoint; their threads end with them
+    except KeyboardInterrupt:  # the workers checkpoint and exit; their threads end with them
         stop.set()
+        _interrupt_workers()
         pool.shutdown(wait=False, cancel_futures=True)
     else:
         pool.shutdown()
