@@ -23,12 +23,12 @@ KEYS = ("oracle/has_key", "oracle/target_in_view", "oracle/agent_x", "oracle/age
 
 
 def episode_reach(values: dict[str, np.ndarray]) -> dict[str, float | int | None]:
-    """One episode: its length, the first step holding the key (None: never), and over its second half the
-    distinct (x, y) cells the agent stood on and the share of steps with the target in view."""
+    """One episode: the first step holding the key (None: never), and over its second half the distinct (x, y)
+    cells the agent stood on and the share of steps with the target in view."""
     held = np.flatnonzero(values["oracle/has_key"] > 0)
     late = slice(len(values["oracle/has_key"]) // 2, None)
     cells = set(zip(values["oracle/agent_x"][late].tolist(), values["oracle/agent_y"][late].tolist()))
-    return {"length": int(len(values["oracle/has_key"])), "t_key": int(held[0]) if len(held) else None,
+    return {"t_key": int(held[0]) if len(held) else None,
             "late_cells": len(cells), "late_target_in_view": float(np.mean(values["oracle/target_in_view"][late]))}
 
 

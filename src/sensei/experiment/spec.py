@@ -199,8 +199,7 @@ def load_spec(path: str | Path) -> ExperimentSpec:
     except TypeError as err:
         raise ConfigError(f"{path}: {err}") from err
     if spec.shared_from is not None:  # like out: relative to the spec file, ~ expanded
-        shared = Path(str(spec.shared_from)).expanduser()
-        shared = (shared if shared.is_absolute() else path.resolve().parent / shared).resolve()
+        shared = _beside(path, str(spec.shared_from)).resolve()
         if shared == output_dir(spec, path).resolve():
             raise ConfigError(f"{path}: shared_from is this experiment's own folder; leave it out")
         spec.shared_from = str(shared)
@@ -210,7 +209,10 @@ def load_spec(path: str | Path) -> ExperimentSpec:
 def output_dir(spec: ExperimentSpec, spec_path: str | Path) -> Path:
     """The experiment's folder: ``out`` (``~`` expanded) relative to the spec file, else the spec's name beside it."""
     spec_path = Path(spec_path).resolve()
-    if spec.out:
-        out = Path(spec.out).expanduser()
-        return out if out.is_absolute() else spec_path.parent / out
-    return spec_path.parent / spec_path.stem
+    return _beside(spec_path, spec.out) if spec.out else spec_path.parent / spec_path.stem
+
+
+def _beside(spec_path: str | Path, folder: str) -> Path:
+    """A folder the spec names (``out``, ``shared_from``): ``~`` expanded, relative to the spec file's folder."""
+    found = Path(folder).expanduser()
+    return found if found.is_absolute() else Path(spec_path).resolve().parent / found
