@@ -17,6 +17,18 @@ trial's world model. The env and action seeds are not a trial's, so it is the sa
 
 With ``--probs`` every step draws its action from those probabilities instead of uniformly (a fixed bias, the
 same in every state): how much a policy that is near uniform by its entropy, but not exactly, loses by drifting.
+
+Two reference policies for gate c (issue 31: does pure Motif fetch the key more often than uniform acting?), MiniHack
+only:
+
+- ``--seek``: a perfect follower of the oracle's ladder *within the 5x5 view* and uniform acting beyond it: while the
+  key is in view it steps along a shortest path onto it; while it holds the key with the chest in view it walks to
+  the chest and opens it; otherwise it acts as without ``--seek``. What a Motif policy could reach if it had
+  learnt everything R_psi can teach about what it sees and nothing about where unseen things are.
+- ``--persist P``: each non-seeking step repeats the previous action with probability P (else draws as usual): a
+  walk that goes straight for a while, the simplest search that covers more ground than a uniform one.
+
+    python benchmarks/random_reach.py minihack:KeyChest --seeds 0 1 2 --obs symbolic --seek --persist 0.8
 """
 
 from __future__ import annotations
@@ -59,21 +71,59 @@ class Scorer:
         return {"mean": mean, "frames": self.count, "mean_standardized": float(self.model.stats.standardize(mean))}
 
 
+def seek_action(env) -> int | None:
+    """``--seek``'s move for a MiniHack key env (its ``unwrapped``) or None where it does not seek: a step down the
+    shortest-path distance to the key while the key is in view, to the target while it holds the key with the
+    target in view, and the task's action (KeyChest's OPEN) once next to it."""
+    oracle = env._oracle_now
+    if oracle["key_in_view"]:
+        dist = env._dist_to_key
+    elif oracle["has_key"] and oracle["target_in_view"]:
+        if oracle["adjacent_target"] and env.num_moves < len(env.action_names):
+            return env.num_moves  # the first action after the moves: KeyChest's OPEN
+        dist = env._dist_to_target
+    else:
+        return None
+    from sensei.envs.minihack.levels import MOVES
+
+    x, y = env.agent_pos()
+    height, width = dist.shape
+    here = [dist[y + dy, x + dx] if 0 <= x + dx < width and 0 <= y + dy < height else np.inf
+            for dx, dy in MOVES[:env.num_moves]]
+    return int(np.argmin(here))
+
+
 def random_run(env_id: str, seed: int, steps: int, obs: str, motif_dir: str | None = None,
-               probs: list[float] | None = None) -> dict:
-    """One seed: random actions for ``steps`` env steps, uniform or drawn from ``probs`` (one per action);
+               probs: list[float] | None = None, seek: bool = False, persist: float = 0.0) -> dict:
+    """One seed: random actions for ``steps`` env steps, uniform or drawn from ``probs`` (one per action), each
+    repeating the last with probability ``persist``, and with ``seek`` :func:`seek_action` where it seeks;
     episodes with each interaction (and, with ``motif_dir``, R_psi's mean over the frames visited)."""
     from sensei.envs.base import make_env
 
     env = make_env(env_id, seed=seed, obs=obs)
     env.action_space.seed(seed)
-    act = env.action_space.sample
+    n, rng = int(env.action_space.n), np.random.default_rng(seed)
+    draw = env.action_space.sample
     if probs is not None:
-        n = int(env.action_space.n)
         if len(probs) != n or min(probs) < 0 or not sum(probs) > 0:
             raise SystemExit(f"--probs needs {n} non-negative numbers for {env_id}'s {n} actions, got {probs}")
-        weights, rng = np.asarray(probs, float) / sum(probs), np.random.default_rng(seed)
-        act = lambda: int(rng.choice(n, p=weights))  # noqa: E731
+        weights = np.asarray(probs, float) / sum(probs)
+        draw = lambda: int(rng.choice(n, p=weights))  # noqa: E731
+    if not 0.0 <= persist < 1.0:
+        raise SystemExit(f"--persist is a probability in [0, 1), got {persist}")
+    if seek and not hasattr(env.unwrapped, "_dist_to_key"):
+        raise SystemExit(f"--seek needs a MiniHack key env (minihack:KeyChest, minihack:KeyRoom-S15), got {env_id}")
+    last: list[int] = []
+    repeats = 0
+
+    def act() -> int:
+        nonlocal repeats
+        action = seek_action(env.unwrapped) if seek else None
+        if action is None:
+            action = last[0] if last and persist and rng.random() < persist else int(draw())
+        repeats += bool(last) and action == last[0]
+        last[:] = [action]
+        return action
     scorer = Scorer(motif_dir) if motif_dir else None
     first, info = env.reset(seed=seed)
     if scorer:
@@ -99,7 +149,7 @@ def random_run(env_id: str, seed: int, steps: int, obs: str, motif_dir: str | No
             if scorer:
                 scorer.add(first, info)
     env.close()
-    out = {"episodes": episodes, "with_event": with_event, "events": events}
+    out = {"episodes": episodes, "with_event": with_event, "events": events, "repeat_share": repeats / max(steps, 1)}
     if scorer:
         out["r_psi"] = scorer.result()
     return out
@@ -116,17 +166,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--probs", type=float, nargs="+", default=None, metavar="P",
                         help="draw each action from these probabilities (one per action, normalised) instead of "
                              "uniformly")
+    parser.add_argument("--seek", action="store_true",
+                        help="MiniHack: walk onto the key while it is in view, to the chest (and open it) while "
+                             "holding the key with the chest in view; act as otherwise elsewhere")
+    parser.add_argument("--persist", type=float, default=0.0, metavar="P",
+                        help="repeat the previous action with probability P (a straighter walk)")
     args = parser.parse_args(argv)
     if args.motif and len(args.motif) != len(args.seeds):
         parser.error(f"--motif needs one R_psi folder per seed: {len(args.seeds)} seeds, {len(args.motif)} folders")
     per = 1000.0 / args.steps
     for k, seed in enumerate(args.seeds):
         start = time.perf_counter()
-        run = random_run(args.env, seed, args.steps, args.obs, args.motif[k] if args.motif else None, args.probs)
+        run = random_run(args.env, seed, args.steps, args.obs, args.motif[k] if args.motif else None, args.probs,
+                         args.seek, args.persist)
         cells = ", ".join(f"{name} {count} ({count * per:.3f}/1k steps; {run['events'][name]} events)"
                           for name, count in sorted(run["with_event"].items()))
         print(f"{args.env} seed {seed}: {run['episodes']} episodes in {args.steps} steps "
-              f"({time.perf_counter() - start:.0f} s); episodes with {cells}", flush=True)
+              f"({time.perf_counter() - start:.0f} s, {run['repeat_share']:.2f} of actions repeated); "
+              f"episodes with {cells}", flush=True)
         if "r_psi" in run:
             r = run["r_psi"]
             print(f"  R_psi over {r['frames']} frames: mean {r['mean']:.3f}, "

@@ -246,3 +246,45 @@ def test_random_reach_with_probabilities_acts_only_as_they_allow():
 
     with pytest.raises(SystemExit, match="needs 5 non-negative numbers"):
         reach.random_run("minihack:KeyChest", seed=0, steps=10, obs="symbolic", probs=[1, 1])
+
+
+def test_random_reach_seek_walks_onto_the_key_in_view_and_persist_repeats_actions():
+    reach = _load("random_reach")
+    from sensei.envs.base import make_env
+
+    env = make_env("minihack:KeyChest", seed=0, obs="symbolic")
+    env.reset(seed=0)
+    u, seeks = env.unwrapped, 0
+    for _ in range(3000):  # wherever seek_action moves, the key (or, held, the chest) comes one step nearer
+        action = reach.seek_action(u)
+        if action is None:
+            _, _, terminated, truncated, _ = env.step(int(env.action_space.sample()))
+        else:
+            seeks += 1
+            before = u._oracle_now
+            _, _, terminated, truncated, _ = env.step(action)
+            after = u._oracle_now
+            if before["key_in_view"]:
+                assert after["has_key"] or after["dist_to_key"] == before["dist_to_key"] - 1
+            elif action < u.num_moves:
+                assert after["dist_to_target"] == before["dist_to_target"] - 1
+            else:
+                assert terminated and after["success"]  # OPEN next to the chest with the key
+        if terminated or truncated:
+            env.reset()
+    assert seeks > 0
+    env.close()
+    plain = reach.random_run("minihack:KeyChest", seed=1, steps=8000, obs="symbolic")
+    seek = reach.random_run("minihack:KeyChest", seed=1, steps=8000, obs="symbolic", seek=True)
+    # seen keys are never left behind and seen chests are opened: no fewer pickups, more chests
+    assert seek["events"]["key_picked_up"] >= plain["events"]["key_picked_up"]
+    assert seek["events"]["chest_opened"] > plain["events"]["chest_opened"]
+    import pytest
+
+    with pytest.raises(SystemExit, match="needs a MiniHack key env"):
+        reach.random_run("minigrid:Empty-5x5", seed=0, steps=5, obs="pixels", seek=True)
+    with pytest.raises(SystemExit, match="probability in"):
+        reach.random_run("minihack:KeyChest", seed=0, steps=5, obs="symbolic", persist=1.0)
+    straight = reach.random_run("minihack:KeyChest", seed=0, steps=2000, obs="symbolic", persist=0.9)
+    uniform = reach.random_run("minihack:KeyChest", seed=0, steps=2000, obs="symbolic")
+    assert straight["repeat_share"] > 0.85 and abs(uniform["repeat_share"] - 0.2) < 0.05  # 1/5 by chance
