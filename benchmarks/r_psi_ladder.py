@@ -31,8 +31,9 @@ def rung_counts(run_dir: Path) -> Counter:
     return counts
 
 
-def ladder(motif: Path, run_dir: Path, every: int) -> dict[int, tuple[float, int]]:
-    """Per rung: R_psi's mean (raw) over the run's frames of that rung, and how many frames."""
+def ladder(motif: Path, run_dir: Path, every: int) -> dict[int, tuple[float, int, float]]:
+    """Per rung: R_psi's mean (raw) over the run's frames of that rung, how many frames, and their standard
+    deviation (how far R_psi tells apart states the oracle ties: what a policy following it can settle on)."""
     from sensei.data import reader
     from sensei.motif.model import load_reward_model
 
@@ -49,7 +50,7 @@ def ladder(motif: Path, run_dir: Path, every: int) -> dict[int, tuple[float, int
         values = model.score(np.stack(frames), vector, normalize=False)
         for rung, value in zip(np.round(block.values["oracle_score"][kept]).astype(int).tolist(), values.tolist()):
             scores.setdefault(rung, []).append(value)
-    return {rung: (float(np.mean(v)), len(v)) for rung, v in sorted(scores.items())}
+    return {rung: (float(np.mean(v)), len(v), float(np.std(v))) for rung, v in sorted(scores.items())}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -66,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{motif}: D_init steps per rung: " + ", ".join(f"{r}: {n}" for r, n in sorted(counts.items())))
         rungs = ladder(motif, run, args.every)
         print(f"{motif}: R_psi per rung over {run.name}'s frames: "
-              + ", ".join(f"{r}: {mean:.2f} (n={n})" for r, (mean, n) in rungs.items()), flush=True)
+              + ", ".join(f"{r}: {mean:.2f} (sd {sd:.2f}, n={n})" for r, (mean, n, sd) in rungs.items()), flush=True)
     return 0
 
 
