@@ -187,7 +187,24 @@ def test_reach_stats_tells_a_settled_failed_episode_from_a_searching_one_and_tim
     assert [r["t_key"] for r in rows] == [None, None, None, 12]
     assert rows[2]["late_target_in_view"] == 1.0 and rows[0]["late_target_in_view"] == 0.0
 
+    assert "late_action_kl" not in rows[0]  # no actions stored: no action numbers
+
+    # actions: one-hot, the one stored with a step led to it; the second half of 40 (41) steps starts at step 20,
+    # its actions at step 21
+    one_hot = np.eye(5, dtype=np.float32)
+    drifting = dict(corner, action=one_hot[np.r_[np.arange(20) % 5, [0] * 20]])       # late: always action 0
+    uniform = dict(episode(np.arange(41), np.zeros(41)), action=one_hot[np.arange(41) % 5])  # late: each 4 times
+    late = [module.episode_reach(e) for e in (drifting, uniform)]
+    assert np.isclose(late[0]["late_action_kl"], np.log(5)) and np.isclose(late[1]["late_action_kl"], 0.0)
+    assert late[1]["late_stay"] == 0.0  # the searching walk moves every step
+    assert np.isclose(late[0]["late_stay"], 0.0)  # the corner walk alternates between two cells: moves too
+    parked = dict(drifting, **{"oracle/agent_x": np.r_[walk[:20] % 20, [3] * 20].astype(np.float32)})
+    assert module.episode_reach(parked)["late_stay"] == 1.0
+    with_actions = module.summarize(late)
+    assert np.isclose(with_actions["failed_late_action_kl_median"], np.log(5) / 2)
+
     summary = module.summarize(rows)
+    assert np.isnan(summary["failed_late_action_kl_median"])
     assert summary["episodes"] == 4 and summary["key_share"] == 0.25 and summary["failed"] == 3
     assert summary["t_key_quartiles"] == [12.0, 12.0, 12.0]
     assert summary["failed_late_cells_median"] == 2.0 and summary["failed_late_cells_range"] == [1, 20]
