@@ -25,6 +25,10 @@ only:
   key is in view it steps along a shortest path onto it; while it holds the key with the chest in view it walks to
   the chest and opens it; otherwise it acts as without ``--seek``. What a Motif policy could reach if it had
   learnt everything R_psi can teach about what it sees and nothing about where unseen things are.
+- ``--field SIGMA``: each cell of each episode gets action probabilities of its own, softmax(SIGMA * N(0, 1)) per
+  action, fixed for the episode: a policy near uniform on average whose per-state preferences are noise (a learnt
+  policy where its values are flat), whose marginal action frequencies stay near uniform while its flow has
+  sinks. The mean entropy of those per-cell probabilities is printed.
 - ``--persist P``: each non-seeking step repeats the previous action with probability P (else draws as usual): a
   walk that goes straight for a while, the simplest search that covers more ground than a uniform one.
 
@@ -94,7 +98,8 @@ def seek_action(env) -> int | None:
 
 
 def random_run(env_id: str, seed: int, steps: int, obs: str, motif_dir: str | None = None,
-               probs: list[float] | None = None, seek: bool = False, persist: float = 0.0) -> dict:
+               probs: list[float] | None = None, seek: bool = False, persist: float = 0.0,
+               field: float = 0.0) -> dict:
     """One seed: random actions for ``steps`` env steps, uniform or drawn from ``probs`` (one per action), each
     repeating the last with probability ``persist``, and with ``seek`` :func:`seek_action` where it seeks;
     episodes with each interaction (and, with ``motif_dir``, R_psi's mean over the frames visited)."""
@@ -109,6 +114,18 @@ def random_run(env_id: str, seed: int, steps: int, obs: str, motif_dir: str | No
             raise SystemExit(f"--probs needs {n} non-negative numbers for {env_id}'s {n} actions, got {probs}")
         weights = np.asarray(probs, float) / sum(probs)
         draw = lambda: int(rng.choice(n, p=weights))  # noqa: E731
+    per_cell: dict[tuple, np.ndarray] = {}
+    if field:
+        if probs is not None:
+            raise SystemExit("--field and --probs are two ways to bias the walk: give one")
+
+        def draw() -> int:
+            pos = env.unwrapped.agent_pos() if hasattr(env.unwrapped, "agent_pos") else ()
+            if pos not in per_cell:
+                logits = field * rng.standard_normal(n)
+                per_cell[pos] = np.exp(logits - logits.max()) / np.exp(logits - logits.max()).sum()
+            return int(rng.choice(n, p=per_cell[pos]))
+    entropies: list[float] = []
     if not 0.0 <= persist < 1.0:
         raise SystemExit(f"--persist is a probability in [0, 1), got {persist}")
     if seek and not hasattr(env.unwrapped, "_dist_to_key"):
@@ -141,6 +158,8 @@ def random_run(env_id: str, seed: int, steps: int, obs: str, motif_dir: str | No
                 events[name] += 1
                 seen.add(name)
         if terminated or truncated:
+            entropies += [float(-(p * np.log(p)).sum()) for p in per_cell.values()]
+            per_cell.clear()
             episodes += 1
             for name in seen:
                 with_event[name] += 1
@@ -150,6 +169,8 @@ def random_run(env_id: str, seed: int, steps: int, obs: str, motif_dir: str | No
                 scorer.add(first, info)
     env.close()
     out = {"episodes": episodes, "with_event": with_event, "events": events, "repeat_share": repeats / max(steps, 1)}
+    if field:
+        out["field_entropy"] = float(np.mean(entropies)) if entropies else float("nan")
     if scorer:
         out["r_psi"] = scorer.result()
     return out
@@ -169,6 +190,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seek", action="store_true",
                         help="MiniHack: walk onto the key while it is in view, to the chest (and open it) while "
                              "holding the key with the chest in view; act as otherwise elsewhere")
+    parser.add_argument("--field", type=float, default=0.0, metavar="SIGMA",
+                        help="per cell and episode, fixed action probabilities softmax(SIGMA * N(0, 1))")
     parser.add_argument("--persist", type=float, default=0.0, metavar="P",
                         help="repeat the previous action with probability P (a straighter walk)")
     args = parser.parse_args(argv)
@@ -178,11 +201,12 @@ def main(argv: list[str] | None = None) -> int:
     for k, seed in enumerate(args.seeds):
         start = time.perf_counter()
         run = random_run(args.env, seed, args.steps, args.obs, args.motif[k] if args.motif else None, args.probs,
-                         args.seek, args.persist)
+                         args.seek, args.persist, args.field)
         cells = ", ".join(f"{name} {count} ({count * per:.3f}/1k steps; {run['events'][name]} events)"
                           for name, count in sorted(run["with_event"].items()))
         print(f"{args.env} seed {seed}: {run['episodes']} episodes in {args.steps} steps "
-              f"({time.perf_counter() - start:.0f} s, {run['repeat_share']:.2f} of actions repeated); "
+              f"({time.perf_counter() - start:.0f} s, {run['repeat_share']:.2f} of actions repeated"
+              + (f", per-cell entropy {run['field_entropy']:.3f} nats" if "field_entropy" in run else "") + "); "
               f"episodes with {cells}", flush=True)
         if "r_psi" in run:
             r = run["r_psi"]

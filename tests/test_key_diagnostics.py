@@ -305,3 +305,18 @@ def test_random_reach_seek_walks_onto_the_key_in_view_and_persist_repeats_action
     straight = reach.random_run("minihack:KeyChest", seed=0, steps=2000, obs="symbolic", persist=0.9)
     uniform = reach.random_run("minihack:KeyChest", seed=0, steps=2000, obs="symbolic")
     assert straight["repeat_share"] > 0.85 and abs(uniform["repeat_share"] - 0.2) < 0.05  # 1/5 by chance
+
+
+def test_random_reach_field_gives_each_cell_fixed_noisy_preferences():
+    reach = _load("random_reach")
+    weak = reach.random_run("minihack:KeyChest", seed=0, steps=1600, obs="symbolic", field=0.1)
+    strong = reach.random_run("minihack:KeyChest", seed=0, steps=1600, obs="symbolic", field=5.0)
+    assert np.log(5) - 0.02 < weak["field_entropy"] < np.log(5) and strong["field_entropy"] < 0.8
+    # near-deterministic per cell: the same cell repeats its action, so the walk falls into a loop or a bump
+    assert strong["repeat_share"] > weak["repeat_share"] + 0.2
+    assert strong["with_event"]["key_picked_up"] == 0 and "field_entropy" not in reach.random_run(
+        "minihack:KeyChest", seed=0, steps=10, obs="symbolic")
+    import pytest
+
+    with pytest.raises(SystemExit, match="give one"):
+        reach.random_run("minihack:KeyChest", seed=0, steps=10, obs="symbolic", field=1.0, probs=[1, 1, 1, 1, 1])
