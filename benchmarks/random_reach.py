@@ -29,6 +29,8 @@ only:
   action, fixed for the episode: a policy near uniform on average whose per-state preferences are noise (a learnt
   policy where its values are flat), whose marginal action frequencies stay near uniform while its flow has
   sinks. The mean entropy of those per-cell probabilities is printed.
+- ``--mix U``: each step, with probability U, a uniform action instead of all of the above: a policy mixed with
+  uniform acting (an actor's unimix of U).
 - ``--persist P``: each non-seeking step repeats the previous action with probability P (else draws as usual): a
   walk that goes straight for a while, the simplest search that covers more ground than a uniform one.
 
@@ -99,7 +101,7 @@ def seek_action(env) -> int | None:
 
 def random_run(env_id: str, seed: int, steps: int, obs: str, motif_dir: str | None = None,
                probs: list[float] | None = None, seek: bool = False, persist: float = 0.0,
-               field: float = 0.0) -> dict:
+               field: float = 0.0, mix: float = 0.0) -> dict:
     """One seed: random actions for ``steps`` env steps, uniform or drawn from ``probs`` (one per action), each
     repeating the last with probability ``persist``, and with ``seek`` :func:`seek_action` where it seeks;
     episodes with each interaction (and, with ``motif_dir``, R_psi's mean over the frames visited)."""
@@ -126,6 +128,8 @@ def random_run(env_id: str, seed: int, steps: int, obs: str, motif_dir: str | No
                 per_cell[pos] = np.exp(logits - logits.max()) / np.exp(logits - logits.max()).sum()
             return int(rng.choice(n, p=per_cell[pos]))
     entropies: list[float] = []
+    if not 0.0 <= mix <= 1.0:
+        raise SystemExit(f"--mix is a probability in [0, 1], got {mix}")
     if not 0.0 <= persist < 1.0:
         raise SystemExit(f"--persist is a probability in [0, 1), got {persist}")
     if seek and not hasattr(env.unwrapped, "_dist_to_key"):
@@ -135,7 +139,10 @@ def random_run(env_id: str, seed: int, steps: int, obs: str, motif_dir: str | No
 
     def act() -> int:
         nonlocal repeats
-        action = seek_action(env.unwrapped) if seek else None
+        if mix and rng.random() < mix:
+            action = int(rng.integers(n))
+        else:
+            action = seek_action(env.unwrapped) if seek else None
         if action is None:
             action = last[0] if last and persist and rng.random() < persist else int(draw())
         repeats += bool(last) and action == last[0]
@@ -192,6 +199,8 @@ def main(argv: list[str] | None = None) -> int:
                              "holding the key with the chest in view; act as otherwise elsewhere")
     parser.add_argument("--field", type=float, default=0.0, metavar="SIGMA",
                         help="per cell and episode, fixed action probabilities softmax(SIGMA * N(0, 1))")
+    parser.add_argument("--mix", type=float, default=0.0, metavar="U",
+                        help="with probability U a uniform action instead (a policy mixed with uniform acting)")
     parser.add_argument("--persist", type=float, default=0.0, metavar="P",
                         help="repeat the previous action with probability P (a straighter walk)")
     args = parser.parse_args(argv)
@@ -201,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
     for k, seed in enumerate(args.seeds):
         start = time.perf_counter()
         run = random_run(args.env, seed, args.steps, args.obs, args.motif[k] if args.motif else None, args.probs,
-                         args.seek, args.persist, args.field)
+                         args.seek, args.persist, args.field, args.mix)
         cells = ", ".join(f"{name} {count} ({count * per:.3f}/1k steps; {run['events'][name]} events)"
                           for name, count in sorted(run["with_event"].items()))
         print(f"{args.env} seed {seed}: {run['episodes']} episodes in {args.steps} steps "

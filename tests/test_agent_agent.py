@@ -281,3 +281,22 @@ def test_behavior_entropy_weights_the_exploration_actor_only():
     assert actor_loss(weighted, weighted.task_ac)[0] == pytest.approx(-3e-4 * actor_loss(weighted, weighted.task_ac)[1])
     dreamer = make_agent("dreamer", None, "behavior.entropy=0.5")
     assert actor_loss(dreamer, dreamer.expl_ac)[0] == pytest.approx(-3e-4 * actor_loss(dreamer, dreamer.expl_ac)[1])
+
+
+def test_behavior_unimix_mixes_uniform_into_the_exploration_actor_only():
+    from sensei.agent.distributions import unimix_logits
+
+    agent = make_agent("p2e", None, "behavior.task_policy=true", "behavior.unimix=0.5")
+    feat = torch.randn(64, agent.world_model.feat_dim) * 10.0
+    with torch.no_grad():  # huge logits: without mixing, near one-hot
+        agent.expl_ac.actor.net.out.weight.mul_(1e3)
+        raw = agent.expl_ac.actor.net(feat)
+    assert float(torch.softmax(raw.float(), -1).min()) < 1e-3  # unmixed, some actions would all but vanish
+    expl = unimix_logits(raw, agent.expl_ac.actor.unimix).exp()
+    assert agent.expl_ac.actor.unimix == 0.5 and agent.task_ac.actor.unimix == 0.01  # the task actor: agent.unimix
+    assert float(expl.min()) >= 0.5 / A - 1e-6  # every action keeps at least half of its uniform share
+    _, entropy = agent.expl_ac.actor.log_prob_entropy(feat, torch.eye(A)[torch.zeros(64, dtype=torch.long)])
+    assert float(entropy.detach().min()) > 0.5 * np.log(A) - 1e-3  # the mixture's entropy is bounded below
+    actions = torch.stack([agent.expl_ac.actor.sample(feat[:1])[0][0] for _ in range(400)])
+    assert int((actions.sum(0) > 0).sum()) == A  # acting samples the mixture: every action comes up
+    assert make_agent("dreamer", None, "behavior.unimix=0.5").expl_ac.actor.unimix == 0.01  # dreamer: the task policy

@@ -318,5 +318,9 @@ def test_random_reach_field_gives_each_cell_fixed_noisy_preferences():
         "minihack:KeyChest", seed=0, steps=10, obs="symbolic")
     import pytest
 
+    mixed = reach.random_run("minihack:KeyChest", seed=0, steps=1600, obs="symbolic", field=5.0, mix=0.5)
+    assert mixed["repeat_share"] < strong["repeat_share"] - 0.1  # half the steps uniform: the loops break up
+    with pytest.raises(SystemExit, match="probability in"):
+        reach.random_run("minihack:KeyChest", seed=0, steps=5, obs="symbolic", mix=1.5)
     with pytest.raises(SystemExit, match="give one"):
         reach.random_run("minihack:KeyChest", seed=0, steps=10, obs="symbolic", field=1.0, probs=[1, 1, 1, 1, 1])

@@ -127,11 +127,12 @@ class Agent:
                                   agent_cfg.classes, agent_cfg.ensemble_units, agent_cfg.ensemble_layers,
                                   behavior_cfg.r_dis) if "r_dis" in sources else None)
         self.exploration_reward = ExplorationReward(behavior_cfg)
-        # A policy whose only source is the task reward already is the task policy (agent.entropy); an
-        # exploration policy takes behavior.entropy where it is set.
+        # A policy whose only source is the task reward already is the task policy (agent.entropy, agent.unimix);
+        # an exploration policy takes behavior.entropy and behavior.unimix where they are set.
         explores = sources != ("reward",)
-        expl_cfg = (dataclasses.replace(agent_cfg, entropy=behavior_cfg.entropy)
-                    if behavior_cfg.entropy is not None and explores else agent_cfg)
+        own = {key: value for key, value in (("entropy", behavior_cfg.entropy), ("unimix", behavior_cfg.unimix))
+               if value is not None}
+        expl_cfg = dataclasses.replace(agent_cfg, **own) if own and explores else agent_cfg
         self.expl_ac = ActorCritic(feat_dim, self.action_dim, self.discrete, sources, expl_cfg) if sources else None
         wants_task = behavior_cfg.task_policy and explores
         self.task_ac = (ActorCritic(feat_dim, self.action_dim, self.discrete, ("reward",), agent_cfg)
