@@ -18,6 +18,10 @@ overrides: [agent.model_lr=0.0001]   # as the shared stages were made; every var
 variants:
   conv-lr1e-3-ev25last4-ent3e-2-unimix0.5: [agent.cell_net=conv, agent.model_lr=0.001, replay.event_frac=0.25, replay.event_last=4, behavior.entropy=0.03, behavior.unimix=0.5]
   conv-lr1e-3-ev25last4-ent1e-2-unimix0.5: [agent.cell_net=conv, agent.model_lr=0.001, replay.event_frac=0.25, replay.event_last=4, behavior.entropy=0.01, behavior.unimix=0.5]
+  # Added after the two above (session 18): their mixture was barely decisive near the key (1.46-1.47 nats at 1-2
+  # steps from it, value_ladder.py), so the bonus that kept the unmixed policy decisive there (3e-3), mixed 0.5 and 0.7.
+  conv-lr1e-3-ev25last4-ent3e-3-unimix0.5: [agent.cell_net=conv, agent.model_lr=0.001, replay.event_frac=0.25, replay.event_last=4, behavior.entropy=0.003, behavior.unimix=0.5]
+  conv-lr1e-3-ev25last4-ent3e-3-unimix0.7: [agent.cell_net=conv, agent.model_lr=0.001, replay.event_frac=0.25, replay.event_last=4, behavior.entropy=0.003, behavior.unimix=0.7]
 collect_steps: 5000
 annotator: oracle
 pairs: 2000
