@@ -182,12 +182,8 @@ class BehaviorConfig:
     # (dreamer, finetuning, task_policy) keep agent.entropy either way.
     entropy: float | None = setting(None, "entropy bonus of the exploration policy; null: agent.entropy",
                                     bounds=NONNEG)
-    # Its own uniform share (issue 31's gate c): where R_psi is flat a learnt policy's per-state preferences are
-    # noise, and noise with a fixed sign per state traps a walker in loops that uniform acting does not fall into;
-    # mixing in uniform acting bounds that while in-view preferences keep most of their pull.
-    unimix: float | None = setting(
-        None, "share of uniform mixed into the exploration policy's actions (acting and training); null: "
-              "agent.unimix", bounds="[0, 1)")
+    unimix: float | None = setting(None, "share of uniform mixed into the exploration policy's actions (acting and "
+                                          "training; issue 31's gate c); null: agent.unimix", bounds="[0, 1)")
 
 
 @dataclass
