@@ -125,7 +125,8 @@ def random_run(env_id: str, seed: int, steps: int, obs: str, motif_dir: str | No
             pos = env.unwrapped.agent_pos() if hasattr(env.unwrapped, "agent_pos") else ()
             if pos not in per_cell:
                 logits = field * rng.standard_normal(n)
-                per_cell[pos] = np.exp(logits - logits.max()) / np.exp(logits - logits.max()).sum()
+                weights = np.exp(logits - logits.max())
+                per_cell[pos] = weights / weights.sum()
             return int(rng.choice(n, p=per_cell[pos]))
     entropies: list[float] = []
     if not 0.0 <= mix <= 1.0:
