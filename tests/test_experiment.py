@@ -399,6 +399,35 @@ def test_a_step_finished_by_an_older_sensei_stays_done_when_only_new_keys_at_the
     assert [step_done(t.steps[0]) for t in build_tasks(changed, tmp_path / "out")] == [True, False]
 
 
+def test_finished_stages_stay_done_at_another_cpus_per_trial_and_can_be_shared_from(tmp_path):
+    from sensei.experiment.runner import step_done
+    from sensei.experiment.tasks import as_recorded
+    from sensei.utils import atomic_write_text
+
+    text = ("envs: [minigrid:DoorKey-5x5]\nmethods: [{method}]\nseeds: [0]\nsteps: 10\ncollect_steps: 8\n"
+            "pairs: 20\ncpus_per_trial: {cpus}\n")
+    spec = load_spec(_write(tmp_path / "s.yaml", text.format(method="motif", cpus=1)))
+    tasks = build_tasks(spec, tmp_path / "out")
+    for task in tasks:  # every step finished at 1 thread
+        for step in task.steps:
+            step.folder.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(step.folder / f"experiment-{step.name}.json",
+                              json.dumps({"step": step.data(), "after": step.after}))
+    shared = next(t for t in tasks if t.method == "shared")
+    assert shared.steps[0].kwargs["cfg"]["agent"]["threads"] == 1
+    again = build_tasks(load_spec(_write(tmp_path / "s.yaml", text.format(method="motif", cpus=2))), tmp_path / "out")
+    assert all(step_done(s) for t in again for s in t.steps)  # the same calls at 2 threads: nothing redone
+    # Another experiment reading those stages in place at another thread count (the case that was refused).
+    other = text.format(method="sensei", cpus=2) + f"shared_from: {tmp_path / 'out'}\nout: {tmp_path / 'o2'}\n"
+    reader = build_tasks(load_spec(_write(tmp_path / "t.yaml", other)), tmp_path / "o2")
+    external = next(t for t in reader if t.method == "shared")
+    assert external.external and all(step_done(s) for s in external.steps)
+    # What a step computes still counts: any other agent key is another call.
+    cfg = json.loads(json.dumps(shared.steps[0].kwargs["cfg"]))
+    assert as_recorded({**cfg, "agent": {**cfg["agent"], "threads": 2}}, cfg) == cfg
+    assert as_recorded({**cfg, "agent": {**cfg["agent"], "threads": 2, "stoch": 8}}, cfg) is None
+
+
 def test_a_changed_upstream_call_reruns_everything_that_consumed_it(tmp_path):
     from sensei.experiment.runner import step_done, task_done
     from sensei.utils import atomic_write_text

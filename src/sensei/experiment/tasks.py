@@ -108,13 +108,19 @@ def plain(data: Any) -> Any:
 
 
 _MISSING = object()
+# Keys that set only how fast a step runs, not what it computes: a finished step stays done when they differ
+# (a spec's cpus_per_trial, which sets agent.threads, may change between invocations or spec files).
+SPEED_ONLY = {"agent": ("threads",)}
 
 
 def as_recorded(cfg: dict[str, Any], recorded: dict[str, Any]) -> dict[str, Any] | None:
-    """``recorded`` (a finished step's config, from an older sensei) when ``cfg`` is that config with only the
-    keys added to the schema since, each at its default (a new key's default keeps the old behaviour); else
-    None (a value changed, or a key was removed)."""
+    """``recorded`` (a finished step's config) when ``cfg`` is that config with only the keys added to the
+    schema since, each at its default (a new key's default keeps the old behaviour), and the SPEED_ONLY keys
+    at any value; else None (a value changed, or a key was removed)."""
     cfg, defaults = plain(cfg), plain(to_dict(Config()))
+    for section, keys in SPEED_ONLY.items():  # compared as if recorded's
+        if isinstance(cfg.get(section), dict) and isinstance(recorded.get(section), dict):
+            cfg[section] = {**cfg[section], **{k: recorded[section][k] for k in keys if k in recorded[section]}}
     if set(recorded) - set(cfg):
         return None
     for section, values in cfg.items():
@@ -137,7 +143,8 @@ def as_recorded(cfg: dict[str, Any], recorded: dict[str, Any]) -> dict[str, Any]
 
 def _recorded_config(folder: Path, name: str, cfg: dict[str, Any]) -> dict[str, Any]:
     """The config a finished step recorded, when ``cfg`` is the same config grown by keys added since at their
-    defaults (so that a newer sensei resumes an experiment instead of redoing it); else ``cfg``."""
+    defaults (so that a newer sensei resumes an experiment instead of redoing it) or run at another thread count;
+    else ``cfg``."""
     marker = marker_path(folder, name)
     if not marker.exists():
         return cfg
@@ -152,7 +159,8 @@ def _recorded_config(folder: Path, name: str, cfg: dict[str, Any]) -> dict[str, 
 def _train_step(name: str, phase: str, spec: ExperimentSpec, env: str, seed: int, extra: list[str],
                 folder: Path, steps: int, **kwargs: Any) -> Step:
     """A training-type step whose config is resolved now from the spec (the CLI's order: flags, then ``--set``);
-    a finished step's recorded config stands in for it where the two differ only by keys added since."""
+    a finished step's recorded config stands in for it where the two differ only by keys added since (or by
+    SPEED_ONLY keys)."""
     overrides = [f"env.id={env}", f"run.seed={seed}", f"env.seed={seed}", *spec.overrides, *extra,
                  "run.progress=false", f"agent.threads={spec.cpus_per_trial}"]
     kwargs = {"run_dir": str(folder), "steps": steps, **kwargs}
